@@ -1,0 +1,397 @@
+"""Many independent Preisach actuators stepped together: the public engine API."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Sequence, Union
+
+import numpy as np
+
+from . import kernels as K
+from .material import Material
+
+DEFAULT_CAPACITY = 32
+
+
+@dataclass(frozen=True)
+class Interface:
+    """A Preisach interface given by the input history that makes it.
+
+    Parameters
+    ----------
+    extrema : sequence of float
+        The alternating turning points of the input, applied in order from
+        ``start`` saturation; the last entry is the current input. The paper's
+        ``I0`` (alpha = 1400 for beta <= -800, beta = -800 for 0 <= alpha <=
+        1400) is ``Interface([1400, -800, 0])`` on ``[-1400, 1400]``.
+    start : {"negative", "positive"}
+        The saturation the history starts from.
+
+    A valid staircase alternates strictly in direction (the first move leaves
+    the starting saturation) and its ranges shrink: every maximum is at most
+    the previous maximum and every minimum at least the previous minimum.
+    """
+
+    extrema: tuple
+    start: str = "negative"
+
+    def __init__(self, extrema, start: str = "negative"):
+        try:
+            x = np.atleast_1d(np.asarray(extrema, dtype=np.float64))
+        except (TypeError, ValueError):
+            raise ValueError(f"Interface extrema must be real numbers, got {extrema!r}") from None
+        if x.ndim != 1:
+            raise ValueError(f"Interface extrema must be a 1-D sequence, got shape {x.shape}")
+        if start not in ("negative", "positive"):
+            raise ValueError(f"Interface start must be 'negative' or 'positive', got {start!r}")
+        object.__setattr__(self, "extrema", tuple(float(v) for v in x))
+        object.__setattr__(self, "start", start)
+
+    def validate(self, u_min: float, u_max: float) -> None:
+        """Raise ``ValueError`` naming the first entry that breaks the staircase rules."""
+        x = self.extrema
+        for k, v in enumerate(x):
+            if not np.isfinite(v):
+                raise ValueError(f"Interface extrema[{k}] is {v}: turning points must be finite")
+            if not u_min <= v <= u_max:
+                raise ValueError(f"Interface extrema[{k}] = {v:g} is outside the input range "
+                                 f"[{u_min:g}, {u_max:g}]")
+        prev = u_min if self.start == "negative" else u_max
+        lo, hi = u_min, u_max  # the previous minimum and maximum
+        rising = self.start == "negative"
+        for k, v in enumerate(x):
+            if rising:
+                if not v > prev:
+                    raise ValueError(f"Interface extrema[{k}] = {v:g} must rise above the previous "
+                                     f"turning point {prev:g} (turning points alternate)")
+                if v > hi:
+                    raise ValueError(f"Interface extrema[{k}] = {v:g} exceeds the earlier maximum {hi:g}: "
+                                     "maxima of a staircase must not increase")
+                hi = v
+            else:
+                if not v < prev:
+                    raise ValueError(f"Interface extrema[{k}] = {v:g} must fall below the previous "
+                                     f"turning point {prev:g} (turning points alternate)")
+                if v < lo:
+                    raise ValueError(f"Interface extrema[{k}] = {v:g} is below the earlier minimum {lo:g}: "
+                                     "minima of a staircase must not decrease")
+                lo = v
+            prev = v
+            rising = not rising
+
+
+InitialState = Union[str, Interface, Sequence[Interface]]
+
+
+@dataclass
+class BankState:
+    """Struct-of-arrays state of an :class:`ActuatorBank`; saving these restores it exactly.
+
+    Attributes
+    ----------
+    stack : ndarray, float64, shape (count, capacity)
+        Alternating dominant extrema; ``stack[i, 0] = u_max``, even slots are
+        maxima, odd slots minima; entries above ``depth[i]`` are unused.
+    psum : ndarray, float64, shape (count, capacity)
+        Cached partial sums: ``psum[i, k] = E_tot + 2 sum_{j<=k} E(stack[i, j], stack[i, j-1])``.
+    depth : ndarray, int64, shape (count,)
+        Index ``K`` of the top of each stack (the start of the current segment).
+    last : ndarray, float64, shape (count,)
+        The current (last applied, clipped) input of each actuator.
+    drops : ndarray, int64, shape (count,)
+        How many inner loops were dropped because the stack was full.
+    """
+
+    stack: np.ndarray
+    psum: np.ndarray
+    depth: np.ndarray
+    last: np.ndarray
+    drops: np.ndarray
+
+    def copy(self) -> "BankState":
+        return BankState(*(getattr(self, f.name).copy() for f in fields(self)))
+
+    @property
+    def nbytes_per_actuator(self) -> float:
+        """Bytes of state per actuator."""
+        count = self.depth.shape[0]
+        return sum(getattr(self, f.name).nbytes for f in fields(self)) / max(count, 1)
+
+
+def _real_array(name: str, value, shape: tuple) -> np.ndarray:
+    arr = np.asarray(value)
+    if arr.dtype == object or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)) \
+            or arr.dtype == np.bool_:
+        raise ValueError(f"{name} must hold real numbers, got dtype {arr.dtype}")
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+    return np.ascontiguousarray(arr, dtype=np.float64)
+
+
+def _check_finite(name: str, arr: np.ndarray) -> None:
+    """Raise ``ValueError`` naming the first non-finite entry of a 1-D or 2-D array."""
+    a2 = arr.reshape(arr.shape[0], -1) if arr.ndim != 2 else arr
+    if a2.size == 0:
+        return
+    first = np.empty(a2.shape[0], dtype=np.int64)
+    K._first_nonfinite(a2, first)
+    rows = np.flatnonzero(first >= 0)
+    if rows.size:
+        i = int(rows[0])
+        t = int(first[i])
+        where = f"actuator {i}, sample {t}" if arr.ndim == 2 else f"actuator {i}"
+        raise ValueError(f"{name} holds {a2[i, t]} at {where}: inputs must be finite")
+
+
+class ActuatorBank:
+    """``count`` independent Preisach actuators of one material.
+
+    Parameters
+    ----------
+    material : Material
+        The Preisach weights ``mu`` shared by all actuators.
+    count : int
+        Number of actuators.
+    initial : {"negative", "positive"} or Interface or sequence of Interface
+        Starting state: a saturation, one :class:`Interface` for every
+        actuator, or one Interface per actuator.
+    gain, offset : array_like, shape (count,), optional
+        Per-actuator output ``y_i = gain_i * P_i(u) + offset_i``, to model
+        actuator-to-actuator spread (default 1 and 0).
+    capacity : int
+        Slots in each memory stack (>= 4). When a turning point would
+        overflow it, the innermost closed loop is dropped (a small error,
+        counted in :attr:`stats`). Inputs on the ``n + 1`` grid nodes never
+        need more than ``n + 2`` slots.
+
+    Notes
+    -----
+    Inputs beyond ``[u_min, u_max]`` saturate: they act as the nearest bound.
+    """
+
+    def __init__(self, material: Material, count: int, initial: InitialState = "negative",
+                 gain=None, offset=None, capacity: int = DEFAULT_CAPACITY):
+        if not isinstance(material, Material):
+            raise ValueError(f"material must be a remnant.Material, got {type(material).__name__}")
+        if isinstance(count, bool) or int(count) != count or count < 1:
+            raise ValueError(f"count must be a positive integer, got {count!r}")
+        if isinstance(capacity, bool) or int(capacity) != capacity or capacity < 4:
+            raise ValueError(f"capacity must be an integer >= 4, got {capacity!r}")
+        self.material = material
+        self.count = int(count)
+        self.capacity = int(capacity)
+        self.gain = self._spread("gain", gain, 1.0)
+        self.offset = self._spread("offset", offset, 0.0)
+        self.state = self._initial_state(initial)
+
+    # -- construction -------------------------------------------------------
+    def _spread(self, name, value, default):
+        if value is None:
+            return np.full(self.count, default)
+        arr = _real_array(name, np.broadcast_to(value, (self.count,)) if np.ndim(value) == 0 else value,
+                          (self.count,))
+        _check_finite(name, arr)
+        return arr.copy()
+
+    def _saturated(self, positive: np.ndarray) -> BankState:
+        m = self.material
+        stack = np.zeros((self.count, self.capacity))
+        psum = np.zeros((self.count, self.capacity))
+        etot = m.total_weight
+        stack[:, 0], psum[:, 0] = m.u_max, etot
+        stack[:, 1], psum[:, 1] = m.u_min, -etot
+        stack[:, 2], psum[:, 2] = m.u_max, etot
+        depth = np.where(positive, 2, 1).astype(np.int64)
+        last = np.where(positive, m.u_max, m.u_min)
+        return BankState(stack, psum, depth, last, np.zeros(self.count, dtype=np.int64))
+
+    def _initial_state(self, initial) -> BankState:
+        m = self.material
+        if isinstance(initial, str):
+            if initial not in ("negative", "positive"):
+                raise ValueError(f"initial must be 'negative', 'positive' or an Interface, got {initial!r}")
+            return self._saturated(np.full(self.count, initial == "positive"))
+        if isinstance(initial, Interface):
+            interfaces = [initial]
+        else:
+            interfaces = list(initial)
+            if len(interfaces) != self.count:
+                raise ValueError(f"initial holds {len(interfaces)} interfaces for {self.count} actuators")
+        for k, itf in enumerate(interfaces):
+            if not isinstance(itf, Interface):
+                raise ValueError(f"initial[{k}] must be an Interface, got {type(itf).__name__}")
+            try:
+                itf.validate(m.u_min, m.u_max)
+            except ValueError as exc:
+                raise ValueError(f"initial interface {k}: {exc}") from None
+        width = max(len(itf.extrema) for itf in interfaces)
+        rows = np.empty((len(interfaces), max(width, 1)))
+        for k, itf in enumerate(interfaces):
+            x = itf.extrema or ((m.u_min,) if itf.start == "negative" else (m.u_max,))
+            rows[k, :len(x)] = x
+            rows[k, len(x):] = x[-1]  # repeating the current input changes nothing
+        positive = np.array([itf.start == "positive" for itf in interfaces])
+        if len(interfaces) == 1:
+            rows = np.repeat(rows, self.count, axis=0)
+            positive = np.repeat(positive, self.count)
+        self.state = self._saturated(positive)
+        self._run_apply(np.ascontiguousarray(rows), np.empty_like(rows))
+        return self.state
+
+    @classmethod
+    def from_state(cls, material: Material, state: BankState, gain=None, offset=None) -> "ActuatorBank":
+        """Rebuild a bank from a saved :class:`BankState` (validated, then copied)."""
+        count, capacity = np.shape(state.stack)
+        bank = cls(material, count, gain=gain, offset=offset, capacity=capacity)
+        st = BankState(
+            stack=_real_array("state.stack", state.stack, (count, capacity)).copy(),
+            psum=_real_array("state.psum", state.psum, (count, capacity)).copy(),
+            depth=np.array(state.depth, dtype=np.int64).reshape(count),
+            last=_real_array("state.last", state.last, (count,)).copy(),
+            drops=np.array(state.drops, dtype=np.int64).reshape(count),
+        )
+        if st.depth.min() < 0 or st.depth.max() >= capacity:
+            raise ValueError(f"state.depth must lie in [0, {capacity - 1}]")
+        bank.state = st
+        return bank
+
+    # -- stepping -----------------------------------------------------------
+    def _grid(self):
+        m = self.material
+        return m.everett, m.u_min, m.u_max, m.n / (m.u_max - m.u_min), m.n
+
+    def _run_apply(self, U, out):
+        T, lo, hi, inv, n = self._grid()
+        s = self.state
+        K._apply(U, T, lo, hi, inv, n, s.stack, s.psum, s.depth, s.last, self.gain, self.offset, s.drops, out)
+
+    def apply(self, U, out=None) -> np.ndarray:
+        """Apply input samples and advance the state.
+
+        Parameters
+        ----------
+        U : array_like, shape (count, T)
+            Row ``i`` holds the input samples of actuator ``i``, in order.
+            Values beyond ``[u_min, u_max]`` saturate.
+        out : ndarray, float64, C-contiguous, shape (count, T), optional
+            Where to write the outputs; reusing one avoids allocating per call.
+
+        Returns
+        -------
+        Y : ndarray, shape (count, T)
+            ``Y[i, t]`` is the output of actuator ``i`` after sample ``t``.
+
+        Raises
+        ------
+        ValueError
+            On a wrong shape or dtype, or a NaN/inf sample (naming the
+            actuator and sample); the state is then left unchanged.
+        """
+        arr = np.asarray(U)
+        if arr.ndim != 2 or arr.shape[0] != self.count:
+            raise ValueError(f"U must have shape (count={self.count}, T), got {arr.shape}")
+        arr = _real_array("U", arr, arr.shape)
+        _check_finite("U", arr)
+        if out is None:
+            out = np.empty(arr.shape)
+        elif not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.shape == arr.shape
+                  and out.flags.c_contiguous and out.flags.writeable):
+            raise ValueError(f"out must be a writeable C-contiguous float64 array of shape {arr.shape}")
+        if arr.shape[1]:
+            self._run_apply(arr, out)
+        return out
+
+    def pulse(self, w, channels=None) -> np.ndarray:
+        """Apply one triangular pulse ``0 -> w_i -> 0`` and return the remnants after it.
+
+        Exact and event-level: only the turning points are processed. If an
+        actuator's input is not at zero, it first moves to zero.
+
+        Parameters
+        ----------
+        w : array_like, shape (count,) or (len(channels),)
+            Pulse amplitudes ``w_k`` (saturating beyond the input range).
+        channels : array_like of int, optional
+            Distinct actuator indices to pulse; the others are left alone.
+
+        Returns
+        -------
+        ndarray, shape like ``w``
+            The remnant ``gamma(w_k, I_k)``: the output back at zero input.
+        """
+        w = np.asarray(w)
+        return self.pulse_train(w.reshape(-1, 1) if w.ndim == 1 else w, channels)[:, 0]
+
+    def pulse_train(self, W, channels=None) -> np.ndarray:
+        """Apply ``W.shape[1]`` pulses per actuator in order; return every remnant.
+
+        Parameters
+        ----------
+        W : array_like, shape (rows, P)
+            ``W[r, k]`` is the amplitude of pulse ``k`` on actuator
+            ``channels[r]`` (or ``r`` when ``channels`` is None, then
+            ``rows == count``).
+        channels : array_like of int, optional
+            Distinct actuator indices.
+
+        Returns
+        -------
+        ndarray, shape (rows, P)
+            The remnant after each pulse.
+        """
+        idx = self._channels(channels)
+        arr = np.asarray(W)
+        if arr.ndim != 2 or arr.shape[0] != idx.shape[0]:
+            raise ValueError(f"pulse amplitudes must have shape ({idx.shape[0]}, P), got {arr.shape}")
+        arr = _real_array("pulse amplitudes", arr, arr.shape)
+        _check_finite("pulse amplitudes", arr)
+        out = np.empty(arr.shape)
+        T, lo, hi, inv, n = self._grid()
+        s = self.state
+        K._pulse(idx, arr, T, lo, hi, inv, n, s.stack, s.psum, s.depth, s.last, self.gain, self.offset,
+                 s.drops, out)
+        return out
+
+    def _channels(self, channels) -> np.ndarray:
+        if channels is None:
+            return np.arange(self.count, dtype=np.int64)
+        idx = np.asarray(channels)
+        if idx.ndim != 1 or not np.issubdtype(idx.dtype, np.integer):
+            raise ValueError(f"channels must be a 1-D array of integers, got {idx.dtype} shape {idx.shape}")
+        idx = idx.astype(np.int64)
+        if idx.size and (idx.min() < 0 or idx.max() >= self.count):
+            bad = idx[(idx < 0) | (idx >= self.count)][0]
+            raise ValueError(f"channel {bad} is out of range 0..{self.count - 1}")
+        if np.unique(idx).size != idx.size:
+            raise ValueError("channels must be distinct (one pulse per actuator per call)")
+        return np.ascontiguousarray(idx)
+
+    # -- inspection ---------------------------------------------------------
+    @property
+    def output(self) -> np.ndarray:
+        """Output of every actuator at its current input, shape (count,)."""
+        out = np.empty(self.count)
+        T, lo, hi, inv, n = self._grid()
+        s = self.state
+        K._output(T, lo, inv, n, s.stack, s.psum, s.depth, s.last, self.gain, self.offset, out)
+        return out
+
+    @property
+    def stats(self) -> dict:
+        """Counters: ``drops`` (inner loops dropped on full stacks), ``max_depth`` in use."""
+        s = self.state
+        return {"drops": int(s.drops.sum()), "max_depth": int(s.depth.max()), "capacity": self.capacity}
+
+    def copy(self) -> "ActuatorBank":
+        """An independent copy (state, gain and offset are copied; the material is shared)."""
+        new = object.__new__(ActuatorBank)
+        new.material = self.material
+        new.count = self.count
+        new.capacity = self.capacity
+        new.gain = self.gain.copy()
+        new.offset = self.offset.copy()
+        new.state = self.state.copy()
+        return new
+
+    def __repr__(self) -> str:
+        return f"ActuatorBank(count={self.count}, material={self.material!r}, capacity={self.capacity})"

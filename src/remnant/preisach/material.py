@@ -211,15 +211,18 @@ class Material:
             raise ValueError(f"material file {path} does not exist")
         try:
             with np.load(path, allow_pickle=False) as z:
-                fmt = str(z["format"]) if "format" in z else ""
-                if fmt != NPZ_FORMAT:
-                    raise ValueError(f"{path} is not a remnant material file (format {fmt or 'missing'!r}, "
-                                     f"expected {NPZ_FORMAT!r})")
-                return cls.from_weights(z["mu"], float(z["u_min"]), float(z["u_max"]), name=str(z["name"]))
-        except ValueError:
-            raise
-        except Exception as exc:  # zipfile / key errors from a damaged file
+                data = {k: z[k] for k in z.files}
+        except Exception as exc:  # not a zip, damaged, or holding pickled objects
             raise ValueError(f"cannot read material file {path}: {exc}") from None
+        fmt = str(data.get("format", ""))
+        if fmt != NPZ_FORMAT:
+            raise ValueError(f"{path} is not a remnant material file (format {fmt or 'missing'!r}, "
+                             f"expected {NPZ_FORMAT!r})")
+        missing = [k for k in ("mu", "u_min", "u_max") if k not in data]
+        if missing:
+            raise ValueError(f"material file {path} lacks {', '.join(missing)}")
+        return cls.from_weights(data["mu"], float(data["u_min"]), float(data["u_max"]),
+                                name=str(data.get("name", "")))
 
     def __repr__(self) -> str:
         label = f"{self.name!r}, " if self.name else ""

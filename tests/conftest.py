@@ -1,0 +1,7 @@
+"""Shared test setup: the slow reference models live in tests/reference.py."""
+
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(__file__))
+os.environ.setdefault("MPLBACKEND", "Agg")

@@ -1,0 +1,246 @@
+"""Recursive remnant control laws, run per channel in a compiled loop.
+
+The paper's law (Prop. 4.2) updates the amplitude of the next triangular pulse
+from the remnant error left by the last one:
+
+    w_{k+1} = w_k - lambda * e_k,    e_k = gamma(w_k, I_k) - gamma_d,
+
+with ``w`` clamped to ``[beta2, alpha2]``. When mu is negative on Q the
+remnant falls as ``w`` rises, and the sign of the step flips (the paper's
+remark): ``w_{k+1} = w_k + lambda * e_k``.
+
+The safeguarded secant rule uses the last two pairs ``(w, gamma)``:
+``w_{k+1} = w_k - e_k / s_k`` with ``s_k = (gamma_k - gamma_{k-1}) / (w_k -
+w_{k-1})``. It falls back to the paper's step when the slope is unusable (no
+earlier pulse, equal amplitudes, a slope of the wrong sign or zero, which is
+what a pulse inside the last loop gives, or steeper than the sector bound
+allows) and its step is never longer than the range. Both stay in the clamps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._jit import inline_kernel, parallel_kernel, prange
+from ..preisach import ActuatorBank
+from ..preisach.kernels import _clip, _everett, _move
+
+RULES = {"fixed": 0, "secant": 1}
+
+
+@inline_kernel
+def _next_amplitude(rule, w, e, w_prev, g_prev, g, lam, sign, slope_max, lo, hi):
+    """One update of the amplitude from the last error (fixed gain or secant)."""
+    step = -sign * lam * e
+    if rule == 1 and w != w_prev and w_prev == w_prev:  # w_prev is nan before the 2nd pulse
+        s = (g - g_prev) / (w - w_prev)
+        if s * sign > 0.0 and abs(s) <= slope_max:
+            step = -e / s
+            span = hi - lo
+            if step > span:
+                step = span
+            elif step < -span:
+                step = -span
+    nxt = w + step
+    if nxt < lo:
+        nxt = lo
+    elif nxt > hi:
+        nxt = hi
+    return nxt
+
+
+@parallel_kernel
+def _control(idx, w0, gamma_d, rule, lam, sign, slope_max, lo, hi, tol, max_pulses,
+             T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops,
+             w_out, g_out, pulses_out):
+    """Recursive remnant control of the actuators ``idx`` (one thread per channel).
+
+    Writes the amplitude of every pulse into ``w_out[r, k]``, the remnant after
+    it into ``g_out[r, k]`` and the number of pulses used into
+    ``pulses_out[r]``; a channel stops as soon as ``|e_k| <= tol``.
+    """
+    zero = _clip(0.0, u_min, u_max)
+    for r in prange(idx.shape[0]):
+        i = idx[r]
+        K = depth[i]
+        up = last[i]
+        if up != zero:
+            K = _move(S, P, i, K, up, zero, T, u_min, inv_du, n, drops)
+            up = zero
+        w = w0[r]
+        w_prev = np.nan
+        g_prev = np.nan
+        used = 0
+        for k in range(max_pulses):
+            wc = _clip(w, u_min, u_max)
+            K = _move(S, P, i, K, zero, wc, T, u_min, inv_du, n, drops)
+            K = _move(S, P, i, K, wc, zero, T, u_min, inv_du, n, drops)
+            g = gain[i] * (P[i, K] + 2.0 * _everett(T, u_min, inv_du, n, zero, S[i, K])) + offset[i]
+            w_out[r, k] = w
+            g_out[r, k] = g
+            used = k + 1
+            e = g - gamma_d[r]
+            if abs(e) <= tol:
+                break
+            nxt = _next_amplitude(rule, w, e, w_prev, g_prev, g, lam, sign, slope_max, lo, hi)
+            w_prev = w
+            g_prev = g
+            w = nxt
+        pulses_out[r] = used
+        depth[i] = K
+        last[i] = up
+
+
+@dataclass(frozen=True)
+class ControlTrace:
+    """The pulses and remnants of a recursive remnant control run.
+
+    Attributes
+    ----------
+    w : ndarray, shape (channels, max_pulses)
+        ``w[c, k]`` is the amplitude ``w_k`` of pulse ``k`` on channel ``c``
+        (NaN after the channel stopped).
+    remnant : ndarray, shape (channels, max_pulses + 1)
+        ``remnant[c, 0]`` is ``gamma(I_0)`` before any pulse, ``remnant[c, k]``
+        the remnant after pulse ``k`` (``gamma(w_{k-1}, I_{k-1})``); NaN after
+        the channel stopped.
+    error : ndarray, shape (channels, max_pulses + 1)
+        ``e = remnant - gamma_d``.
+    pulses : ndarray of int, shape (channels,)
+        Pulses applied to each channel.
+    converged : ndarray of bool, shape (channels,)
+        ``|e| <= tol`` after the last pulse.
+    gamma_d : ndarray, shape (channels,)
+        The targets used (after clamping to the reachable range, if asked).
+    """
+
+    w: np.ndarray
+    remnant: np.ndarray
+    error: np.ndarray
+    pulses: np.ndarray
+    converged: np.ndarray
+    gamma_d: np.ndarray
+
+    def pulses_to(self, tol: float) -> np.ndarray:
+        """Per channel, the first pulse count after which ``|e| <= tol`` (-1 if never)."""
+        hit = np.abs(self.error[:, 1:]) <= tol
+        first = np.argmax(hit, axis=1) + 1
+        return np.where(hit.any(axis=1), first, -1)
+
+
+def run_control(bank: ActuatorBank, gamma_d, w0, *, lam: float, clamp: tuple[float, float],
+                rule: str = "fixed", tol: float = 0.0, max_pulses: int = 20, sign: int = 1,
+                slope_max: float = np.inf, channels=None) -> ControlTrace:
+    """Run the recursive remnant law on some channels of a bank until ``|e_k| <= tol``.
+
+    Parameters
+    ----------
+    bank : ActuatorBank
+        Its state is advanced by the pulses.
+    gamma_d : float or array_like, shape (channels,)
+        Desired remnants ``gamma_d``.
+    w0 : float or array_like, shape (channels,)
+        First amplitudes ``w_0``.
+    lam : float
+        The gain ``lambda > 0`` of the paper's law (also the secant's fallback).
+    clamp : (beta2, alpha2)
+        Amplitudes are clamped to this interval.
+    rule : {"fixed", "secant"}
+    tol : float
+        Stop a channel once ``|e_k| <= tol`` (``0`` runs all ``max_pulses``).
+    max_pulses : int
+        Pulse limit per channel.
+    sign : {+1, -1}
+        ``+1`` when mu >= 0 on Q (remnant rises with w), ``-1`` when mu <= 0.
+    slope_max : float
+        Largest credible ``|d gamma / d w|`` (the sector bound); steeper secant
+        slopes are not trusted.
+    channels : array_like of int, optional
+        Distinct channels to control (default: all).
+    """
+    if rule not in RULES:
+        raise ValueError(f"rule must be one of {sorted(RULES)}, got {rule!r}")
+    if not (np.isfinite(lam) and lam > 0):
+        raise ValueError(f"lambda must be a positive number, got {lam}")
+    if sign not in (1, -1):
+        raise ValueError(f"sign must be +1 or -1, got {sign}")
+    lo, hi = (float(clamp[0]), float(clamp[1]))
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+        raise ValueError(f"clamp must be a finite interval (beta2, alpha2) with beta2 < alpha2, got {clamp}")
+    if int(max_pulses) != max_pulses or max_pulses < 1:
+        raise ValueError(f"max_pulses must be a positive integer, got {max_pulses}")
+    if not tol >= 0:
+        raise ValueError(f"tol must be >= 0, got {tol}")
+    idx = bank._channels(channels)
+    rows = idx.shape[0]
+    gd = np.ascontiguousarray(np.broadcast_to(np.asarray(gamma_d, dtype=np.float64), (rows,)))
+    w_start = np.ascontiguousarray(np.broadcast_to(np.asarray(w0, dtype=np.float64), (rows,)))
+    for name, arr in (("gamma_d", gd), ("w0", w_start)):
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} must be finite, got {arr[~np.isfinite(arr)][0]}")
+    w_start = np.clip(w_start, lo, hi)
+    g0 = bank.output[idx]
+    w_out = np.full((rows, int(max_pulses)), np.nan)
+    g_out = np.full((rows, int(max_pulses)), np.nan)
+    used = np.zeros(rows, dtype=np.int64)
+    T, u_min, u_max, inv, n = bank._grid()
+    s = bank.state
+    _control(idx, w_start, gd, RULES[rule], float(lam), float(sign), float(slope_max), lo, hi, float(tol),
+             int(max_pulses), T, u_min, u_max, inv, n, s.stack, s.psum, s.depth, s.last, bank.gain,
+             bank.offset, s.drops, w_out, g_out, used)
+    remnant = np.concatenate([g0[:, None], g_out], axis=1)
+    error = remnant - gd[:, None]
+    last_e = error[np.arange(rows), used]
+    return ControlTrace(w=w_out, remnant=remnant, error=error, pulses=used,
+                        converged=np.abs(last_e) <= tol, gamma_d=gd)
+
+
+@dataclass(frozen=True)
+class RemnantController:
+    """The recursive remnant controller of the paper, with its clamps and gain.
+
+    Parameters
+    ----------
+    alpha2, beta2 : float
+        Corners of Q; amplitudes are clamped to ``[beta2, alpha2]``.
+    lam : float
+        The gain ``lambda``.
+    lambda_bound : float
+        ``2 / max(Gamma2+^Q, Gamma1-^Q)`` (Prop. 4.2); ``inf`` if unknown.
+    rule : {"fixed", "secant"}
+    tol : float
+        Stop a channel at ``|e_k| <= tol``.
+    max_pulses : int
+        Pulse limit per channel.
+    sign : {+1, -1}
+        Sign of mu on Q.
+    slope_max : float
+        ``max(Gamma2+^Q, Gamma1-^Q)``: the steepest remnant slope the sector
+        bounds allow (used to distrust secant slopes).
+    """
+
+    alpha2: float
+    beta2: float
+    lam: float
+    lambda_bound: float = np.inf
+    rule: str = "fixed"
+    tol: float = 0.0
+    max_pulses: int = 20
+    sign: int = 1
+    slope_max: float = np.inf
+
+    @property
+    def gain_warning(self) -> str | None:
+        """A warning when ``lambda`` is at or above the bound of Prop. 4.2, else None."""
+        if self.lam >= self.lambda_bound:
+            return (f"lambda = {self.lam:g} is at or above the convergence bound "
+                    f"2/max(Gamma^Q) = {self.lambda_bound:.4g}: the remnant may not converge")
+        return None
+
+    def run(self, bank: ActuatorBank, gamma_d, w0, channels=None) -> ControlTrace:
+        """Pulse the channels until ``|e_k| <= tol`` or ``max_pulses``; see :func:`run_control`."""
+        return run_control(bank, gamma_d, w0, lam=self.lam, clamp=(self.beta2, self.alpha2), rule=self.rule,
+                           tol=self.tol, max_pulses=self.max_pulses, sign=self.sign, slope_max=self.slope_max,
+                           channels=channels)

@@ -120,12 +120,18 @@ class BankState:
 
 def _real_array(name: str, value, shape: tuple) -> np.ndarray:
     arr = np.asarray(value)
-    if arr.dtype == object or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)) \
-            or arr.dtype == np.bool_:
-        raise ValueError(f"{name} must hold real numbers, got dtype {arr.dtype}")
+    if arr.dtype != np.float64:  # the common case skips the dtype tests
+        if arr.dtype == object or arr.dtype == np.bool_ or not (
+                np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+            raise ValueError(f"{name} must hold real numbers, got dtype {arr.dtype}")
     if arr.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
     return np.ascontiguousarray(arr, dtype=np.float64)
+
+
+# Below this many entries a NumPy reduction beats launching the parallel
+# ``_first_nonfinite`` kernel (a launch costs tens of microseconds).
+_SMALL_CHECK = 1 << 16
 
 
 def _check_finite(name: str, arr: np.ndarray) -> None:
@@ -133,6 +139,8 @@ def _check_finite(name: str, arr: np.ndarray) -> None:
     a2 = arr.reshape(arr.shape[0], -1) if arr.ndim != 2 else arr
     if a2.size == 0:
         return
+    if a2.size <= _SMALL_CHECK and np.isfinite(np.add.reduce(a2, axis=None)):
+        return  # a NaN or inf anywhere makes the sum non-finite; overflow only falls through
     first = np.empty(a2.shape[0], dtype=np.int64)
     K._first_nonfinite(a2, first)
     rows = np.flatnonzero(first >= 0)
@@ -354,7 +362,12 @@ class ActuatorBank:
 
     def _channels(self, channels) -> np.ndarray:
         if channels is None:
-            return np.arange(self.count, dtype=np.int64)
+            every = getattr(self, "_every", None)
+            if every is None or every.shape[0] != self.count:
+                every = np.arange(self.count, dtype=np.int64)
+                every.setflags(write=False)  # shared between calls
+                self._every = every
+            return every
         idx = np.asarray(channels)
         if idx.ndim != 1 or not np.issubdtype(idx.dtype, np.integer):
             raise ValueError(f"channels must be a 1-D array of integers, got {idx.dtype} shape {idx.shape}")

@@ -45,7 +45,7 @@ def _cell(x, u_min, inv_du, n):
     p = int(t)
     if p > n - 1:
         p = n - 1
-    elif p < 0:
+    if p < 0:  # last, so the compiler knows p >= 0 and drops negative-index wraparound
         p = 0
     return p, t - p
 
@@ -76,6 +76,20 @@ def _push(S, P, i, K, x, T, u_min, inv_du, n, drops):
     K += 1
     S[i, K] = x
     P[i, K] = P[i, K - 1] + 2.0 * _everett(T, u_min, inv_du, n, x, S[i, K - 1])
+    return K
+
+
+@inline_kernel
+def _push_cell(S, P, i, K, x, px, fx, T, u_min, inv_du, n, drops):
+    """:func:`_push` for an ``x`` whose cell ``(px, fx)`` is already known (same arithmetic)."""
+    cap = S.shape[1]
+    if K + 1 >= cap:
+        K -= 2
+        drops[i] += 1
+    K += 1
+    pb, fb = _cell(S[i, K - 1], u_min, inv_du, n)
+    S[i, K] = x
+    P[i, K] = P[i, K - 1] + 2.0 * _interp(T, px, fx, pb, fb)
     return K
 
 
@@ -132,12 +146,16 @@ def _clip(x, u_min, u_max):
 def _apply(U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops, Y):
     """Stream the samples ``U[i, :]`` through actuator ``i``; write ``Y[i, :]``.
 
-    Each row is cut into runs of samples that stay on one monotone segment
-    without wiping anything out. A cheap scan finds where a run ends; the
-    outputs of the run are then computed in a branch-free loop that the
-    compiler vectorises, since the segment start ``S[K]``, its Everett column
-    and its cached sum are fixed along it. Only the sample that ends a run
-    (a turning point or a wipe-out) touches the stack.
+    One pass per row. Along a monotone segment that wipes nothing out, the
+    segment start ``S[K]`` (its cell), the cached sum and the wipe-out
+    threshold are fixed, so an ordinary sample costs one branch-free test and
+    one bilinear interpolation. The test is sign-normalised: with
+    ``sg = +1`` on an ascending and ``-1`` on a descending segment, a sample
+    ``u`` is an event (a turning point at the previous input, or a wipe-out)
+    exactly when ``sg*u < sg*last`` or ``sg*u >= sg*threshold``. Only events
+    touch the stack (:func:`_move`) and reload the segment constants; they are
+    a few per cent of the samples of typical inputs, so the branch is well
+    predicted.
     """
     count, steps = U.shape
     for i in prange(count):
@@ -145,37 +163,28 @@ def _apply(U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops
         up = last[i]
         g = gain[i]
         off = offset[i]
-        t = 0
-        while t < steps:
-            s_k = S[i, K]
-            base = g * P[i, K] + off
-            g2 = 2.0 * g
-            pb, fb = _cell(s_k, u_min, inv_du, n)
-            thr = _threshold(S, i, K)
-            t1 = t
-            if K & 1 == 1:
-                while t1 < steps:
-                    u = _clip(U[i, t1], u_min, u_max)
-                    if u < up or u >= thr:
-                        break
-                    up = u
-                    t1 += 1
-            else:
-                while t1 < steps:
-                    u = _clip(U[i, t1], u_min, u_max)
-                    if u > up or u <= thr:
-                        break
-                    up = u
-                    t1 += 1
-            for tt in range(t, t1):
-                pa, fa = _cell(_clip(U[i, tt], u_min, u_max), u_min, inv_du, n)
-                Y[i, tt] = base + g2 * _interp(T, pa, fa, pb, fb)
-            if t1 < steps:
-                u = _clip(U[i, t1], u_min, u_max)
+        g2 = 2.0 * g
+        sg = 1.0 if K & 1 == 1 else -1.0
+        sthr = sg * _threshold(S, i, K)
+        pb, fb = _cell(S[i, K], u_min, inv_du, n)
+        base = g * P[i, K] + off
+        sup = sg * up
+        for t in range(steps):
+            u = _clip(U[i, t], u_min, u_max)
+            su = sg * u
+            if (su < sup) | (su >= sthr):
                 K = _move(S, P, i, K, up, u, T, u_min, inv_du, n, drops)
-                Y[i, t1] = g * (P[i, K] + 2.0 * _everett(T, u_min, inv_du, n, u, S[i, K])) + off
-                up = u
-            t = t1 + 1
+                Y[i, t] = g * (P[i, K] + 2.0 * _everett(T, u_min, inv_du, n, u, S[i, K])) + off
+                sg = 1.0 if K & 1 == 1 else -1.0
+                sthr = sg * _threshold(S, i, K)
+                pb, fb = _cell(S[i, K], u_min, inv_du, n)
+                base = g * P[i, K] + off
+                su = sg * u
+            else:
+                pa, fa = _cell(u, u_min, inv_du, n)
+                Y[i, t] = base + g2 * _interp(T, pa, fa, pb, fb)
+            up = u
+            sup = su
         depth[i] = K
         last[i] = up
 
@@ -188,25 +197,63 @@ def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, 
     and a monotone move is handled exactly in one step). ``out[r, k]`` is the
     remnant, the output back at zero input, after pulse ``k``. The entries of
     ``idx`` must be distinct.
+
+    The two moves ``0 -> w`` and ``w -> 0`` are :func:`_move` specialised to a
+    start at zero and written sign-normalised (``s = +1`` on an ascending
+    segment, ``-1`` on a descending one), so the ascending and descending
+    cases share one code path; the cell of zero is computed once and that of
+    ``w`` once per pulse. Stack, sums and drop counts come out exactly as two
+    :func:`_move` calls leave them.
     """
     rows, pulses = W.shape
     zero = _clip(0.0, u_min, u_max)
+    pz, fz = _cell(zero, u_min, inv_du, n)
     for r in prange(rows):
         i = idx[r]
         K = depth[i]
         up = last[i]
+        g = gain[i]
+        off = offset[i]
         if up != zero:
             K = _move(S, P, i, K, up, zero, T, u_min, inv_du, n, drops)
-            up = zero
         for k in range(pulses):
             w = _clip(W[r, k], u_min, u_max)
-            K = _move(S, P, i, K, up, w, T, u_min, inv_du, n, drops)
-            K = _move(S, P, i, K, w, zero, T, u_min, inv_du, n, drops)
-            up = zero
-            y = P[i, K] + 2.0 * _everett(T, u_min, inv_du, n, zero, S[i, K])
-            out[r, k] = gain[i] * y + offset[i]
+            s = 1.0 if K & 1 == 1 else -1.0
+            zs = s * zero
+            ws = s * w
+            if ws >= zs:  # 0 -> w continues the current segment
+                while K >= 2 and ws >= s * S[i, K - 1]:
+                    K -= 2
+                if zs < ws:  # turning point at w
+                    if ws > s * S[i, K] or K == 0:
+                        pw, fw = _cell(w, u_min, inv_du, n)
+                        K = _push_cell(S, P, i, K, w, pw, fw, T, u_min, inv_du, n, drops)
+                    else:
+                        K -= 1
+                    while K >= 2 and zs <= s * S[i, K - 1]:
+                        K -= 2
+                else:  # w == 0: no move
+                    while K >= 2 and zs >= s * S[i, K - 1]:
+                        K -= 2
+            else:  # turning points at 0 and at w
+                if zs > s * S[i, K] or K == 0:
+                    K = _push_cell(S, P, i, K, zero, pz, fz, T, u_min, inv_du, n, drops)
+                else:
+                    K -= 1
+                while K >= 2 and ws <= s * S[i, K - 1]:
+                    K -= 2
+                if ws < s * S[i, K] or K == 0:
+                    pw, fw = _cell(w, u_min, inv_du, n)
+                    K = _push_cell(S, P, i, K, w, pw, fw, T, u_min, inv_du, n, drops)
+                else:
+                    K -= 1
+                while K >= 2 and zs >= s * S[i, K - 1]:
+                    K -= 2
+            pb, fb = _cell(S[i, K], u_min, inv_du, n)
+            y = P[i, K] + 2.0 * _interp(T, pz, fz, pb, fb)
+            out[r, k] = g * y + off
         depth[i] = K
-        last[i] = up
+        last[i] = zero
 
 
 @parallel_kernel

@@ -189,6 +189,25 @@ class Material:
         hi = T[pa + 1, pb] + fb * (T[pa + 1, pb + 1] - T[pa + 1, pb])
         return lo + fa * (hi - lo)
 
+    def sector_bounds(self, alpha2: float | None = None, beta2: float | None = None):
+        """Sector bounds ``Gamma`` of the paper's Prop. 3.2 (or ``Gamma^Q`` of Prop. 3.3).
+
+        Delegates to :func:`remnant.preisach.theory.sector_bounds`; see there.
+
+        Parameters
+        ----------
+        alpha2, beta2 : float, optional
+            Corners of ``Q = {0 <= alpha <= alpha2, beta2 <= beta <= 0}``; leave
+            both out for the whole ``P_mu ∩ P_gamma``.
+
+        Returns
+        -------
+        remnant.preisach.theory.SectorBounds
+        """
+        from .theory import sector_bounds
+
+        return sector_bounds(self, alpha2, beta2)
+
     # -- persistence --------------------------------------------------------
     def save(self, path) -> Path:
         """Write the material to a ``.npz`` file.

@@ -1,0 +1,682 @@
+"""The paper's theory, computed from any :class:`~remnant.preisach.material.Material`.
+
+This module evaluates the quantities of *Recursive algorithm for the control of
+output remnant of Preisach hysteresis operator* (Vasquez-Beltran, Jayawardhana,
+Peletier) on a discrete material, with no printed constants:
+
+* :func:`sector_bounds` -- Prop. 3.2 (``Gamma_{1+}, Gamma_{2+}, Gamma_{1-},
+  Gamma_{2-}`` over ``P_mu ∩ P_gamma``) and Prop. 3.3 (the same over a box
+  ``Q = {0 <= alpha <= alpha2, beta2 <= beta <= 0}``);
+* :func:`remnant_range` -- Lemma 4.1 (``gamma_min = gamma(beta2, I0)`` and
+  ``gamma_max = gamma(alpha2, I0)``), by exact pulses of the engine;
+* :func:`lambda_bound` -- Prop. 4.2, ``2 / max{Gamma_{2+}^Q, Gamma_{1-}^Q}``;
+* :func:`check_conditions` -- the hypotheses of Prop. 3.3 / 4.2 (sign of ``mu``
+  on ``Q`` and the shape of ``I0``), with failures named;
+* :func:`conditioning_pulse` -- the saturating pulse(s) of the paper's remark
+  that make an initial interface satisfy Prop. 3.3.
+
+Units
+-----
+The Gammas are line integrals of the *density* ``mu(alpha, beta)`` (output per
+input squared) along a row (``d beta``) or a column (``d alpha``), times 2:
+output per input, i.e. the slope ``Delta gamma / Delta w``. For a discrete
+material with cell weights ``m[i, j]`` on cells of width ``du`` the density is
+``m / du**2``, so a full-cell row integral is ``sum_j m[i, j] / du``.
+
+The discrete measure
+--------------------
+Off-diagonal cells spread their weight uniformly, so the density is piecewise
+constant and every line integral is piecewise linear in its free end point; it
+is evaluated exactly, partial cells included (``alpha2``, ``beta2`` need not be
+nodes). Diagonal cells hold their weight on ``alpha = beta``, which meets
+``P_gamma = {alpha >= 0 >= beta}`` at the origin only; they carry no weight
+there and are left out. ``P_mu`` is taken as the material's input square
+``[u_min, u_max]^2`` (there are no relays outside it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Optional, Sequence
+
+import numpy as np
+
+from .bank import ActuatorBank, Interface
+from .material import Material
+
+__all__ = [
+    "SectorBounds",
+    "RemnantRange",
+    "ConditionReport",
+    "Conditioning",
+    "sector_bounds",
+    "remnant_range",
+    "lambda_bound",
+    "check_conditions",
+    "conditioning_pulse",
+    "interface_after_pulses",
+]
+
+
+# ---------------------------------------------------------------------------
+# validation helpers
+# ---------------------------------------------------------------------------
+def _material(material) -> Material:
+    if not isinstance(material, Material):
+        raise ValueError(f"material must be a remnant.Material, got {type(material).__name__}")
+    return material
+
+
+def _real(name: str, value) -> float:
+    if isinstance(value, bool):
+        raise ValueError(f"{name} must be a real number, got {value!r}")
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a real number, got {value!r}") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{name} must be finite, got {x}")
+    return x
+
+
+def _box(material: Material, alpha2, beta2) -> tuple[float, float]:
+    """Validated ``(alpha2, beta2)`` of Q, or the whole ``P_mu ∩ P_gamma`` when both are None."""
+    m = material
+    if not (m.u_min < 0.0 < m.u_max):
+        raise ValueError(f"P_mu ∩ P_gamma is empty: the input range [{m.u_min:g}, {m.u_max:g}] must "
+                         "contain 0 in its interior (remnants are outputs at zero input)")
+    if alpha2 is None and beta2 is None:
+        return m.u_max, m.u_min
+    if alpha2 is None or beta2 is None:
+        raise ValueError("give both alpha2 and beta2 (the corners of Q), or neither for the whole "
+                         "P_mu ∩ P_gamma")
+    a2 = _real("alpha2", alpha2)
+    b2 = _real("beta2", beta2)
+    if not a2 > 0.0:
+        raise ValueError(f"alpha2 must be > 0 (Q = {{0 <= alpha <= alpha2, beta2 <= beta <= 0}}), got {a2:g}")
+    if not b2 < 0.0:
+        raise ValueError(f"beta2 must be < 0 (Q = {{0 <= alpha <= alpha2, beta2 <= beta <= 0}}), got {b2:g}")
+    if a2 > m.u_max:
+        raise ValueError(f"alpha2 = {a2:g} exceeds the material's u_max = {m.u_max:g}: Q must lie in P_mu")
+    if b2 < m.u_min:
+        raise ValueError(f"beta2 = {b2:g} is below the material's u_min = {m.u_min:g}: Q must lie in P_mu")
+    return a2, b2
+
+
+def _overlapping_cells(nodes: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Indices of the cells ``[x_k, x_k+1]`` that meet the open interval ``(lo, hi)``."""
+    left, right = nodes[:-1], nodes[1:]
+    return np.flatnonzero((right > lo) & (left < hi))
+
+
+def _offdiag_density(material: Material) -> np.ndarray:
+    d = np.tril(material.density, -1)
+    return d
+
+
+# ---------------------------------------------------------------------------
+# Prop. 3.2 / 3.3: sector bounds
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SectorBounds:
+    """Sector bounds of the remnant rate ``Delta_k gamma / Delta_k w`` (Props. 3.2, 3.3).
+
+    Attributes
+    ----------
+    gamma1_plus, gamma2_plus : float
+        ``Gamma_{1+} = 2 min`` and ``Gamma_{2+} = 2 max`` over ``(alpha, beta_1)``
+        of the row integral ``int_{beta_1}^0 mu(alpha, beta) d beta``;
+        ``Gamma_{1+} Dw <= Dgamma <= Gamma_{2+} Dw`` when ``Dw > 0``.
+    gamma1_minus, gamma2_minus : float
+        ``Gamma_{1-} = 2 max`` and ``Gamma_{2-} = 2 min`` over ``(alpha_1, beta)``
+        of the column integral ``int_0^{alpha_1} mu(alpha, beta) d alpha``;
+        ``Gamma_{1-} Dw <= Dgamma <= Gamma_{2-} Dw`` when ``Dw < 0``.
+    alpha2, beta2 : float or None
+        The corners of ``Q`` (Eq. (Q)); both None for the whole ``P_mu ∩ P_gamma``.
+
+    All four are output per input (e.g. nm / V). The minima are <= 0 and the
+    maxima >= 0 (the empty integral at ``beta_1 = 0`` / ``alpha_1 = 0`` is 0).
+    """
+
+    gamma1_plus: float
+    gamma2_plus: float
+    gamma1_minus: float
+    gamma2_minus: float
+    alpha2: Optional[float] = None
+    beta2: Optional[float] = None
+
+    @property
+    def on_q(self) -> bool:
+        """True for the bounds over a box ``Q`` (Prop. 3.3), False for ``P_mu ∩ P_gamma``."""
+        return self.alpha2 is not None
+
+
+def sector_bounds(material: Material, alpha2: Optional[float] = None,
+                  beta2: Optional[float] = None) -> SectorBounds:
+    """Sector bounds ``Gamma`` of Prop. 3.2, or ``Gamma^Q`` of Prop. 3.3 when a box is given.
+
+    Parameters
+    ----------
+    material : Material
+        The Preisach weights ``mu``.
+    alpha2, beta2 : float, optional
+        Corners of ``Q = {0 <= alpha <= alpha2, beta2 <= beta <= 0}`` with
+        ``0 < alpha2 <= u_max`` and ``u_min <= beta2 < 0``. Leave both out for
+        the whole ``P_mu ∩ P_gamma`` (``alpha2 = u_max``, ``beta2 = u_min``).
+
+    Returns
+    -------
+    SectorBounds
+        With, for ``(alpha, beta_1)`` and ``(alpha_1, beta)`` ranging over the box,
+
+        * ``gamma2_plus  = 2 max  int_{beta_1}^0 mu(alpha, beta) d beta``  (Eq. Gamma_2+)
+        * ``gamma1_plus  = 2 min  int_{beta_1}^0 mu(alpha, beta) d beta``  (Eq. Gamma_1+)
+        * ``gamma1_minus = 2 max  int_0^{alpha_1} mu(alpha, beta) d alpha`` (Eq. Gamma_1-)
+        * ``gamma2_minus = 2 min  int_0^{alpha_1} mu(alpha, beta) d alpha`` (Eq. Gamma_2-)
+
+        computed exactly for the piecewise-constant density ``mu / du**2``
+        (partial cells at non-node box edges included).
+
+    Raises
+    ------
+    ValueError
+        If only one of ``alpha2``, ``beta2`` is given, if ``alpha2 <= 0`` or
+        ``beta2 >= 0``, if the box leaves the input range, or if the range does
+        not contain 0.
+    """
+    m = _material(material)
+    a_hi, b_lo = _box(m, alpha2, beta2)
+    x = m.nodes
+    du = m.du
+    dens = _offdiag_density(m)
+    rows = _overlapping_cells(x, 0.0, a_hi)   # alpha cells meeting (0, a_hi)
+    cols = _overlapping_cells(x, b_lo, 0.0)   # beta cells meeting (b_lo, 0)
+
+    # Row primitives: Phi[i, p] = int_{u_min}^{x_p} dens(alpha_i, beta) d beta
+    phi = np.zeros((m.n, m.n + 1))
+    phi[:, 1:] = np.cumsum(dens, axis=1) * du
+    # Column primitives: Psi[j, p] = int_{u_min}^{x_p} dens(alpha, beta_j) d alpha
+    psi = np.zeros((m.n, m.n + 1))
+    psi[:, 1:] = np.cumsum(dens.T, axis=1) * du
+
+    # Candidate end points: the box edge, the nodes inside, and 0 (the integrals
+    # are piecewise linear between nodes, so their extrema sit on these).
+    b_cand = np.unique(np.concatenate(([b_lo, 0.0], x[(x > b_lo) & (x < 0.0)])))
+    a_cand = np.unique(np.concatenate(([0.0, a_hi], x[(x > 0.0) & (x < a_hi)])))
+
+    def interp_rows(prim, idx, pts):
+        return np.array([np.interp(pts, x, prim[k]) for k in idx]).reshape(len(idx), len(pts))
+
+    if rows.size and cols.size:
+        pr = interp_rows(phi, rows, b_cand)             # Phi_i(b)
+        row_int = pr[:, [-1]] - pr                     # int_b^0  (last candidate is 0)
+        pc = interp_rows(psi, cols, a_cand)             # Psi_j(a)
+        col_int = pc - pc[:, [0]]                      # int_0^a  (first candidate is 0)
+    else:  # pragma: no cover - _box guarantees a non-empty box
+        row_int = col_int = np.zeros((1, 1))
+    return SectorBounds(
+        gamma1_plus=float(2.0 * row_int.min()),
+        gamma2_plus=float(2.0 * row_int.max()),
+        gamma1_minus=float(2.0 * col_int.max()),
+        gamma2_minus=float(2.0 * col_int.min()),
+        alpha2=None if alpha2 is None else float(a_hi),
+        beta2=None if beta2 is None else float(b_lo),
+    )
+
+
+# ---------------------------------------------------------------------------
+# Interfaces: turning points, staircase geometry, pulses
+# ---------------------------------------------------------------------------
+def _interface(material: Material, I0) -> Interface:
+    if not isinstance(I0, Interface):
+        raise ValueError(f"I0 must be a remnant.Interface, got {type(I0).__name__}")
+    try:
+        I0.validate(material.u_min, material.u_max)
+    except ValueError as exc:
+        raise ValueError(f"I0 is not a valid interface: {exc}") from None
+    return I0
+
+
+def _in_i_gamma(I0: Interface) -> bool:
+    return bool(I0.extrema) and I0.extrema[-1] == 0.0
+
+
+def interface_after_pulses(material: Material, I0: Interface, amplitudes: Sequence[float]) -> Interface:
+    """The interface after triangular pulses ``0 -> w -> 0`` applied from ``I0``.
+
+    Applies the wiping-out rule of the Preisach operator to the turning points
+    (inputs saturate at the material's range). ``I0`` must end at zero input.
+
+    Returns
+    -------
+    Interface
+        The dominant turning points after the pulses, with the same ``start``.
+    """
+    m = _material(material)
+    I0 = _interface(m, I0)
+    if not _in_i_gamma(I0):
+        raise ValueError(f"I0 must be in I_gamma (end at zero input); its last turning point is "
+                         f"{I0.extrema[-1] if I0.extrema else 'the saturation'}")
+    seq = ([math.inf, -math.inf] if I0.start == "negative" else [-math.inf, math.inf]) + list(I0.extrema)
+
+    def push(v: float) -> None:
+        v = min(max(v, m.u_min), m.u_max)
+        if v == seq[-1]:
+            return
+        if (v - seq[-1]) * (seq[-1] - seq[-2]) > 0:   # same direction: extend the segment
+            seq[-1] = v
+        else:
+            seq.append(v)
+        rising = seq[-1] > seq[-2]
+        while len(seq) >= 4 and ((rising and seq[-1] >= seq[-3]) or (not rising and seq[-1] <= seq[-3])):
+            del seq[-3:-1]                           # the inner loop is wiped out
+
+    for w in amplitudes:
+        w = _real("pulse amplitude", w)
+        push(w)
+        push(0.0)
+    return Interface(seq[2:], start=I0.start)
+
+
+def _staircase(I0: Interface) -> list[tuple[float, float]]:
+    """Vertices ``(alpha, beta)`` of the staircase of ``I0``, from its far end to the diagonal.
+
+    Consecutive turning points ``x_k, x_{k+1}`` make the vertex
+    ``(max, min)``; the first one involves the starting saturation, at
+    ``beta = -inf`` (negative start: a vertical ray) or ``alpha = +inf``
+    (positive start: a horizontal ray). The last vertex is ``(u, u)``.
+    """
+    seq = [-math.inf if I0.start == "negative" else math.inf] + list(I0.extrema)
+    verts = [(max(a, b), min(a, b)) for a, b in zip(seq[:-1], seq[1:])]
+    verts.append((seq[-1], seq[-1]))
+    return verts
+
+
+def _meets(lo: float, hi: float, left: float, right: float, left_open: bool, right_open: bool) -> bool:
+    """Does the closed interval ``[lo, hi]`` meet the interval from ``left`` to ``right``?"""
+    if left > right or (left == right and (left_open or right_open)):
+        return False
+    ok_left = hi > left if left_open else hi >= left
+    ok_right = lo < right if right_open else lo <= right
+    return ok_left and ok_right
+
+
+def _shape_failures(material: Material, I0: Interface, alpha2: float, beta2: float) -> tuple[list, bool, bool]:
+    """Failures of Prop. 3.3's shape conditions on ``I0``; also which region is violated.
+
+    The conditions ("alpha >= alpha2 whenever beta <= beta2, and beta <= beta2
+    whenever alpha >= alpha2") mean, as used in the proof, that ``I0`` meets
+    neither ``A = {alpha > alpha2, beta2 < beta <= 0}`` nor
+    ``B = {beta < beta2, 0 <= alpha < alpha2}``. Only the part of these
+    regions inside the material's input square counts (there are no relays
+    outside it).
+    """
+    m = material
+    regions = {
+        "A": dict(a=(alpha2, m.u_max, True, False), b=(beta2, 0.0, True, False),
+                  text=f"{{alpha > {alpha2:g}, {beta2:g} < beta <= 0}}",
+                  why="those relays are +1 and a pulse to w in [beta2, 0) switches them off, outside Q"),
+        "B": dict(a=(0.0, alpha2, False, True), b=(m.u_min, beta2, False, True),
+                  text=f"{{beta < {beta2:g}, 0 <= alpha < {alpha2:g}}}",
+                  why="those relays are -1 and a pulse to w in (0, alpha2] switches them on, outside Q"),
+    }
+    verts = _staircase(I0)
+    failures: list[str] = []
+    bad = {"A": False, "B": False}
+    for key, reg in regions.items():
+        inside = [v for v in verts if _meets(v[0], v[0], *reg["a"]) and _meets(v[1], v[1], *reg["b"])]
+        if inside:
+            a, b = inside[0]
+            more = f" (and {len(inside) - 1} more)" if len(inside) > 1 else ""
+            failures.append(f"I0 has a vertex at (alpha={a:g}, beta={b:g}) inside {reg['text']}{more}: {reg['why']}")
+            bad[key] = True
+            continue
+        for (a0, b0), (a1, b1) in zip(verts[:-1], verts[1:]):
+            if _meets(min(a0, a1), max(a0, a1), *reg["a"]) and _meets(min(b0, b1), max(b0, b1), *reg["b"]):
+                failures.append(f"I0 passes through {reg['text']} on its segment from (alpha={a0:g}, beta={b0:g}) "
+                                f"to (alpha={a1:g}, beta={b1:g}): {reg['why']}")
+                bad[key] = True
+                break
+    return failures, bad["A"], bad["B"]
+
+
+@dataclass(frozen=True)
+class Conditioning:
+    """The conditioning pulses of the paper's remark after Prop. 3.3.
+
+    Attributes
+    ----------
+    amplitudes : tuple of float
+        Pulse amplitudes to apply, in order (empty if ``I0`` already
+        satisfies Prop. 3.3): ``alpha2`` switches on every relay of
+        ``B = {beta < beta2, 0 <= alpha < alpha2}``, ``beta2`` switches off
+        every relay of ``A = {alpha > alpha2, beta2 < beta <= 0}``.
+    interface : Interface
+        The interface after those pulses, to use as the new ``I0``.
+    """
+
+    amplitudes: tuple
+    interface: Interface
+
+
+def conditioning_pulse(material: Material, I0: Interface, alpha2: float, beta2: float) -> Conditioning:
+    """Saturating pulse(s) to ``alpha2`` and/or ``beta2`` that make ``I0`` satisfy Prop. 3.3.
+
+    The paper remarks that a single triangular pulse of amplitude ``alpha2`` or
+    ``beta2`` yields an interface satisfying the assumptions. Precisely: a
+    pulse to ``alpha2`` fixes a violation in ``B = {beta < beta2, 0 <= alpha <
+    alpha2}`` and a pulse to ``beta2`` fixes one in ``A = {alpha > alpha2,
+    beta2 < beta <= 0}``, and neither undoes the other. A staircase cannot
+    meet both regions (a point of ``A`` lies above and to the right of every
+    point of ``B``, and an interface falls as alpha grows), so one pulse
+    always suffices, as the paper says; the code would still return both
+    amplitudes, ``(alpha2, beta2)``, if it ever met both.
+
+    Parameters
+    ----------
+    material : Material
+    I0 : Interface
+        Initial interface; it must end at zero input.
+    alpha2, beta2 : float
+        Corners of ``Q``.
+
+    Returns
+    -------
+    Conditioning
+        The amplitudes (possibly none) and the resulting interface.
+    """
+    m = _material(material)
+    a2, b2 = _box(m, alpha2, beta2)
+    I0 = _interface(m, I0)
+    if not _in_i_gamma(I0):
+        raise ValueError("I0 must end at zero input (be in I_gamma) before conditioning pulses are applied; "
+                         "move the input to 0 first")
+    _, bad_a, bad_b = _shape_failures(m, I0, a2, b2)
+    amps = tuple(([a2] if bad_b else []) + ([b2] if bad_a else []))
+    return Conditioning(amplitudes=amps, interface=interface_after_pulses(m, I0, amps) if amps else I0)
+
+
+# ---------------------------------------------------------------------------
+# Lemma 4.1: remnant range
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RemnantRange:
+    """Extreme remnants reachable from ``I0`` with amplitudes in ``[beta2, alpha2]`` (Lemma 4.1).
+
+    Attributes
+    ----------
+    gamma_min : float
+        ``gamma(beta2, I0)``, the remnant after one pulse to ``beta2``.
+    gamma_max : float
+        ``gamma(alpha2, I0)``, the remnant after one pulse to ``alpha2``.
+    gamma_I0 : float
+        The remnant of ``I0`` itself (the output at zero input).
+    """
+
+    gamma_min: float
+    gamma_max: float
+    gamma_I0: float
+
+    def __contains__(self, gamma_d) -> bool:
+        return self.gamma_min <= float(gamma_d) <= self.gamma_max
+
+
+def _bank(material: Material, I0: Interface, count: int) -> ActuatorBank:
+    cap = max(32, len(I0.extrema) + 8)
+    return ActuatorBank(material, count, initial=I0, capacity=cap)
+
+
+def remnant_range(material: Material, I0: Interface, alpha2: float, beta2: float) -> RemnantRange:
+    """``gamma_min``, ``gamma_max`` of Lemma 4.1, computed with exact engine pulses.
+
+    Parameters
+    ----------
+    material : Material
+    I0 : Interface
+        The initial interface; it must end at zero input (``I0 ∈ I_gamma``).
+    alpha2, beta2 : float
+        Corners of ``Q``.
+
+    Returns
+    -------
+    RemnantRange
+        ``gamma_max = gamma(alpha2, I0)``, ``gamma_min = gamma(beta2, I0)`` and
+        ``gamma_I0``. They are the extreme reachable remnants when the
+        conditions of Prop. 3.3 hold (see :func:`check_conditions`); otherwise
+        they are still the remnants of those two pulses.
+
+    Raises
+    ------
+    ValueError
+        On a bad box or an ``I0`` that is invalid or does not end at zero.
+    """
+    m = _material(material)
+    a2, b2 = _box(m, alpha2, beta2)
+    I0 = _interface(m, I0)
+    if not _in_i_gamma(I0):
+        last = I0.extrema[-1] if I0.extrema else ("u_min" if I0.start == "negative" else "u_max")
+        raise ValueError(f"I0 must end at zero input (I0 ∈ I_gamma), but its current input is {last}")
+    bank = _bank(m, I0, 2)
+    g0 = float(bank.output[0])
+    g = bank.pulse(np.array([a2, b2]))
+    return RemnantRange(gamma_min=float(g[1]), gamma_max=float(g[0]), gamma_I0=g0)
+
+
+# ---------------------------------------------------------------------------
+# Prop. 4.2: the gain bound
+# ---------------------------------------------------------------------------
+def _sign_of_bounds(b: SectorBounds) -> int:
+    scale = max(abs(b.gamma1_plus), abs(b.gamma2_plus), abs(b.gamma1_minus), abs(b.gamma2_minus))
+    if scale == 0.0:
+        return 0
+    tol = 1e-12 * scale
+    if b.gamma1_plus >= -tol and b.gamma2_minus >= -tol:
+        return 1
+    if b.gamma2_plus <= tol and b.gamma1_minus <= tol:
+        return -1
+    return 0
+
+
+def lambda_bound(bounds: SectorBounds, sign: Optional[int] = None) -> float:
+    """Largest admissible adaptation gain of Prop. 4.2: ``lambda < 2 / max{Gamma_{2+}^Q, Gamma_{1-}^Q}``.
+
+    Parameters
+    ----------
+    bounds : SectorBounds
+        Usually ``sector_bounds(material, alpha2, beta2)``.
+    sign : {+1, -1}, optional
+        ``+1`` for ``mu >= 0`` on ``Q`` (law ``w_{k+1} = w_k - lambda e_k``);
+        ``-1`` for ``mu <= 0`` on ``Q`` (the paper's remark: slopes lie in
+        ``[min{Gamma_{2-}^Q, Gamma_{1+}^Q}, 0]``, the law flips sign,
+        ``w_{k+1} = w_k + lambda e_k``, and the bound uses the magnitudes:
+        ``2 / max{|Gamma_{2-}^Q|, |Gamma_{1+}^Q|}``). Inferred from the
+        bounds when omitted (``Gamma_{1+} = Gamma_{2-} = 0`` means +1).
+
+    Returns
+    -------
+    float
+        The supremum of admissible gains (every ``0 < lambda <`` it converges).
+
+    Raises
+    ------
+    ValueError
+        If the bounds are sign-indefinite (no monotone sector) or all zero.
+    """
+    if not isinstance(bounds, SectorBounds):
+        raise ValueError(f"bounds must be a SectorBounds, got {type(bounds).__name__}")
+    inferred = _sign_of_bounds(bounds)
+    if sign is None:
+        sign = inferred
+        if sign == 0:
+            raise ValueError("the sector bounds are sign-indefinite (Gamma_1+ < 0 < Gamma_2+ or Gamma_2- < 0 < "
+                             "Gamma_1-) or all zero: Prop. 4.2 needs mu of one sign on Q")
+    if sign not in (1, -1):
+        raise ValueError(f"sign must be +1 or -1, got {sign!r}")
+    if sign == 1:
+        top = max(bounds.gamma2_plus, bounds.gamma1_minus)
+    else:
+        top = max(abs(bounds.gamma2_minus), abs(bounds.gamma1_plus))
+    if not top > 0.0:
+        raise ValueError("the sector bounds are zero for this sign: mu vanishes on Q and no remnant can be steered")
+    return 2.0 / top
+
+
+# ---------------------------------------------------------------------------
+# The conditions of Props. 3.3 and 4.2
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ConditionReport:
+    """Result of :func:`check_conditions`.
+
+    Attributes
+    ----------
+    ok : bool
+        True when every checked condition holds.
+    sign : int
+        ``+1`` if ``mu >= 0`` on ``Q``, ``-1`` if ``mu <= 0`` on ``Q``, ``0``
+        otherwise (sign-indefinite or identically zero).
+    failures : list of str
+        One sentence per failed condition, naming what fails and where.
+    bounds : SectorBounds
+        ``Gamma^Q`` of Prop. 3.3.
+    remnant_range : RemnantRange or None
+        Lemma 4.1's ``gamma_min``, ``gamma_max`` (None if ``I0`` does not end at 0).
+    lambda_max : float or None
+        :func:`lambda_bound` (None when the sign is indefinite).
+    conditioning : tuple of float
+        Pulse amplitudes that make ``I0`` satisfy Prop. 3.3 (see
+        :func:`conditioning_pulse`); empty when its shape is fine.
+    """
+
+    ok: bool
+    sign: int
+    failures: list
+    bounds: SectorBounds
+    remnant_range: Optional[RemnantRange]
+    lambda_max: Optional[float]
+    conditioning: tuple = field(default=())
+
+    def __str__(self) -> str:
+        head = "conditions hold" if self.ok else f"{len(self.failures)} condition(s) fail"
+        return "\n".join([head] + [f"- {f}" for f in self.failures])
+
+
+def check_conditions(material: Material, I0: Interface, alpha2: float, beta2: float, *,
+                     gamma_d: Optional[float] = None, w0: Optional[float] = None,
+                     gain: Optional[float] = None) -> ConditionReport:
+    """Check the hypotheses of Prop. 3.3 (and optionally Prop. 4.2) and name what fails.
+
+    Checks
+    ------
+    * ``mu >= 0`` on ``Q`` (or ``mu <= 0``: then ``sign = -1`` and the
+      flipped-sign law applies); a sign change is a failure naming the
+      offending cell (alpha, beta at its centre).
+    * ``I0 ∈ I_gamma``: it ends at zero input.
+    * The shape of ``I0`` (from its turning points): it meets neither
+      ``{alpha > alpha2, beta2 < beta <= 0}`` nor ``{beta < beta2, 0 <=
+      alpha < alpha2}``. A failure names a vertex (or segment) inside, and
+      the report's ``conditioning`` gives the pulse(s) that fix it.
+    * Optionally (Prop. 4.2): ``w0 ∈ [beta2, alpha2]``, ``gamma_d ∈
+      [gamma_min, gamma_max]``, and ``0 < gain < lambda_bound``.
+
+    Parameters
+    ----------
+    material : Material
+    I0 : Interface
+    alpha2, beta2 : float
+        Corners of ``Q`` (``0 < alpha2 <= u_max``, ``u_min <= beta2 < 0``).
+    gamma_d, w0, gain : float, optional
+        Target remnant, first amplitude and adaptation gain of Prop. 4.2.
+
+    Returns
+    -------
+    ConditionReport
+
+    Raises
+    ------
+    ValueError
+        For malformed input (a bad box, a non-Interface, an invalid staircase,
+        non-finite numbers); unmet *conditions* are reported, not raised.
+    """
+    m = _material(material)
+    a2, b2 = _box(m, alpha2, beta2)
+    I0 = _interface(m, I0)
+    failures: list[str] = []
+
+    # -- sign of mu on Q (off-diagonal cells with area in Q) ------------------
+    rows = _overlapping_cells(m.nodes, 0.0, a2)
+    cols = _overlapping_cells(m.nodes, b2, 0.0)
+    sub = np.tril(m.mu, -1)[np.ix_(rows, cols)]
+    ii, jj = np.meshgrid(rows, cols, indexing="ij")
+    below = jj < ii
+    vals = sub[below]
+    scale = float(np.abs(m.mu).max()) if m.mu.size else 0.0
+    tol = 1e-12 * scale
+    neg = vals < -tol
+    pos = vals > tol
+    lv = m.levels
+
+    def where(mask_sel, pick):
+        k = pick(np.where(mask_sel, vals, np.nan))
+        return lv[ii[below][k]], lv[jj[below][k]], m.density[ii[below][k], jj[below][k]]
+
+    if not pos.any() and not neg.any():
+        sign = 0
+        failures.append("mu is zero everywhere on Q: no remnant can be steered there")
+    elif not neg.any():
+        sign = 1
+    elif not pos.any():
+        sign = -1
+    else:
+        sign = 0
+        if pos.sum() >= neg.sum():   # name the minority sign
+            a, b, d = where(neg, np.nanargmin)
+            failures.append(f"mu < 0 on Q at alpha={a:g}, beta={b:g} (density {d:.3g}; {int(neg.sum())} of "
+                            f"{vals.size} cells of Q are negative): Prop. 3.3 needs mu >= 0 on Q")
+        else:
+            a, b, d = where(pos, np.nanargmax)
+            failures.append(f"mu > 0 on Q at alpha={a:g}, beta={b:g} (density {d:.3g}; {int(pos.sum())} of "
+                            f"{vals.size} cells of Q are positive): Prop. 3.3 needs mu of one sign on Q")
+
+    bounds = sector_bounds(m, a2, b2)
+    lam = None
+    if sign != 0:
+        try:
+            lam = lambda_bound(bounds, sign=sign)
+        except ValueError as exc:  # pragma: no cover - zero bounds with a nonzero sign
+            failures.append(str(exc))
+
+    # -- I0 ---------------------------------------------------------------
+    rr = None
+    conditioning: tuple = ()
+    if not _in_i_gamma(I0):
+        last = I0.extrema[-1] if I0.extrema else ("u_min" if I0.start == "negative" else "u_max")
+        failures.append(f"I0 is not in I_gamma: its current input is {last}, not 0 (move the input to 0 first)")
+    else:
+        shape, bad_a, bad_b = _shape_failures(m, I0, a2, b2)
+        if shape:
+            conditioning = tuple(([a2] if bad_b else []) + ([b2] if bad_a else []))
+            fix = ", ".join(f"{w:g}" for w in conditioning)
+            shape[-1] += f"; conditioning pulse(s) to {fix} fix this (conditioning_pulse)"
+            failures.extend(shape)
+        rr = remnant_range(m, I0, a2, b2)
+
+    # -- Prop. 4.2 ------------------------------------------------------------
+    if w0 is not None:
+        w = _real("w0", w0)
+        if not b2 <= w <= a2:
+            failures.append(f"w0 = {w:g} is outside [beta2, alpha2] = [{b2:g}, {a2:g}]")
+    if gamma_d is not None:
+        gd = _real("gamma_d", gamma_d)
+        if rr is not None and not (min(rr.gamma_min, rr.gamma_max) <= gd <= max(rr.gamma_min, rr.gamma_max)):
+            failures.append(f"gamma_d = {gd:g} is outside [gamma_min, gamma_max] = "
+                            f"[{rr.gamma_min:.6g}, {rr.gamma_max:.6g}] (Lemma 4.1)")
+    if gain is not None:
+        g = _real("gain", gain)
+        if not g > 0:
+            failures.append(f"gain = {g:g} must be > 0")
+        elif lam is not None and not g < lam:
+            failures.append(f"gain = {g:g} is not below the bound 2/max(Gamma2+^Q, Gamma1-^Q) = {lam:.6g} (Prop. 4.2)")
+    return ConditionReport(ok=not failures, sign=sign, failures=failures, bounds=bounds, remnant_range=rr,
+                           lambda_max=lam, conditioning=conditioning)

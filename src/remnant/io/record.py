@@ -1,0 +1,593 @@
+"""The Zarr v3 run store: one directory per run, written by :class:`ZarrRecorder`, read by :func:`open_run`.
+
+Layout (every array has ``dimension_names``, so ``xarray.open_zarr(path)`` opens the
+root group and ``xarray.open_datatree(path, engine="zarr")`` opens all groups)::
+
+    /                       attributes: format, format_version, status (running|complete|failed),
+                            reason, array_name, array_toml, scenario, seed, versions, channels,
+                            drivers, tau_s, chunking, started_at, finished_at, summary (scalars)
+      slot            (slot)            int64   global slot index (coordinate)
+      pulsed_channel  (slot, driver)    int64   channel pulsed by each driver, -1 idle
+      w, measured, true, error (slot, driver) float64   V, nm, nm, nm (measured - target)
+      rms_error, max_abs_error (slot)   float64 nm;   converged (slot) int64
+      channel (channel) int64; driver (driver) int64            coordinates
+      target_remnant, reachable_min, reachable_max, x_mm, y_mm (channel) float64
+      driver_of, segment_of (channel) int64
+      final_remnant, final_error (channel) float64; pulse_count (channel) int64;
+      final_converged (channel) bool                            written by finish()
+      x (x), y (y) float64 mm; aperture_mask (y, x) bool; target_surface (y, x) float64 nm
+      snapshot_slot (snapshot) int64; remnant (snapshot, channel); surface (snapshot, y, x)
+      trace_channel (trace_channel) int64; time (time) s; trace_u, trace_y (trace_channel, time)
+      engine_state/     stack, psum (channel, stack_slot) float64; depth, drops (channel) int64;
+                        last (channel) float64                  written by finish()
+      controller_state/ free-form (channel, ...) arrays         written by finish()
+
+The per-slot arrays are chunked ``(chunk_slots, D)`` inside shards ``(shard_slots, D)``; slot
+blocks are buffered in memory and written as whole shards (the last, partial shard at the end).
+Channel-dim arrays are chunked by ``channel_chunk`` (no sharding), so a process that owns a
+range of whole ``channel_chunk`` blocks can write it without corrupting its neighbours.
+
+Lifecycle: ``start`` writes status ``running``; ``finish`` flushes everything, writes the final
+arrays, consolidates the metadata once, and only then writes status ``complete`` (or ``failed``
+if the summary says so). ``fail(reason)`` (or an exception in a ``with`` block) writes ``failed``.
+A store whose run died before ``finish`` reads ``running``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import warnings
+from datetime import datetime, timezone
+
+import numpy as np
+
+from .observers import (ENGINE_STATE_FIELDS, NullObserver, RunInfo, RunSummary, SlotBlock, Snapshot,
+                        Traces)
+
+__all__ = ["ZarrRecorder", "RunStore", "open_run", "read_engine_state", "read_controller_state",
+           "FORMAT", "FORMAT_VERSION"]
+
+FORMAT = "remnant-run"
+FORMAT_VERSION = 1
+
+#: per-slot arrays: store name -> (SlotBlock field, dtype, fill, units)
+_SLOT_2D = {"pulsed_channel": ("channel", "int64", -1, ""), "w": ("w", "float64", np.nan, "V"),
+            "measured": ("measured", "float64", np.nan, "nm"), "true": ("true", "float64", np.nan, "nm"),
+            "error": ("error", "float64", np.nan, "nm")}
+_SLOT_1D = {"rms_error": ("rms_error", "float64", np.nan, "nm"),
+            "max_abs_error": ("max_abs_error", "float64", np.nan, "nm"),
+            "converged": ("converged", "int64", -1, "channels")}
+_FINAL = {"final_remnant": ("final_remnant", "float64", np.nan, "nm"),
+          "final_error": ("error", "float64", np.nan, "nm"),
+          "pulse_count": ("pulse_count", "int64", -1, "pulses"),
+          "final_converged": ("converged_flag", "bool", False, "")}
+
+_CHUNK_BYTES = 512 * 1024  # target size of one per-slot chunk (uncompressed)
+_CHUNKS_PER_SHARD = 8
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def _json_default(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, (set, tuple)):
+        return list(obj)
+    return str(obj)
+
+
+def _jsonable(obj):
+    """A JSON-clean copy (NumPy scalars and arrays become Python numbers and lists)."""
+    return json.loads(json.dumps(obj, default=_json_default))
+
+
+def _compressors():
+    from zarr.codecs import BloscCodec
+
+    return (BloscCodec(cname="zstd", clevel=3, shuffle="shuffle"),)
+
+
+def default_chunk_slots(drivers: int) -> int:
+    """A power of two near 512 KiB of float64 per (chunk_slots, drivers) chunk, in [256, 65536]."""
+    rows = _CHUNK_BYTES // (8 * max(int(drivers), 1))
+    return int(min(65536, max(256, 2 ** int(math.floor(math.log2(max(rows, 1)))))))
+
+
+def _check_target(path: str, overwrite: bool) -> None:
+    """Fail early, before any work, when the store cannot be created at ``path``."""
+    if os.path.lexists(path):
+        if not overwrite:
+            raise FileExistsError(f"run store {path} already exists; pass --overwrite to replace it")
+        if not os.path.isdir(path):
+            raise ValueError(f"refusing to overwrite {path}: it is a file, not a Zarr run store")
+        if os.listdir(path) and not os.path.exists(os.path.join(path, "zarr.json")):
+            raise ValueError(f"refusing to overwrite {path}: it is a non-empty folder that is not a Zarr store")
+        if not os.access(path, os.W_OK):
+            raise PermissionError(f"cannot overwrite run store {path}: it is not writable")
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise ValueError(f"cannot create run store {path}: folder {folder} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise PermissionError(f"cannot create run store {path}: folder {folder} is not writable")
+
+
+class ZarrRecorder(NullObserver):
+    """Writes a run into a Zarr v3 store (a directory); see the module docstring for the layout.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        The store directory (conventionally ``*.zarr``). Its parent folder must exist.
+    overwrite : bool
+        Replace an existing store. Without it an existing path raises ``FileExistsError``.
+    shard_slots, chunk_slots : int, optional
+        Shard and chunk length along ``slot`` of the per-slot arrays; ``shard_slots`` must be a
+        multiple of ``chunk_slots``. Default: chunks of about 512 KiB, 8 chunks per shard.
+        Slot blocks are buffered in memory until a whole shard can be written.
+    channel_chunk : int, optional
+        Chunk length along ``channel`` of every channel-dim array (default: all channels, at
+        most 65536). A writer that owns whole ``channel_chunk`` ranges may write in parallel.
+
+    Errors raised here propagate to the run (the recorder is ``critical``).
+    """
+
+    critical = True
+
+    def __init__(self, path, overwrite: bool = False, shard_slots: int | None = None,
+                 chunk_slots: int | None = None, channel_chunk: int | None = None):
+        self.path = os.fspath(path)
+        self.overwrite = bool(overwrite)
+        for name, v in (("shard_slots", shard_slots), ("chunk_slots", chunk_slots),
+                        ("channel_chunk", channel_chunk)):
+            if v is not None and (not isinstance(v, (int, np.integer)) or v < 1):
+                raise ValueError(f"ZarrRecorder {name} must be a positive integer, got {v!r}")
+        if shard_slots is not None and chunk_slots is not None and shard_slots % chunk_slots:
+            raise ValueError(f"ZarrRecorder shard_slots ({shard_slots}) must be a multiple of "
+                             f"chunk_slots ({chunk_slots})")
+        self._shard_arg, self._chunk_arg, self._cc_arg = shard_slots, chunk_slots, channel_chunk
+        _check_target(self.path, self.overwrite)
+        self._group = None
+        self._info: RunInfo | None = None
+        self._buf: list[SlotBlock] = []
+        self._buffered = 0
+        self._written = 0
+        self._next_slot = None
+        self._snapshots = 0
+        self._traced = None
+        self.status = "new"
+        self.closed = False
+
+    # -- chunking -------------------------------------------------------------------------------
+    def _choose_chunks(self, info: RunInfo) -> None:
+        chunk, shard = self._chunk_arg, self._shard_arg
+        if chunk is None:
+            chunk = default_chunk_slots(info.drivers)
+            if shard is not None:
+                chunk = min(chunk, shard)
+                while shard % chunk:
+                    chunk -= 1
+        if shard is None:
+            shard = chunk * _CHUNKS_PER_SHARD
+        self.chunk_slots, self.shard_slots = int(chunk), int(shard)
+        n = int(info.channels)
+        self.channel_chunk = int(min(self._cc_arg or min(n, 65536), n))
+
+    # -- helpers --------------------------------------------------------------------------------
+    def _array(self, name, shape, dtype, dims, chunks=None, shards=None, fill=None, units="", doc="",
+               group=None, data=None):
+        g = self._group if group is None else group
+        attrs = {}
+        if units:
+            attrs["units"] = units
+        if doc:
+            attrs["description"] = doc
+        if fill is None:
+            fill = {"bool": False}.get(str(dtype), 0)
+        chunks = tuple(max(int(c), 1) for c in (chunks or shape))
+        arr = g.create_array(name, shape=shape, dtype=dtype, chunks=chunks, shards=shards,
+                             fill_value=fill, compressors=_compressors(), dimension_names=dims,
+                             attributes=attrs)
+        if data is not None and arr.size:
+            arr[...] = np.asarray(data, dtype=dtype)
+        return arr
+
+    def _require_started(self, what: str):
+        if self._group is None:
+            raise RuntimeError(f"ZarrRecorder.{what} called before start()")
+        if self.status != "running":
+            raise RuntimeError(f"ZarrRecorder.{what} called after the run ended (status {self.status})")
+
+    # -- Observer -------------------------------------------------------------------------------
+    def start(self, info: RunInfo) -> None:
+        import zarr
+
+        if self._group is not None:
+            raise RuntimeError("ZarrRecorder.start called twice")
+        info.validate()
+        _check_target(self.path, self.overwrite)
+        self._choose_chunks(info)
+        n, d = int(info.channels), int(info.drivers)
+        h, w = len(info.pixel_y_mm), len(info.pixel_x_mm)
+        cc = self.channel_chunk
+        versions = dict(info.versions)
+        versions.setdefault("zarr", zarr.__version__)
+        self._group = g = zarr.open_group(self.path, mode="w", zarr_format=3)
+        g.attrs.update(_jsonable({
+            "format": FORMAT, "format_version": FORMAT_VERSION, "status": "running", "reason": "",
+            "array_name": info.array_name, "array_toml": info.array_toml, "scenario": info.scenario,
+            "seed": int(info.seed), "versions": versions, "channels": n, "drivers": d,
+            "tau_s": float(info.tau_s), "started_at": _now(),
+            "chunking": {"chunk_slots": self.chunk_slots, "shard_slots": self.shard_slots,
+                         "channel_chunk": cc},
+        }))
+        cs, ss = self.chunk_slots, self.shard_slots
+        self._array("slot", (0,), "int64", ("slot",), (cs,), (ss,), fill=-1, doc="global slot index")
+        for name, (_, dt, fill, units) in _SLOT_2D.items():
+            self._array(name, (0, d), dt, ("slot", "driver"), (cs, d), (ss, d), fill, units)
+        for name, (_, dt, fill, units) in _SLOT_1D.items():
+            self._array(name, (0,), dt, ("slot",), (cs,), (ss,), fill, units)
+        # per channel, known at the start
+        pos = np.asarray(info.positions_mm, dtype=np.float64)
+        reach = np.asarray(info.reachable, dtype=np.float64)
+        static = {"channel": (np.arange(n), "int64", ""), "target_remnant": (info.target_remnant, "float64", "nm"),
+                  "reachable_min": (reach[:, 0], "float64", "nm"), "reachable_max": (reach[:, 1], "float64", "nm"),
+                  "x_mm": (pos[:, 0], "float64", "mm"), "y_mm": (pos[:, 1], "float64", "mm"),
+                  "driver_of": (info.driver_of, "int64", ""), "segment_of": (info.segment_of, "int64", "")}
+        for name, (data, dt, units) in static.items():
+            self._array(name, (n,), dt, ("channel",), (cc,), units=units, data=data)
+        for name, (_, dt, fill, units) in _FINAL.items():
+            self._array(name, (n,), dt, ("channel",), (cc,), fill=fill, units=units)
+        self._array("driver", (d,), "int64", ("driver",), data=np.arange(d))
+        # surface grid
+        self._array("x", (w,), "float64", ("x",), units="mm", data=info.pixel_x_mm)
+        self._array("y", (h,), "float64", ("y",), units="mm", data=info.pixel_y_mm)
+        self._array("aperture_mask", (h, w), "bool", ("y", "x"), data=info.aperture_mask)
+        self._array("target_surface", (h, w), "float64", ("y", "x"), fill=np.nan, units="nm",
+                    data=info.target_surface)
+        # snapshots: one chunk per snapshot
+        self._array("snapshot_slot", (0,), "int64", ("snapshot",), (1024,), fill=-1)
+        self._array("remnant", (0, n), "float64", ("snapshot", "channel"), (1, cc), fill=np.nan, units="nm",
+                    doc="true remnant of every channel at the snapshot")
+        self._array("surface", (0, h, w), "float64", ("snapshot", "y", "x"), (1, h, w), fill=np.nan, units="nm")
+        self._info = info
+        self.status = "running"
+
+    def slots(self, block: SlotBlock) -> None:
+        self._require_started("slots")
+        block.validate(self._info.drivers)
+        s = len(block)
+        if s == 0:
+            return
+        first = int(block.slot[0])
+        if self._next_slot is not None and first != self._next_slot:
+            raise ValueError(f"SlotBlock starts at slot {first}, expected {self._next_slot} (slots must be "
+                             f"consecutive across blocks)")
+        self._next_slot = first + s
+        self._buf.append(block)
+        self._buffered += s
+        if self._buffered >= self.shard_slots:
+            self._flush_slots(whole_shards_only=True)
+
+    def _flush_slots(self, whole_shards_only: bool) -> None:
+        if not self._buf:
+            return
+        total = self._buffered
+        k = (total // self.shard_slots) * self.shard_slots if whole_shards_only else total
+        if k == 0:
+            return
+        cat = {f: np.concatenate([np.asarray(getattr(b, f)) for b in self._buf], axis=0)
+               for f in ("slot",) + tuple(v[0] for v in _SLOT_2D.values()) + tuple(v[0] for v in _SLOT_1D.values())}
+        g = self._group
+        g["slot"].append(cat["slot"][:k].astype(np.int64, copy=False), axis=0)
+        for name, (field, dt, _, _) in {**_SLOT_2D, **_SLOT_1D}.items():
+            g[name].append(cat[field][:k].astype(dt, copy=False), axis=0)
+        self._written += k
+        rest = total - k
+        if rest:
+            self._buf = [SlotBlock(**{f: a[k:] for f, a in cat.items()})]
+        else:
+            self._buf = []
+        self._buffered = rest
+
+    def flush(self) -> None:
+        """Write every buffered slot now (a partial shard; later writes then rewrite it)."""
+        if self._group is not None and self.status == "running":
+            self._flush_slots(whole_shards_only=False)
+
+    def snapshot(self, snap: Snapshot) -> None:
+        self._require_started("snapshot")
+        info = self._info
+        rem = np.asarray(snap.remnant, dtype=np.float64)
+        surf = np.asarray(snap.surface, dtype=np.float64)
+        if rem.shape != (info.channels,):
+            raise ValueError(f"Snapshot.remnant has shape {rem.shape}, expected {(info.channels,)}")
+        want = (len(info.pixel_y_mm), len(info.pixel_x_mm))
+        if surf.shape != want:
+            raise ValueError(f"Snapshot.surface has shape {surf.shape}, expected {want}")
+        g = self._group
+        g["remnant"].append(rem[None], axis=0)
+        g["surface"].append(surf[None], axis=0)
+        g["snapshot_slot"].append(np.array([int(snap.slot)], dtype=np.int64), axis=0)
+        self._snapshots += 1
+
+    def traces(self, tr: Traces) -> None:
+        self._require_started("traces")
+        tr.validate()
+        ch = np.asarray(tr.channels, dtype=np.int64)
+        g = self._group
+        if self._traced is None:
+            c = len(ch)
+            tchunk = 16384
+            self._array("trace_channel", (c,), "int64", ("trace_channel",), data=ch)
+            self._array("time", (0,), "float64", ("time",), (tchunk,), fill=np.nan, units="s")
+            self._array("trace_u", (c, 0), "float64", ("trace_channel", "time"), (max(c, 1), tchunk),
+                        fill=np.nan, units="V")
+            self._array("trace_y", (c, 0), "float64", ("trace_channel", "time"), (max(c, 1), tchunk),
+                        fill=np.nan, units="nm")
+            self._traced = ch
+        elif not np.array_equal(ch, self._traced):
+            raise ValueError(f"Traces.channels changed from {self._traced.tolist()} to {ch.tolist()}")
+        g["time"].append(np.asarray(tr.t_s, dtype=np.float64), axis=0)
+        g["trace_u"].append(np.asarray(tr.u, dtype=np.float64), axis=1)
+        g["trace_y"].append(np.asarray(tr.y, dtype=np.float64), axis=1)
+
+    def finish(self, summary: RunSummary) -> None:
+        self._require_started("finish")
+        if summary.status not in ("complete", "failed"):
+            raise ValueError(f"RunSummary.status must be 'complete' or 'failed', got {summary.status!r}")
+        info, g = self._info, self._group
+        n, cc = int(info.channels), self.channel_chunk
+        self._flush_slots(whole_shards_only=False)
+        for name, (field, dt, _, _) in _FINAL.items():
+            values = np.asarray(getattr(summary, field))
+            if values.shape != (n,):
+                raise ValueError(f"RunSummary.{field} has shape {values.shape}, expected {(n,)}")
+            g[name][...] = values.astype(dt, copy=False)
+        if summary.engine_state:
+            es = g.create_group("engine_state", attributes={"fields": list(summary.engine_state)})
+            for key, value in summary.engine_state.items():
+                a = np.asarray(value)
+                self._state_array(es, key, a, n, cc, "stack_slot" if key in ("stack", "psum") else None)
+        if summary.controller_state:
+            cs = g.create_group("controller_state", attributes={"fields": list(summary.controller_state)})
+            for key, value in summary.controller_state.items():
+                self._state_array(cs, key, np.asarray(value), n, cc, None)
+        g.attrs.update(_jsonable({"summary": summary.scalars(), "slots_written": self._written,
+                                  "snapshots": self._snapshots, "finished_at": _now()}))
+        self._end(summary.status, summary.reason or "")
+
+    def _state_array(self, group, key, a, n, cc, second_dim):
+        if a.ndim == 0 or a.shape[0] != n:
+            raise ValueError(f"state array {key!r} has shape {a.shape}; its first axis must be the {n} channels")
+        dims = ("channel",) + tuple(second_dim if (second_dim and i == 1) else f"{key}_dim{i}"
+                                    for i in range(1, a.ndim))
+        self._array(key, a.shape, a.dtype.str if a.dtype.kind != "b" else "bool", dims,
+                    (cc,) + a.shape[1:], fill=np.nan if a.dtype.kind == "f" else None, group=group, data=a)
+
+    def _end(self, status: str, reason: str) -> None:
+        """Consolidate once, then write the final status as the very last thing."""
+        import zarr
+
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*[Cc]onsolidated metadata.*")
+            # consolidate_metadata returns the group with the consolidated view; writing
+            # attributes through the old handle would drop the consolidated metadata again.
+            self._group = zarr.consolidate_metadata(self.path, zarr_format=3)
+        self._group.attrs.update({"status": status, "reason": reason})
+        self.status = status
+
+    def fail(self, reason: str) -> None:
+        """Mark the run failed (after writing what is buffered). Safe to call at any point."""
+        if self._group is None or self.status != "running":
+            return
+        try:
+            self._flush_slots(whole_shards_only=False)
+        except Exception as exc:  # the store may be what failed; still try to say so
+            reason = f"{reason} (and buffered slots were lost: {exc})"
+        try:
+            self._group.attrs.update({"finished_at": _now(), "slots_written": self._written,
+                                      "snapshots": self._snapshots})
+            self._end("failed", str(reason))
+        except Exception:
+            self._group.attrs.update({"status": "failed", "reason": str(reason)})
+            self.status = "failed"
+
+    def close(self) -> None:
+        """Write what is buffered. A store closed without ``finish`` stays ``running``."""
+        if self.closed:
+            return
+        self.closed = True
+        if self._group is not None and self.status == "running":
+            self._flush_slots(whole_shards_only=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# reading
+
+
+class RunStore:
+    """Read access to a run store written by :class:`ZarrRecorder` (see :func:`open_run`)."""
+
+    def __init__(self, path):
+        import zarr
+
+        self.path = os.fspath(path)
+        if not os.path.exists(self.path):
+            raise FileNotFoundError(f"run store {self.path} does not exist")
+        try:
+            self.group = zarr.open_group(self.path, mode="r")
+        except Exception as exc:
+            raise ValueError(f"{self.path} is not a Zarr store ({type(exc).__name__}: {exc})") from None
+        self.attrs = self.group.attrs.asdict()
+        if self.attrs.get("format") != FORMAT:
+            raise ValueError(f"{self.path} is a Zarr store but not a remnant run store")
+
+    # attributes
+    @property
+    def status(self) -> str:
+        return str(self.attrs.get("status", "running"))
+
+    @property
+    def reason(self) -> str:
+        return str(self.attrs.get("reason", ""))
+
+    array_name = property(lambda self: self.attrs.get("array_name", ""))
+    array_toml = property(lambda self: self.attrs.get("array_toml", ""))
+    scenario = property(lambda self: dict(self.attrs.get("scenario", {})))
+    seed = property(lambda self: int(self.attrs.get("seed", 0)))
+    versions = property(lambda self: dict(self.attrs.get("versions", {})))
+    channels = property(lambda self: int(self.attrs["channels"]))
+    drivers = property(lambda self: int(self.attrs["drivers"]))
+    tau_s = property(lambda self: float(self.attrs["tau_s"]))
+
+    @property
+    def summary(self) -> dict | None:
+        """The scalar summary written by ``finish`` (None for a run that did not finish)."""
+        s = self.attrs.get("summary")
+        return dict(s) if s else None
+
+    @property
+    def n_slots(self) -> int:
+        return int(self.group["slot"].shape[0])
+
+    @property
+    def n_snapshots(self) -> int:
+        return int(self.group["snapshot_slot"].shape[0])
+
+    def has(self, name: str) -> bool:
+        return name in self.group
+
+    def array(self, name: str, sl=slice(None)) -> np.ndarray:
+        """Any array of the store by name (``engine_state/stack`` for subgroups) as NumPy."""
+        if name not in self.group:
+            raise KeyError(f"run store {self.path} has no array {name!r}")
+        return np.asarray(self.group[name][sl])
+
+    def slot_arrays(self, start: int = 0, stop: int | None = None) -> dict:
+        """The per-slot arrays for rows ``start:stop`` (row indices, not global slot numbers)."""
+        sl = slice(start, stop)
+        return {name: self.array(name, sl) for name in ("slot",) + tuple(_SLOT_2D) + tuple(_SLOT_1D)}
+
+    def slot_blocks(self, rows: int | None = None):
+        """Iterate over the slots as :class:`SlotBlock` of ``rows`` rows (default: one shard)."""
+        rows = int(rows or self.attrs.get("chunking", {}).get("shard_slots", 65536))
+        for a in range(0, self.n_slots, rows):
+            d = self.slot_arrays(a, a + rows)
+            yield SlotBlock(slot=d["slot"], **{f: d[name] for name, (f, *_) in {**_SLOT_2D, **_SLOT_1D}.items()})
+
+    def snapshots(self):
+        """Iterate over the snapshots as :class:`Snapshot`."""
+        slots = self.array("snapshot_slot")
+        for i, s in enumerate(slots):
+            yield Snapshot(slot=int(s), remnant=self.array("remnant", i), surface=self.array("surface", i))
+
+    def traces(self) -> Traces | None:
+        if "trace_channel" not in self.group:
+            return None
+        return Traces(channels=self.array("trace_channel"), t_s=self.array("time"),
+                      u=self.array("trace_u"), y=self.array("trace_y"))
+
+    def final(self) -> dict:
+        """Per-channel results of ``finish``: final_remnant, final_error, pulse_count, final_converged."""
+        return {name: self.array(name) for name in _FINAL}
+
+    def run_info(self) -> RunInfo:
+        """The :class:`RunInfo` the run started with (used by :func:`remnant.io.viewer.replay`)."""
+        tc = self.array("trace_channel") if "trace_channel" in self.group else np.zeros(0, np.int64)
+        return RunInfo(array_name=self.array_name, array_toml=self.array_toml, scenario=self.scenario,
+                       seed=self.seed, channels=self.channels, drivers=self.drivers, tau_s=self.tau_s,
+                       positions_mm=np.stack([self.array("x_mm"), self.array("y_mm")], axis=1),
+                       driver_of=self.array("driver_of"), segment_of=self.array("segment_of"),
+                       target_remnant=self.array("target_remnant"),
+                       reachable=np.stack([self.array("reachable_min"), self.array("reachable_max")], axis=1),
+                       pixel_x_mm=self.array("x"), pixel_y_mm=self.array("y"),
+                       aperture_mask=self.array("aperture_mask"), target_surface=self.array("target_surface"),
+                       traced_channels=tc, versions=self.versions)
+
+    def _group_arrays(self, name: str) -> dict:
+        if name not in self.group:
+            return {}
+        sub = self.group[name]
+        keys = sub.attrs.get("fields") or sorted(k for k, _ in sub.arrays())
+        return {k: np.asarray(sub[k][...]) for k in keys}
+
+    def engine_state(self) -> dict:
+        """The final engine state {stack, psum, depth, last, drops}; ValueError if there is none."""
+        state = self._group_arrays("engine_state")
+        if not state:
+            raise ValueError(f"run store {self.path} has no final engine state (status {self.status}); "
+                             f"only a run that reached finish() can be continued")
+        missing = [k for k in ENGINE_STATE_FIELDS if k not in state]
+        if missing:
+            raise ValueError(f"run store {self.path}: engine state lacks {', '.join(missing)}")
+        return state
+
+    def controller_state(self) -> dict:
+        return self._group_arrays("controller_state")
+
+    def run_summary(self) -> RunSummary | None:
+        """The :class:`RunSummary` rebuilt from the store (None when ``finish`` never ran)."""
+        s = self.summary
+        if s is None:
+            return None
+        f = self.final()
+        return RunSummary(**{k: s[k] for k in RunSummary.SCALARS if k in s},
+                          final_remnant=f["final_remnant"], error=f["final_error"],
+                          pulse_count=f["pulse_count"], converged_flag=f["final_converged"],
+                          engine_state=self._group_arrays("engine_state"),
+                          controller_state=self.controller_state())
+
+    def to_xarray(self):
+        """The root group as an ``xarray.Dataset`` (lazy, dask-backed)."""
+        import xarray as xr
+
+        consolidated = self.group.metadata.consolidated_metadata is not None
+        return xr.open_zarr(self.path, consolidated=consolidated)
+
+    def describe(self) -> dict:
+        """A JSON-able overview (what ``remnant inspect`` prints)."""
+        s = self.summary or {}
+        out = {"path": self.path, "status": self.status, "reason": self.reason, "array": self.array_name,
+               "channels": self.channels, "drivers": self.drivers, "tau_s": self.tau_s, "seed": self.seed,
+               "slots": self.n_slots, "snapshots": self.n_snapshots,
+               "traced_channels": int(self.group["trace_channel"].shape[0]) if "trace_channel" in self.group else 0,
+               "started_at": self.attrs.get("started_at"), "finished_at": self.attrs.get("finished_at")}
+        if self.n_slots:
+            last = self.n_slots - 1
+            out["last_slot"] = int(self.group["slot"][last])
+            out["last_rms_error_nm"] = float(self.group["rms_error"][last])
+            out["last_converged"] = int(self.group["converged"][last])
+        for k in ("converged", "pulses", "mirror_time_s", "target_rms_nm", "residual_rms_nm", "residual_pv_nm",
+                  "max_abs_error_nm", "energy_j", "wall_s", "reentries", "unreachable"):
+            if k in s:
+                out[k] = s[k]
+        if "final_converged" in self.group and s:
+            out["channels_converged"] = int(np.count_nonzero(self.array("final_converged")))
+        out["scenario"] = self.scenario
+        out["versions"] = self.versions
+        out["chunking"] = self.attrs.get("chunking", {})
+        return out
+
+
+def open_run(path) -> RunStore:
+    """Open a run store for reading. ``FileNotFoundError`` if missing, ``ValueError`` if not a run store."""
+    return RunStore(path)
+
+
+def read_engine_state(path) -> dict:
+    """The final engine state of a finished run: {stack, psum, depth, last, drops} as NumPy arrays.
+
+    ``remnant.preisach.bank.BankState(**read_engine_state(path))`` rebuilds the bank state.
+    """
+    return open_run(path).engine_state()
+
+
+def read_controller_state(path) -> dict:
+    """The final controller state of a finished run (free-form per-channel arrays)."""
+    return open_run(path).controller_state()

@@ -1,0 +1,373 @@
+"""Rerun view of a run: a recording file, a spawned viewer, or a stream to a running viewer.
+
+Entities (timelines ``slot`` = sequence, and ``time`` = mirror time in seconds, ``(slot + 1) * tau``)::
+
+    /info                 TextDocument (static): array, scenario, versions
+    /residual/rms         Scalars per slot: RMS of the measured errors over all channels [nm]
+    /residual/max_abs     Scalars per slot: max |e| [nm]
+    /converged            Scalars per slot: channels within tolerance
+    /drivers/channel      Scalars per slot, one series per driver: channel pulsed (NaN = idle)
+    /drivers/w            Scalars per slot, one series per driver: pulse amplitude [V]
+    /traces/u, /traces/y  Scalars on ``time``, one series per traced channel [V], [nm]
+    /mirror/target        Image (static): target height map, diverging colours
+    /mirror/surface       Image at each snapshot: height map (same colour scale as the target)
+    /mirror/residual      Image at each snapshot: surface - target (same scale)
+    /mirror/actuators     Points2D at each snapshot, in image pixel coordinates, coloured by error
+    /mirror/channel_error BarChart at each snapshot: remnant - target per channel [nm]
+    /summary              TextDocument at the end
+
+Everything per slot goes through ``send_columns`` (one call per block and entity), never one
+``log`` call per channel per slot. The viewer is not ``critical``: under
+:class:`~remnant.io.observers.Broadcast` its failures warn and drop it, and the run goes on.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import warnings
+from urllib.parse import urlparse
+
+import numpy as np
+
+from .observers import NullObserver, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
+
+__all__ = ["RerunViewer", "replay", "default_blueprint", "diverging_rgba", "display_available",
+           "DEFAULT_URL"]
+
+DEFAULT_PORT = 9876
+DEFAULT_URL = f"rerun+http://127.0.0.1:{DEFAULT_PORT}/proxy"
+
+# a blue - white - red diverging map (ColorBrewer RdBu, reversed), 11 stops
+_RDBU = np.array([[5, 48, 97], [33, 102, 172], [67, 147, 195], [146, 197, 222], [209, 229, 240],
+                  [247, 247, 247], [253, 219, 199], [244, 165, 130], [214, 96, 77], [178, 24, 43],
+                  [103, 0, 31]], dtype=np.float64)
+
+
+def diverging_rgba(values, scale: float, log_tol: float | None = None) -> np.ndarray:
+    """RGBA uint8 colours of signed ``values``: blue < 0 < red, saturating at ``+-scale``.
+
+    With ``log_tol`` the mapping is symmetric-logarithmic (``|v| <= log_tol`` stays near
+    white, and every decade up to ``scale`` gets the same share of the map). NaN is transparent.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    scale = float(scale) if np.isfinite(scale) and scale > 0 else 1.0
+    if log_tol:
+        t = np.sign(v) * np.log1p(np.abs(v) / log_tol) / np.log1p(scale / log_tol)
+    else:
+        t = v / scale
+    t = np.clip(np.nan_to_num(t, nan=0.0), -1.0, 1.0)
+    pos = (t + 1.0) * 0.5 * (len(_RDBU) - 1)
+    i = np.clip(np.floor(pos).astype(np.int64), 0, len(_RDBU) - 2)
+    f = (pos - i)[..., None]
+    rgb = _RDBU[i] * (1 - f) + _RDBU[i + 1] * f
+    out = np.empty(v.shape + (4,), dtype=np.uint8)
+    out[..., :3] = np.round(rgb).astype(np.uint8)
+    out[..., 3] = np.where(np.isnan(v), 0, 255)
+    return out
+
+
+def display_available() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _normalize_url(url: str) -> str:
+    url = url.strip()
+    if "://" not in url:
+        url = f"rerun+http://{url}"
+        if urlparse(url.replace("rerun+", "", 1)).path in ("", "/"):
+            url = url.rstrip("/") + "/proxy"
+    return url
+
+
+def _reachable(url: str, timeout_s: float) -> tuple[bool, str]:
+    """Whether something accepts TCP connections at the URL's host and port (bounded wait)."""
+    p = urlparse(url.replace("rerun+", "", 1))
+    host = p.hostname or "127.0.0.1"
+    port = p.port or (443 if p.scheme == "https" else DEFAULT_PORT)
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            return True, ""
+    except OSError as exc:
+        return False, f"{host}:{port}: {exc.strerror or exc}"
+
+
+def default_blueprint(traced: bool = True):
+    """The default layout: height map and per-channel error | residual, converged, drivers | u, y."""
+    import rerun.blueprint as rrb
+
+    mirror = rrb.Vertical(
+        rrb.Tabs(
+            rrb.Spatial2DView(name="Height map", origin="/mirror",
+                              contents=["/mirror/surface", "/mirror/actuators"]),
+            rrb.Spatial2DView(name="Residual (surface - target)", origin="/mirror",
+                              contents=["/mirror/residual", "/mirror/actuators"]),
+            rrb.Spatial2DView(name="Target", origin="/mirror", contents=["/mirror/target"]),
+        ),
+        rrb.BarChartView(name="Per-channel error [nm]", origin="/mirror/channel_error"),
+        row_shares=[3, 2],
+    )
+    series = rrb.Vertical(
+        rrb.TimeSeriesView(name="Residual RMS and max |e| [nm]", origin="/residual"),
+        rrb.TimeSeriesView(name="Converged channels", origin="/converged"),
+        rrb.Tabs(rrb.TimeSeriesView(name="Driver activity: channel", origin="/drivers/channel"),
+                 rrb.TimeSeriesView(name="Driver activity: w [V]", origin="/drivers/w")),
+    )
+    columns = [mirror, series]
+    if traced:
+        columns.append(rrb.Vertical(rrb.TimeSeriesView(name="u(t) of traced channels [V]", origin="/traces/u"),
+                                    rrb.TimeSeriesView(name="y(t) of traced channels [nm]", origin="/traces/y")))
+    return rrb.Blueprint(rrb.Horizontal(*columns, column_shares=[2, 2, 2][:len(columns)]),
+                         rrb.TimePanel(timeline="slot"), collapse_panels=False)
+
+
+class RerunViewer(NullObserver):
+    """Shows a run in Rerun. Not critical: a failure must never end the run.
+
+    Parameters
+    ----------
+    rrd : path, optional
+        Save the recording to this ``.rrd`` file (no viewer needed); open it later with
+        ``rerun FILE.rrd``.
+    spawn : bool
+        Start the viewer that ships with rerun-sdk, only when ``DISPLAY`` or ``WAYLAND_DISPLAY``
+        is set; otherwise warn (and keep writing ``rrd`` if given).
+    connect : str, optional
+        Stream to a running viewer, e.g. ``rerun+http://127.0.0.1:9876/proxy`` or ``host:port``.
+        An unreachable viewer is detected within ``connect_timeout_s``; then it warns and goes on.
+    recording_id : str, optional
+        Shared id, so recordings of parts of one run (other processes) merge in the viewer.
+    decimate : int
+        Keep every ``decimate``-th slot of the per-slot series (1 = all).
+    """
+
+    critical = False
+
+    def __init__(self, rrd=None, spawn: bool = False, connect: str | None = None,
+                 recording_id: str | None = None, application_id: str = "remnant",
+                 connect_timeout_s: float = 1.0, flush_timeout_s: float = 5.0, decimate: int = 1):
+        import rerun as rr
+
+        self.rrd = os.fspath(rrd) if rrd is not None else None
+        self.flush_timeout_s = float(flush_timeout_s)
+        self.decimate = int(decimate)
+        if self.decimate < 1:
+            raise ValueError(f"RerunViewer decimate must be >= 1, got {decimate}")
+        self.url = None
+        self.messages: list[str] = []
+        self._info: RunInfo | None = None
+        self._last_slot = None
+        self.closed = False
+        if self.rrd is not None:
+            folder = os.path.dirname(os.path.abspath(self.rrd))
+            if not os.path.isdir(folder):
+                raise ValueError(f"cannot write {self.rrd}: folder {folder} does not exist")
+            if not os.access(folder, os.W_OK):
+                raise PermissionError(f"cannot write {self.rrd}: folder {folder} is not writable")
+        rerun_off = os.environ.get("RERUN", "").strip().lower() in ("off", "0", "false", "no")
+        if rerun_off:
+            self._warn(f"RERUN={os.environ['RERUN']} is set in the environment: rerun records nothing "
+                       f"(no .rrd file is written, no viewer gets data); unset RERUN to record")
+        self.rec = rr.RecordingStream(application_id, recording_id=recording_id)
+        sinks = []
+        if self.rrd is not None:
+            sinks.append(rr.FileSink(self.rrd))
+        url = None
+        if spawn:
+            if display_available():
+                try:
+                    self.rec.spawn(port=DEFAULT_PORT, connect=False)
+                    url = DEFAULT_URL
+                except Exception as exc:  # e.g. no viewer binary
+                    self._warn(f"could not spawn the Rerun viewer ({exc})")
+            else:
+                hint = (f"open the recording later with `rerun {self.rrd}`" if self.rrd
+                        else "save a recording with --rrd FILE.rrd and open it with `rerun FILE.rrd`")
+                self._warn(f"no display (DISPLAY and WAYLAND_DISPLAY are unset): not spawning the Rerun viewer; {hint}")
+        if connect:
+            url = _normalize_url(connect)
+        if url is not None:
+            ok, why = _reachable(url, connect_timeout_s)
+            if ok:
+                sinks.append(rr.GrpcSink(url))
+                self.url = url
+            else:
+                self._warn(f"no Rerun viewer reachable at {url} ({why}); going on without it"
+                           + (f" (still saving {self.rrd})" if self.rrd else ""))
+        self.enabled = bool(sinks) and self.rec.is_enabled()
+        if self.enabled:
+            self.rec.set_sinks(*sinks, default_blueprint=default_blueprint())
+        elif sinks and not rerun_off:
+            self._warn("rerun is disabled for this process: the viewer records nothing")
+
+    def _warn(self, msg: str) -> None:
+        self.messages.append(msg)
+        warnings.warn(msg, RuntimeWarning, stacklevel=3)
+
+    # -- Observer -------------------------------------------------------------------------------
+    def start(self, info: RunInfo) -> None:
+        import rerun as rr
+
+        self._info = info
+        if not self.enabled:
+            return
+        rec = self.rec
+        h, w = len(info.pixel_y_mm), len(info.pixel_x_mm)
+        target = np.asarray(info.target_surface, dtype=np.float64)
+        finite = target[np.isfinite(target)]
+        self._surface_scale = float(np.abs(finite).max()) if finite.size and np.abs(finite).max() > 0 else 1.0
+        tr = np.asarray(info.target_remnant, dtype=np.float64)
+        self._error_scale = float(np.abs(tr).max()) if tr.size and np.abs(tr).max() > 0 else 1.0
+        tol = info.scenario.get("tol") if isinstance(info.scenario, dict) else None
+        self._tol = float(tol) if isinstance(tol, (int, float)) and tol > 0 else 1.0
+        # actuator positions in image pixel coordinates, so that they overlay the height map
+        px = np.interp(info.positions_mm[:, 0], info.pixel_x_mm, np.arange(w, dtype=np.float64))
+        py = np.interp(info.positions_mm[:, 1], info.pixel_y_mm, np.arange(h, dtype=np.float64))
+        self._pix = np.stack([px + 0.5, py + 0.5], axis=1)
+        pitch = np.median(np.diff(info.pixel_x_mm)) if w > 1 else 1.0
+        self._radius = float(max(0.5, 0.25 / max(pitch, 1e-12) if pitch > 0 else 0.5))
+        text = (f"# remnant run\n\n* array: **{info.array_name}**, {info.channels} channels, {info.drivers} drivers\n"
+                f"* tau = {info.tau_s:g} s, seed {info.seed}\n* traced channels: {list(map(int, info.traced_channels))}\n\n"
+                f"## scenario\n```json\n{json.dumps(info.scenario, indent=2, default=str)}\n```\n\n"
+                f"## versions\n```json\n{json.dumps(info.versions, indent=2, default=str)}\n```\n")
+        rec.log("/info", rr.TextDocument(text, media_type="text/markdown"), static=True)
+        rec.log("/mirror/target", rr.Image(diverging_rgba(target, self._surface_scale)), static=True)
+        rec.log("/residual/rms", rr.SeriesLines(names="RMS e", colors=[31, 119, 180]), static=True)
+        rec.log("/residual/max_abs", rr.SeriesLines(names="max |e|", colors=[214, 39, 40]), static=True)
+        rec.log("/converged", rr.SeriesLines(names="converged channels"), static=True)
+        names = [f"driver {j}" for j in range(info.drivers)]
+        rec.log("/drivers/channel", rr.SeriesPoints(names=names, marker_sizes=[1.0] * info.drivers), static=True)
+        rec.log("/drivers/w", rr.SeriesPoints(names=names, marker_sizes=[1.0] * info.drivers), static=True)
+
+    def _indexes(self, slot):
+        import rerun as rr
+
+        slot = np.asarray(slot, dtype=np.int64)
+        return [rr.TimeColumn("slot", sequence=slot),
+                rr.TimeColumn("time", duration=(slot + 1).astype(np.float64) * float(self._info.tau_s))]
+
+    def slots(self, block: SlotBlock) -> None:
+        import rerun as rr
+
+        if not self.enabled or len(block) == 0:
+            return
+        self._last_slot = int(block.slot[-1])
+        keep = slice(None)
+        if self.decimate > 1:
+            keep = np.flatnonzero(np.asarray(block.slot) % self.decimate == 0)
+            if keep.size == 0:
+                return
+        idx = self._indexes(np.asarray(block.slot)[keep])
+        send = self.rec.send_columns
+        send("/residual/rms", indexes=idx,
+             columns=rr.Scalars.columns(scalars=np.asarray(block.rms_error, dtype=np.float64)[keep]))
+        send("/residual/max_abs", indexes=idx,
+             columns=rr.Scalars.columns(scalars=np.asarray(block.max_abs_error, dtype=np.float64)[keep]))
+        send("/converged", indexes=idx,
+             columns=rr.Scalars.columns(scalars=np.asarray(block.converged, dtype=np.float64)[keep]))
+        ch = np.asarray(block.channel)[keep].astype(np.float64)
+        ch[ch < 0] = np.nan
+        send("/drivers/channel", indexes=idx, columns=rr.Scalars.columns(scalars=ch))
+        send("/drivers/w", indexes=idx,
+             columns=rr.Scalars.columns(scalars=np.asarray(block.w, dtype=np.float64)[keep]))
+
+    def snapshot(self, snap: Snapshot) -> None:
+        import rerun as rr
+
+        if not self.enabled:
+            return
+        info, rec = self._info, self.rec
+        slot = int(snap.slot)
+        rec.set_time("slot", sequence=slot)
+        rec.set_time("time", duration=(slot + 1) * float(info.tau_s))
+        surf = np.asarray(snap.surface, dtype=np.float64)
+        rec.log("/mirror/surface", rr.Image(diverging_rgba(surf, self._surface_scale)))
+        rec.log("/mirror/residual", rr.Image(diverging_rgba(surf - info.target_surface, self._surface_scale)))
+        err = np.asarray(snap.remnant, dtype=np.float64) - np.asarray(info.target_remnant, dtype=np.float64)
+        self._log_errors(err)
+
+    def _log_errors(self, err) -> None:
+        import rerun as rr
+
+        colors = diverging_rgba(err, self._error_scale, log_tol=self._tol)
+        labels = [f"{i}: {e:+.3g} nm" for i, e in enumerate(err)] if len(err) <= 256 else None
+        self.rec.log("/mirror/actuators", rr.Points2D(self._pix, colors=colors, radii=self._radius,
+                                                      labels=labels, show_labels=False))
+        self.rec.log("/mirror/channel_error", rr.BarChart(err))
+
+    def traces(self, tr: Traces) -> None:
+        import rerun as rr
+
+        if not self.enabled:
+            return
+        t = np.asarray(tr.t_s, dtype=np.float64)
+        if t.size == 0:
+            return
+        idx = [rr.TimeColumn("time", duration=t)]
+        names = [f"channel {int(c)}" for c in tr.channels]
+        self.rec.log("/traces/u", rr.SeriesLines(names=names), static=True)
+        self.rec.log("/traces/y", rr.SeriesLines(names=names), static=True)
+        self.rec.send_columns("/traces/u", indexes=idx,
+                              columns=rr.Scalars.columns(scalars=np.asarray(tr.u, dtype=np.float64).T))
+        self.rec.send_columns("/traces/y", indexes=idx,
+                              columns=rr.Scalars.columns(scalars=np.asarray(tr.y, dtype=np.float64).T))
+
+    def finish(self, summary: RunSummary) -> None:
+        import rerun as rr
+
+        if not self.enabled:
+            return
+        info, rec = self._info, self.rec
+        last = self._last_slot if self._last_slot is not None else max(int(summary.slots) - 1, 0)
+        rec.set_time("slot", sequence=last)
+        rec.set_time("time", duration=(last + 1) * float(info.tau_s))
+        self._log_errors(np.asarray(summary.error, dtype=np.float64))
+        rows = "\n".join(f"| {k} | {v} |" for k, v in summary.scalars().items())
+        rec.log("/summary", rr.TextDocument(f"# run summary\n\n| | |\n|---|---|\n{rows}\n",
+                                            media_type="text/markdown"))
+
+    def close(self) -> None:
+        """Flush and disconnect (writes the .rrd footer). Never raises; warns on failure."""
+        if self.closed:
+            return
+        self.closed = True
+        if not self.enabled:
+            return
+        try:
+            self.rec.flush(timeout_sec=self.flush_timeout_s)
+        except Exception as exc:
+            self._warn(f"Rerun flush failed ({exc}); the viewer may miss the end of the run")
+        try:
+            self.rec.disconnect()
+        except Exception as exc:
+            self._warn(f"Rerun disconnect failed ({exc})")
+
+
+def replay(store_path, viewer, rows: int | None = None) -> int:
+    """Send a Zarr run store's events into ``viewer`` (any Observer) in protocol order.
+
+    Snapshots are sent right after the slot block that contains them. Does not close the
+    viewer. Returns the number of slots replayed.
+    """
+    from .record import open_run
+
+    store = open_run(store_path)
+    viewer.start(store.run_info())
+    snaps = list(store.snapshots())
+    n = 0
+    for block in store.slot_blocks(rows):
+        viewer.slots(block)
+        n += len(block)
+        last = int(block.slot[-1])
+        while snaps and snaps[0].slot <= last:
+            viewer.snapshot(snaps.pop(0))
+    for s in snaps:
+        viewer.snapshot(s)
+    tr = store.traces()
+    if tr is not None:
+        viewer.traces(tr)
+    summary = store.run_summary()
+    if summary is not None:
+        viewer.finish(summary)
+    return n

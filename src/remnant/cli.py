@@ -42,6 +42,7 @@ def cli():
 
     \b
     Examples:
+      remnant paper --plot paper.png
       remnant bench engine --quick
     """
 
@@ -82,6 +83,259 @@ def bench_engine_cmd(count, levels, repeats, quick, as_json):
         _dump_json(result)
     else:
         click.echo(format_engine(result))
+
+
+def _lambda_value(value):
+    if value is None or value == "auto":
+        return value
+    try:
+        return float(value)
+    except ValueError:
+        raise click.BadParameter(f"expected a number or 'auto', got {value!r}") from None
+
+
+@cli.command("paper")
+@click.option("--material", default="paper", show_default=True, help="Material of the scenario.")
+@click.option("--rule", type=click.Choice(["fixed", "secant"]), default="fixed", show_default=True,
+              help="Update law: the paper's fixed gain, or the safeguarded secant.")
+@click.option("--lambda", "lam", default=None, help="Gain lambda, or 'auto' = 1/max(Gamma^Q)  [paper: 0.28]")
+@click.option("--target", type=float, default=None, help="Desired remnant gamma_d in nm  [paper: 250]")
+@click.option("--pulses", type=click.IntRange(1, 100000), default=None, help="Pulses in the train  [paper: 20]")
+@click.option("--w0", type=float, default=None, help="First amplitude w_0 in V  [paper: 500]")
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False, writable=True), default=None,
+              help="Write a Fig. 3-like PNG here.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def paper_cmd(material, rule, lam, target, pulses, w0, plot_path, as_json):
+    """Run the paper's simulation: recursive remnant control of a butterfly PZT actuator.
+
+    \b
+    Paper material and its I0, lambda = 0.28, gamma_d = 250 nm, w0 = 500 V,
+    tau = 1 s, 20 pulses, then the input is held at zero.
+    Examples:
+      remnant paper --plot paper.png
+      remnant paper --rule secant --json
+    """
+    from .paper import PaperScenario, plot_paper, run_paper, with_overrides
+
+    sc = with_overrides(PaperScenario(), material=material, rule=rule, lam=_lambda_value(lam), target=target,
+                        pulses=pulses, w0=w0)
+    if plot_path:
+        _check_writable(plot_path)
+    result = run_paper(sc)
+    for w in result.warnings:
+        click.echo(f"warning: {w}", err=True)
+    if plot_path:
+        plot_paper(result, plot_path)
+    if as_json:
+        _dump_json(result.as_json())
+        return
+    click.echo(f"material {result.material.name}: Gamma2+^Q = {result.gamma_2plus:.3f}, "
+               f"Gamma1-^Q = {result.gamma_1minus:.3f}, gamma in [{result.gamma_min:.2f}, {result.gamma_max:.2f}] nm")
+    click.echo(f"lambda = {result.lam:.4g} (bound {result.lambda_bound:.4g}), rule {sc.rule}, "
+               f"gamma_d = {result.gamma_d:g} nm")
+    click.echo(f"{'k':>3} {'w_k [V]':>10} {'remnant [nm]':>13} {'e_k [nm]':>10}")
+    for k in range(sc.pulses + 1):
+        wk = f"{result.w[k]:10.2f}" if k < sc.pulses else " " * 10
+        click.echo(f"{k:>3} {wk} {result.remnant[k]:13.3f} {result.error[k]:10.3f}")
+    n1 = result.pulses_to(1.0)
+    click.echo(f"|e| <= 1 nm after {n1} pulses" if n1 > 0 else "|e| never reached 1 nm")
+    if plot_path:
+        click.echo(f"figure written to {plot_path}")
+
+
+def _check_writable(path) -> None:
+    """Fail early, before any work, when an output file cannot be written."""
+    import os
+
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise UserError(f"cannot write {path}: folder {folder} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise UserError(f"cannot write {path}: folder {folder} is not writable")
+
+
+# -- run stores: inspect and view ------------------------------------------------------------
+
+
+def _format_value(v) -> str:
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, dict):
+        return json.dumps(v, default=str)
+    return "" if v is None else str(v)
+
+
+@cli.command("inspect")
+@click.argument("store", type=click.Path(file_okay=False))
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of the table.")
+def inspect_cmd(store, as_json):
+    """Summarize a run store (RUN.zarr): status, array, sizes, convergence, residual.
+
+    \b
+    Status is 'running' for a run that is going on or died without finishing,
+    'complete' or 'failed' (with the reason) once it ended.
+    Examples:
+      remnant inspect run.zarr
+      remnant inspect run.zarr --json
+    """
+    from .io.record import open_run
+
+    info = open_run(store).describe()
+    if as_json:
+        _dump_json(info)
+        return
+    rows = [("status", info["status"] + (f" ({info['reason']})" if info.get("reason") else "")),
+            ("array", info["array"]), ("channels", info["channels"]), ("drivers", info["drivers"]),
+            ("tau [s]", info["tau_s"]), ("seed", info["seed"]), ("slots", info["slots"]),
+            ("snapshots", info["snapshots"]), ("traced channels", info["traced_channels"])]
+    optional = [("pulses", "pulses"), ("converged", "converged"), ("channels converged", "channels_converged"),
+                ("target RMS [nm]", "target_rms_nm"), ("residual RMS [nm]", "residual_rms_nm"),
+                ("residual PV [nm]", "residual_pv_nm"), ("max |e| [nm]", "max_abs_error_nm"),
+                ("mirror time [s]", "mirror_time_s"), ("energy [J]", "energy_j"), ("wall [s]", "wall_s"),
+                ("re-entries", "reentries"), ("unreachable", "unreachable"),
+                ("last slot", "last_slot"), ("RMS after last slot [nm]", "last_rms_error_nm"),
+                ("converged after last slot", "last_converged"),
+                ("started", "started_at"), ("finished", "finished_at")]
+    rows += [(label, info[key]) for label, key in optional if info.get(key) is not None]
+    rows += [("scenario", info["scenario"]), ("versions", info["versions"])]
+    width = max(len(label) for label, _ in rows)
+    click.echo(f"run store {info['path']}")
+    for label, value in rows:
+        click.echo(f"  {label:<{width}}  {_format_value(value)}")
+
+
+@cli.command("view")
+@click.argument("store", type=click.Path(file_okay=False))
+@click.option("--rrd", type=click.Path(dir_okay=False), default=None,
+              help="Save a Rerun recording here (no viewer needed); open it with `rerun FILE.rrd`.")
+@click.option("--view", "spawn", is_flag=True, help="Spawn the Rerun viewer (needs a display).")
+@click.option("--connect", default=None, metavar="URL",
+              help="Stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy.")
+def view_cmd(store, rrd, spawn, connect):
+    """Replay a run store (RUN.zarr) into Rerun: a .rrd file, a new viewer, or a running one.
+
+    \b
+    With no option it spawns the viewer (when there is a display).
+    Examples:
+      remnant view run.zarr --rrd run.rrd && rerun run.rrd
+      remnant view run.zarr --view
+      remnant view run.zarr --connect rerun+http://127.0.0.1:9876/proxy
+    """
+    import warnings
+
+    from .io.record import open_run
+    from .io.viewer import RerunViewer, display_available, replay
+
+    run = open_run(store)  # missing or not a run store: exit 2 before any viewer starts
+    if not (rrd or spawn or connect):
+        spawn = True
+    if spawn and not (rrd or connect) and not display_available():
+        raise UserError("no display (DISPLAY and WAYLAND_DISPLAY are unset): pass --rrd FILE.rrd and open it "
+                        "with `rerun FILE.rrd`, or --connect URL")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        viewer = RerunViewer(rrd=rrd, spawn=spawn, connect=connect)
+        try:
+            if not viewer.enabled:
+                raise UserError("nothing to show the run in: " + ("; ".join(viewer.messages) or "no output"))
+            n = replay(store, viewer)
+        finally:
+            viewer.close()
+    for w in caught:
+        click.echo(f"warning: {w.message}", err=True)
+    click.echo(f"replayed {n} slots and {run.n_snapshots} snapshots of {store} (status {run.status})")
+    if rrd:
+        click.echo(f"recording saved to {rrd}; open it with `rerun {rrd}`")
+
+
+# -- identify: Preisach weights from measured loops (issue 7) ----------------------------------
+
+
+def _identify_lam(value):
+    if value is None or value == "cv":
+        return value
+    try:
+        return float(value)
+    except ValueError:
+        raise UserError(f"--lam must be a number or 'cv', got {value!r}") from None
+
+
+@cli.command("identify")
+@click.argument("loops", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--levels", type=click.IntRange(2, 512), default=64, show_default=True, help="Preisach levels n.")
+@click.option("--method", type=click.Choice(["smooth", "ridge", "lstsq", "nnls", "bounded"]), default="smooth",
+              show_default=True, help="Solver (see remnant.preisach.identify).")
+@click.option("--lam", default=None, help="Ridge (ridge: 0.1) or smoothness (smooth: 1e10) weight, or 'cv'.")
+@click.option("--design", type=click.Choice(["cell", "relay"]), default="cell", show_default=True,
+              help="Engine cells, or relays at the cell centres (Groningen).")
+@click.option("--umin", type=float, default=None, help="Grid lower end in V  [default: -max|V|, rounded up]")
+@click.option("--umax", type=float, default=None, help="Grid upper end in V  [default: +max|V|, rounded up]")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False), required=True, help="Material file (.npz).")
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
+              help="Write a PNG of measured vs fitted loops.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def identify_cmd(loops, levels, method, lam, design, umin, umax, out_path, plot_path, as_json):
+    """Identify Preisach weights from measured periodic loops and save the material.
+
+    \b
+    Each LOOP.csv holds one period: '#' comments, the header
+    'voltage_V,displacement_nm', one sample per line. Every loop gets its
+    own output offset; the unknown initial state is handled by running the
+    period twice and fitting the second (see remnant.preisach.identify).
+    Example:
+      remnant identify pnzt-loop-1300V.csv pnzt-loop-1600V.csv \\
+          --levels 64 --method smooth --out pnzt.npz --plot fit.png --json
+    """
+    import os
+
+    import numpy as np
+
+    from .preisach.identify import identify
+
+    for p in [out_path] + ([plot_path] if plot_path else []):
+        folder = os.path.dirname(os.path.abspath(p))
+        if not os.path.isdir(folder):
+            raise UserError(f"cannot write {p}: folder {folder} does not exist")
+    if (umin is None) != (umax is None):
+        raise UserError("give both --umin and --umax, or neither")
+    grid = None if umin is None else (umin, umax)
+    res = identify(list(loops), levels=levels, method=method, lam=_identify_lam(lam), grid=grid, design=design)
+    res.material.save(out_path)
+    if plot_path:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(7, 5))
+        for k, lf in enumerate(res.loops):
+            c = f"C{k}"
+            ax.plot(lf.u, lf.y, ".", ms=2.5, color=c, label=f"{os.path.basename(lf.name)} measured")
+            ax.plot(np.append(lf.u, lf.u[:1]), np.append(lf.fitted, lf.fitted[:1]), "-", lw=1, color=c,
+                    label=f"fit, RMS {lf.rms_pct:.2f}% of span")
+        ax.set_xlabel("input (V)")
+        ax.set_ylabel("output (nm)")
+        ax.set_title(f"{method}, {levels} levels: RMS {res.rms_pct:.2f}% of span")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(plot_path, dpi=110)
+        plt.close(fig)
+    if as_json:
+        out = res.to_dict()
+        out["out"] = str(out_path)
+        if plot_path:
+            out["plot"] = str(plot_path)
+        _dump_json(out)
+    else:
+        cond = f"{res.condition:.3g}" if np.isfinite(res.condition) else "inf"
+        click.echo(f"{method}, {levels} levels on [{res.material.u_min:g}, {res.material.u_max:g}]: "
+                   f"RMS {res.rms:.3g} = {res.rms_pct:.2f}% of span {res.span:.4g}; condition {cond} "
+                   f"(rank {res.rank} of {res.unknowns})")
+        for lf in res.loops:
+            click.echo(f"  {lf.name}: RMS {lf.rms_pct:.2f}% of {lf.span:.4g}, offset {lf.offset:.4g}")
+        click.echo(f"material written to {out_path}" + (f", figure to {plot_path}" if plot_path else ""))
 
 
 def main(argv=None):

@@ -12,9 +12,17 @@ remark): ``w_{k+1} = w_k + lambda * e_k``.
 The safeguarded secant rule uses the last two pairs ``(w, gamma)``:
 ``w_{k+1} = w_k - e_k / s_k`` with ``s_k = (gamma_k - gamma_{k-1}) / (w_k -
 w_{k-1})``. It falls back to the paper's step when the slope is unusable (no
-earlier pulse, equal amplitudes, a slope of the wrong sign or zero, which is
-what a pulse inside the last loop gives, or steeper than the sector bound
-allows) and its step is never longer than the range. Both stay in the clamps.
+earlier pulse, equal amplitudes, the two pulses on different branches, a
+slope of the wrong sign or zero, which is what a pulse inside the last loop
+gives, or steeper than the sector bound allows), and its step is never longer
+than ``SECANT_TRUST`` fixed-gain steps: on a convex remnant curve an
+unbounded secant from below overshoots far. Both rules stay in the clamps.
+
+Hysteresis leaves a dead zone: after a pulse to ``w_k > 0``, pulses with
+``0 <= w <= w_k`` change nothing (Prop. 3.1). The paper's scenario rises
+monotonically and never meets it, but a correction that reverses direction,
+or a channel nudged by crosstalk, does. ``reversal="edge"`` starts each step
+at the dead zone's edge, read off the engine's memory.
 """
 
 from __future__ import annotations
@@ -28,22 +36,59 @@ from ..preisach import ActuatorBank
 from ..preisach.kernels import _clip, _everett, _move
 
 RULES = {"fixed": 0, "secant": 1}
+REVERSALS = {"paper": False, "edge": True}
+SECANT_TRUST = 2.0  # a secant step is at most this many fixed-gain steps
 
 
 @inline_kernel
-def _next_amplitude(rule, w, e, w_prev, g_prev, g, lam, sign, slope_max, lo, hi):
-    """One update of the amplitude from the last error (fixed gain or secant)."""
-    step = -sign * lam * e
-    if rule == 1 and w != w_prev and w_prev == w_prev:  # w_prev is nan before the 2nd pulse
-        s = (g - g_prev) / (w - w_prev)
-        if s * sign > 0.0 and abs(s) <= slope_max:
-            step = -e / s
-            span = hi - lo
-            if step > span:
-                step = span
-            elif step < -span:
-                step = -span
-    nxt = w + step
+def _dead_zone(S, i, K):
+    """``(m, M)``: pulses ``0 -> w -> 0`` with ``m <= w <= M`` leave actuator ``i``'s remnant alone.
+
+    ``K`` is the depth of its stack.
+
+    These are ``m_{k+1} = l_beta^m(0, I)`` and ``M_{k+1} = l_alpha^M(0, I)`` of
+    Prop. 3.1, read off the memory stack of an actuator whose input is at zero:
+    one edge is zero, the other the turning point its current segment starts at.
+    """
+    top = S[i, K]
+    if K & 1 == 1:  # rising from the minimum ``top`` to 0
+        return min(top, 0.0), 0.0
+    return 0.0, max(top, 0.0)
+
+
+@inline_kernel
+def _next_amplitude(rule, w, e, w_prev, g_prev, g, lam, sign, slope_max, lo, hi, aware, m_edge, M_edge):
+    """The next amplitude from the last pulse ``w`` and its error ``e`` (fixed gain or secant).
+
+    The step has the size ``lambda |e|`` (or ``|e / s|`` for a usable secant
+    slope ``s``) and the direction that moves the remnant towards the target.
+    ``aware`` off is the paper's law as written, ``w_{k+1} = w_k - lambda e_k``.
+    With ``aware`` on, the step starts from ``w_k`` or from the edge of the
+    dead zone ``[m, M]`` on its side, whichever lies farther in the step's
+    direction: amplitudes inside the dead zone change nothing (Prop. 3.1), so
+    a step that reverses direction, or follows a crosstalk pulse that went
+    past ``w_k``, would otherwise spend pulses crossing it. When crosstalk
+    only nicked the memory, re-applying ``w_k`` first restores it. In the
+    paper's monotone regime the edge is ``w_k`` and both laws agree.
+    """
+    if e == 0.0:
+        return w
+    direction = -sign if e > 0.0 else sign
+    size = lam * abs(e)
+    span = hi - lo
+    if rule == 1 and w != w_prev and w_prev == w_prev:  # w_prev is nan when unusable
+        # the last two pulses must have moved outward on the side the step goes to,
+        # else they lie on different branches of the hysteresis and their slope means nothing
+        if (w - w_prev) * direction > 0.0 and w * direction > 0.0:
+            s = (g - g_prev) / (w - w_prev)
+            if s * sign > 0.0 and abs(s) <= slope_max:
+                size = min(abs(e / s), SECANT_TRUST * size, span)
+    base = w
+    if aware:
+        edge = M_edge if direction > 0.0 else m_edge
+        if edge * direction > w * direction:
+            base = edge
+    nxt = base + direction * size
     if nxt < lo:
         nxt = lo
     elif nxt > hi:
@@ -52,7 +97,7 @@ def _next_amplitude(rule, w, e, w_prev, g_prev, g, lam, sign, slope_max, lo, hi)
 
 
 @parallel_kernel
-def _control(idx, w0, gamma_d, rule, lam, sign, slope_max, lo, hi, tol, max_pulses,
+def _control(idx, w0, gamma_d, rule, lam, sign, slope_max, lo, hi, tol, max_pulses, aware,
              T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops,
              w_out, g_out, pulses_out):
     """Recursive remnant control of the actuators ``idx`` (one thread per channel).
@@ -84,7 +129,9 @@ def _control(idx, w0, gamma_d, rule, lam, sign, slope_max, lo, hi, tol, max_puls
             e = g - gamma_d[r]
             if abs(e) <= tol:
                 break
-            nxt = _next_amplitude(rule, w, e, w_prev, g_prev, g, lam, sign, slope_max, lo, hi)
+            m_edge, M_edge = _dead_zone(S, i, K)
+            nxt = _next_amplitude(rule, w, e, w_prev, g_prev, g, lam, sign, slope_max, lo, hi, aware,
+                                  m_edge, M_edge)
             w_prev = w
             g_prev = g
             w = nxt
@@ -132,7 +179,7 @@ class ControlTrace:
 
 def run_control(bank: ActuatorBank, gamma_d, w0, *, lam: float, clamp: tuple[float, float],
                 rule: str = "fixed", tol: float = 0.0, max_pulses: int = 20, sign: int = 1,
-                slope_max: float = np.inf, channels=None) -> ControlTrace:
+                slope_max: float = np.inf, reversal: str = "paper", channels=None) -> ControlTrace:
     """Run the recursive remnant law on some channels of a bank until ``|e_k| <= tol``.
 
     Parameters
@@ -157,9 +204,14 @@ def run_control(bank: ActuatorBank, gamma_d, w0, *, lam: float, clamp: tuple[flo
     slope_max : float
         Largest credible ``|d gamma / d w|`` (the sector bound); steeper secant
         slopes are not trusted.
+    reversal : {"paper", "edge"}
+        ``"paper"`` is the paper's law as written; ``"edge"`` starts each step
+        at the edge of the dead zone of Prop. 3.1 (see :func:`_next_amplitude`).
     channels : array_like of int, optional
         Distinct channels to control (default: all).
     """
+    if reversal not in REVERSALS:
+        raise ValueError(f"reversal must be one of {sorted(REVERSALS)}, got {reversal!r}")
     if rule not in RULES:
         raise ValueError(f"rule must be one of {sorted(RULES)}, got {rule!r}")
     if not (np.isfinite(lam) and lam > 0):
@@ -188,7 +240,7 @@ def run_control(bank: ActuatorBank, gamma_d, w0, *, lam: float, clamp: tuple[flo
     T, u_min, u_max, inv, n = bank._grid()
     s = bank.state
     _control(idx, w_start, gd, RULES[rule], float(lam), float(sign), float(slope_max), lo, hi, float(tol),
-             int(max_pulses), T, u_min, u_max, inv, n, s.stack, s.psum, s.depth, s.last, bank.gain,
+             int(max_pulses), REVERSALS[reversal], T, u_min, u_max, inv, n, s.stack, s.psum, s.depth, s.last, bank.gain,
              bank.offset, s.drops, w_out, g_out, used)
     remnant = np.concatenate([g0[:, None], g_out], axis=1)
     error = remnant - gd[:, None]
@@ -219,6 +271,7 @@ class RemnantController:
     slope_max : float
         ``max(Gamma2+^Q, Gamma1-^Q)``: the steepest remnant slope the sector
         bounds allow (used to distrust secant slopes).
+    reversal : {"paper", "edge"}
     """
 
     alpha2: float
@@ -230,6 +283,7 @@ class RemnantController:
     max_pulses: int = 20
     sign: int = 1
     slope_max: float = np.inf
+    reversal: str = "paper"
 
     @property
     def gain_warning(self) -> str | None:
@@ -243,4 +297,4 @@ class RemnantController:
         """Pulse the channels until ``|e_k| <= tol`` or ``max_pulses``; see :func:`run_control`."""
         return run_control(bank, gamma_d, w0, lam=self.lam, clamp=(self.beta2, self.alpha2), rule=self.rule,
                            tol=self.tol, max_pulses=self.max_pulses, sign=self.sign, slope_max=self.slope_max,
-                           channels=channels)
+                           reversal=self.reversal, channels=channels)

@@ -2,7 +2,32 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
+from pathlib import Path
 
-def pnzt():
-    """PNZT butterfly material identified from measured loops. Not identified yet."""
-    raise NotImplementedError("the PNZT material has not been identified yet")
+from .material import Material
+
+#: The shipped file, written by ``examples/identify_pnzt.py`` (layout: :meth:`Material.save`).
+PNZT_FILE = Path(__file__).resolve().parent / "data" / "pnzt.npz"
+
+
+@lru_cache(maxsize=1)
+def _load() -> Material:
+    return Material.load(PNZT_FILE)
+
+
+def pnzt() -> Material:
+    """PNZT butterfly material identified from three measured loops (input V, output nm).
+
+    Made by ``examples/identify_pnzt.py``: the default ``smooth`` method of
+    :func:`remnant.preisach.identify.identify` fitted to one period each of
+    the 0.5 Hz triangular sweeps at 1300, 1400 and 1600 V
+    (``pnzt-loop-*.csv``), 128 levels on ``[-1600, 1600]`` V; RMS error of
+    the fit 0.9% of the loop span. The loops' own zeros are arbitrary, so the
+    material carries no output offset.
+
+    For remnant control (see the example's report) use ``Q`` with
+    ``alpha2 = 1600``, ``beta2 = -175`` (``mu >= 0`` there) and
+    ``I0 = Interface([1600, -175, 0])``.
+    """
+    return _load()

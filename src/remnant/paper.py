@@ -1,0 +1,244 @@
+"""The paper's simulation (Sec. V): recursive remnant control of a butterfly PZT actuator.
+
+A run is a plain function over plain data: :func:`run_paper` takes a
+:class:`PaperScenario` and returns a :class:`PaperResult`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .control import ControlTrace, RemnantController
+from .preisach import ActuatorBank, Material
+from .preisach import materials as _materials
+from .preisach.theory import check_conditions, lambda_bound, remnant_range, sector_bounds
+
+
+@dataclass(frozen=True)
+class PaperScenario:
+    """The scenario of the paper's Fig. 3, with the values it used as defaults.
+
+    Attributes
+    ----------
+    lam : float or "auto"
+        Gain ``lambda`` (0.28); ``"auto"`` takes ``1 / max(Gamma2+^Q, Gamma1-^Q)``.
+    target : float
+        Desired remnant ``gamma_d`` in nm (250).
+    w0 : float
+        First amplitude ``w_0`` in V (500).
+    pulses : int
+        Pulses in the train (20); the input is then held at zero.
+    rule : {"fixed", "secant"}
+    tau : float
+        Pulse length in s (1).
+    samples_per_pulse : int
+        Samples of each pulse in the u(t), y(t) traces (the engine itself
+        needs only the turning points).
+    hold : int
+        Pulse lengths of zero input shown after the train.
+    material : str
+        ``"paper"`` (the calibrated butterfly of the paper).
+    """
+
+    lam: float | str = 0.28
+    target: float = 250.0
+    w0: float = 500.0
+    pulses: int = 20
+    rule: str = "fixed"
+    tau: float = 1.0
+    samples_per_pulse: int = 100
+    hold: int = 4
+    material: str = "paper"
+
+
+@dataclass(frozen=True)
+class PaperResult:
+    """What the paper's simulation gives.
+
+    Attributes
+    ----------
+    scenario : PaperScenario
+    material : Material
+    gamma_2plus, gamma_1minus : float
+        ``Gamma2+^Q`` and ``Gamma1-^Q`` of the material on Q.
+    gamma_min, gamma_max : float
+        Reachable remnants from ``I0`` (Lemma 4.1).
+    lam, lambda_bound : float
+        The gain used and the bound ``2 / max(Gamma^Q)`` of Prop. 4.2.
+    gamma_d : float
+        The target used (clamped into the reachable range when needed).
+    trace : ControlTrace
+        One channel: ``trace.remnant[0, 0]`` is gamma(I0), ``trace.w[0, k]``
+        produced ``trace.remnant[0, k + 1]``.
+    t, u, y : ndarray, shape (samples,)
+        Sampled time (s), input (V) and output (nm) of the run.
+    warnings : list of str
+        Unreachable target, gain at or above the bound, failed conditions.
+    """
+
+    scenario: PaperScenario
+    material: Material
+    gamma_2plus: float
+    gamma_1minus: float
+    gamma_min: float
+    gamma_max: float
+    lam: float
+    lambda_bound: float
+    gamma_d: float
+    trace: ControlTrace
+    t: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+    warnings: list = field(default_factory=list)
+
+    @property
+    def remnant(self) -> np.ndarray:
+        """``remnant[0]`` of I0, then one per pulse, shape (pulses + 1,)."""
+        return self.trace.remnant[0]
+
+    @property
+    def error(self) -> np.ndarray:
+        return self.trace.error[0]
+
+    @property
+    def w(self) -> np.ndarray:
+        """Amplitudes ``w_k``; ``w[k]`` produced ``remnant[k + 1]``, shape (pulses,)."""
+        return self.trace.w[0]
+
+    def pulses_to(self, tol: float) -> int:
+        """Pulses until ``|e_k| <= tol`` first holds (-1 if never)."""
+        return int(self.trace.pulses_to(tol)[0])
+
+    def as_json(self) -> dict:
+        return {
+            "material": self.material.name,
+            "gamma_2plus": self.gamma_2plus,
+            "gamma_1minus": self.gamma_1minus,
+            "gamma_max": self.gamma_max,
+            "gamma_min": self.gamma_min,
+            "lambda": self.lam,
+            "lambda_bound": self.lambda_bound,
+            "rule": self.scenario.rule,
+            "target": self.scenario.target,
+            "gamma_d": self.gamma_d,
+            "w0": self.scenario.w0,
+            "pulses": self.scenario.pulses,
+            "pulses_to_1nm": self.pulses_to(1.0),
+            "remnant": self.remnant.tolist(),
+            "error": self.error.tolist(),
+            "w": self.w.tolist(),
+            "warnings": list(self.warnings),
+        }
+
+
+def paper_setup(name: str):
+    """Material, I0, alpha2 and beta2 of a named scenario material."""
+    if name == "paper":
+        return _materials.paper(), _materials.PAPER_I0, _materials.PAPER_ALPHA2, _materials.PAPER_BETA2
+    raise ValueError(f"unknown material {name!r} for the paper scenario; choose 'paper'")
+
+
+def sampled_train(w: np.ndarray, samples_per_pulse: int, hold: int, tau: float):
+    """Time and input samples of the pulse train ``sum_k w_k v_k(t)`` (paper Eq. 4), then zeros.
+
+    Each pulse has its peak on a sample and ends exactly at zero.
+    """
+    half = max(samples_per_pulse // 2, 1)
+    phase = np.concatenate([np.arange(1, half + 1) / half, np.arange(half - 1, -1, -1) / half])  # (2 half,)
+    per = phase.size
+    u = np.concatenate([[0.0], (w[:, None] * phase[None, :]).ravel(), np.zeros(hold * per)])
+    t = np.arange(u.size) * (tau / per)
+    return t, u
+
+
+def run_paper(scenario: PaperScenario = PaperScenario()) -> PaperResult:
+    """Run the paper's recursive remnant control scenario; see :class:`PaperScenario`."""
+    sc = scenario
+    if int(sc.pulses) != sc.pulses or sc.pulses < 1:
+        raise ValueError(f"pulses must be a positive integer, got {sc.pulses}")
+    for name in ("target", "w0", "tau"):
+        if not np.isfinite(getattr(sc, name)):
+            raise ValueError(f"{name} must be finite, got {getattr(sc, name)}")
+    if not sc.tau > 0:
+        raise ValueError(f"tau must be positive, got {sc.tau}")
+    material, I0, alpha2, beta2 = paper_setup(sc.material)
+    warnings = []
+    report = check_conditions(material, I0, alpha2, beta2)
+    if not report.ok:
+        warnings.extend(f"condition of Prop. 3.3 fails: {f}" for f in report.failures)
+    sign = report.sign if report.sign != 0 else 1
+    bounds = sector_bounds(material, alpha2=alpha2, beta2=beta2)
+    lam_bound = lambda_bound(bounds)
+    slope_max = max(abs(bounds.gamma2_plus), abs(bounds.gamma1_minus))
+    rr = remnant_range(material, I0, alpha2, beta2)
+    gd = float(sc.target)
+    if not rr.gamma_min <= gd <= rr.gamma_max:
+        clamped = float(np.clip(gd, rr.gamma_min, rr.gamma_max))
+        warnings.append(f"target {gd:g} nm is unreachable from I0 (range [{rr.gamma_min:.2f}, "
+                        f"{rr.gamma_max:.2f}] nm): clamped to {clamped:.2f}")
+        gd = clamped
+    if sc.lam == "auto":
+        lam = 1.0 / slope_max
+    else:
+        lam = float(sc.lam)
+        if not (np.isfinite(lam) and lam > 0):
+            raise ValueError(f"lambda must be a positive number or 'auto', got {sc.lam!r}")
+    # the fixed gain is the paper's law as written; the secant (ours) may overshoot, and then
+    # comes back across the dead zone of Prop. 3.1 from its edge
+    reversal = "paper" if sc.rule == "fixed" else "edge"
+    ctrl = RemnantController(alpha2=alpha2, beta2=beta2, lam=lam, lambda_bound=lam_bound, rule=sc.rule,
+                             tol=0.0, max_pulses=int(sc.pulses), sign=sign, slope_max=slope_max,
+                             reversal=reversal)
+    if ctrl.gain_warning:
+        warnings.append(ctrl.gain_warning)
+    bank = ActuatorBank(material, 1, initial=I0)
+    trace = ctrl.run(bank, gd, sc.w0)
+    # the sampled u(t), y(t) of the same run, from the same I0
+    t, u = sampled_train(trace.w[0], sc.samples_per_pulse, sc.hold, sc.tau)
+    y = ActuatorBank(material, 1, initial=I0).apply(u[None, :])[0]
+    return PaperResult(scenario=sc, material=material, gamma_2plus=bounds.gamma2_plus,
+                       gamma_1minus=bounds.gamma1_minus, gamma_min=rr.gamma_min, gamma_max=rr.gamma_max,
+                       lam=lam, lambda_bound=lam_bound, gamma_d=gd, trace=trace, t=t, u=u, y=y,
+                       warnings=warnings)
+
+
+def plot_paper(result: PaperResult, path) -> None:
+    """Write a three-panel figure like the paper's Fig. 3 to ``path`` (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sc = result.scenario
+    k = np.arange(sc.pulses)
+    fig, ax = plt.subplots(3, 1, figsize=(7.5, 7.5), sharex=False)
+    ax[0].plot(result.t, result.u, lw=1)
+    ax[0].plot((k + 0.5) * sc.tau, result.w, "r.", ms=8, label="$w_k$")
+    ax[0].set_ylabel("input u(t) [V]")
+    ax[0].legend(loc="lower right")
+    ax[1].plot(result.t, result.y, lw=1)
+    ax[1].plot(np.arange(sc.pulses + 1) * sc.tau, result.remnant, "r.", ms=8, label=r"remnant $\gamma(w_k, I_k)$")
+    ax[1].axhline(result.gamma_d, color="k", ls="--", lw=1, label=r"$\gamma_d$")
+    ax[1].set_ylabel("output y(t) [nm]")
+    ax[1].legend(loc="lower right")
+    kk = np.arange(sc.pulses + 1)
+    ax[2].stem(kk, result.error, basefmt="k-")
+    ax[2].set_ylabel("$e_k$ [nm]")
+    ax[2].set_xlabel("k (pulses)")
+    for a in ax[:2]:
+        a.set_xlabel("t [s]")
+    fig.suptitle(f"Recursive remnant control, {result.material.name}: lambda = {result.lam:.3g}, "
+                 f"rule = {sc.rule}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def with_overrides(scenario: PaperScenario, **kw) -> PaperScenario:
+    """The scenario with the given fields replaced (``None`` values are ignored)."""
+    return replace(scenario, **{k: v for k, v in kw.items() if v is not None})
+
+
+__all__ = ["PaperScenario", "PaperResult", "run_paper", "plot_paper", "sampled_train", "with_overrides"]

@@ -1,0 +1,54 @@
+"""`remnant identify` end to end on a small synthetic loop file."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+from click.testing import CliRunner
+
+from remnant.cli import cli
+from remnant.preisach import ActuatorBank, Material
+
+
+def _loop_file(path):
+    m = Material.from_function(lambda a, b: 0.02 * np.exp(-((a - 20) ** 2 + (b + 10) ** 2) / 2000), -100, 100, 8)
+    turns = [0, 90, -90, 40, -30, 0]
+    u = np.concatenate([np.linspace(a, b, 25, endpoint=False) for a, b in zip(turns[:-1], turns[1:])]) + 0.3
+    bank = ActuatorBank(m, 1)
+    bank.apply(u[None, :])
+    y = bank.apply(u[None, :])[0]
+    y -= y[0]
+    path.write_text("# synthetic\nvoltage_V,displacement_nm\n" + "".join(f"{a:.6f},{b:.9f}\n" for a, b in zip(u, y)))
+    return path
+
+
+def test_identify_json_and_plot(tmp_path):
+    loop = _loop_file(tmp_path / "loop.csv")
+    out, png = tmp_path / "m.npz", tmp_path / "fit.png"
+    r = CliRunner().invoke(cli, ["identify", str(loop), "--levels", "8", "--method", "ridge", "--out", str(out),
+                                 "--plot", str(png), "--json"])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.output)
+    for key in ("method", "levels", "rms_nm", "span_nm", "rms_pct", "condition", "offset_nm", "loops"):
+        assert key in d
+    assert d["method"] == "ridge" and d["levels"] == 8 and len(d["loops"]) == 1
+    assert d["rms_pct"] < 1.0
+    assert out.is_file() and Material.load(out).n == 8
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_identify_default_text(tmp_path):
+    loop = _loop_file(tmp_path / "loop.csv")
+    r = CliRunner().invoke(cli, ["identify", str(loop), "--levels", "8", "--out", str(tmp_path / "m.npz")])
+    assert r.exit_code == 0, r.output
+    assert "smooth, 8 levels" in r.output
+
+
+def test_identify_bad_file_exits_2(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("volts,nm\n1,2\n")
+    r = CliRunner().invoke(cli, ["identify", str(bad), "--out", str(tmp_path / "m.npz")])
+    assert r.exit_code == 2
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("Error: ") and "expected the header" in lines[0]

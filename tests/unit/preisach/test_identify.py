@@ -1,0 +1,162 @@
+"""Identification of Preisach weights from periodic loops (remnant.preisach.identify)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from remnant.preisach import ActuatorBank, Material
+from remnant.preisach.identify import cross_validate, design_matrix, identify, load_loop
+
+N = 6
+GRID = (-1.0, 1.0)
+
+
+def _sweep(turns, step=0.037):
+    """Piecewise-linear periodic input through ``turns`` from 0 back to (just before) 0."""
+    pts = [0.0] + list(turns) + [0.0]
+    seg = [np.linspace(a, b, max(2, int(abs(b - a) / step)), endpoint=False) for a, b in zip(pts[:-1], pts[1:])]
+    return np.concatenate(seg) + 1e-3  # off the grid nodes
+
+
+LOOPS = [_sweep([0.95, -0.9, 0.6, -0.45, 0.2, -0.1]), _sweep([0.7, -0.7]), _sweep([0.42, -0.8, 0.3, -0.25])]
+
+
+def _simulate(m: Material, u: np.ndarray, offset: float) -> np.ndarray:
+    bank = ActuatorBank(m, 1)
+    bank.apply(u[None, :])  # first period: the unknown initial state is wiped out
+    return bank.apply(u[None, :])[0] + offset
+
+
+def _material(signed: bool, seed: int = 1) -> Material:
+    rng = np.random.default_rng(seed)
+    mu = rng.uniform(0.1, 1.0, (N, N))
+    if signed:
+        mu *= rng.choice([-1.0, 1.0], (N, N))
+    return Material.from_weights(mu, *GRID)
+
+
+def _loops(m):
+    return [(u, _simulate(m, u, off)) for u, off in zip(LOOPS, (0.3, -1.2, 2.0))]
+
+
+def test_design_matches_engine():
+    m = _material(True)
+    u = LOOPS[0]
+    X = design_matrix(u, GRID, N)
+    ii, jj = np.tril_indices(N)
+    np.testing.assert_allclose(X @ m.mu[ii, jj], _simulate(m, u, 0.0), atol=1e-12)
+
+
+@pytest.mark.parametrize("signed,method", [(False, "nnls"), (False, "lstsq"), (True, "lstsq"), (True, "bounded")])
+def test_recovers_synthetic_material(signed, method):
+    m = _material(signed)
+    data = _loops(m)
+    res = identify(data, levels=N, method=method, grid=GRID,
+                   bounds=(-2.0, 2.0) if method == "bounded" else None)
+    scale = max(np.abs(y).max() for _, y in data)
+    for lf, (_, y) in zip(res.loops, data):
+        np.testing.assert_allclose(lf.fitted, y, atol=1e-6 * scale, rtol=0)
+    assert res.rms_pct < 1e-6
+    ident = res.identifiable
+    assert ident.sum() > 0, "the test inputs should identify some weights"
+    np.testing.assert_allclose(res.material.mu[ident], m.mu[ident], atol=1e-6 * np.abs(m.mu).max(), rtol=0)
+    assert res.rank <= res.unknowns and np.isfinite(res.condition)
+    # the offsets come back too, up to the constant of the unidentifiable relays
+    assert res.offset.shape == (3,)
+
+
+def test_smooth_and_ridge_fit_well():
+    m = Material.from_function(lambda a, b: np.exp(-((a - 0.3) ** 2 + (b + 0.2) ** 2) / 0.3), *GRID, N)
+    data = _loops(m)
+    for method in ("smooth", "ridge"):
+        res = identify(data, levels=N, method=method, grid=GRID, lam=1e-6)
+        assert res.rms_pct < 0.5, method
+    cv = cross_validate(data, levels=N, method="ridge", lam=1e-6, grid=GRID)
+    assert len(cv) == 3 and all(np.isfinite(c["rms_pct"]) for c in cv)
+
+
+def test_relay_design_at_nodes_is_the_engine():
+    m = _material(True)
+    u = np.array([0.0, 1 / 3, 2 / 3, 1.0, 1 / 3, -1 / 3, -1.0, -2 / 3, 0.0, 1 / 3, -1 / 3])  # nodes of n = 6
+    ii, jj = np.tril_indices(N)
+    np.testing.assert_allclose(design_matrix(u, GRID, N, "relay") @ m.mu[ii, jj], _simulate(m, u, 0.0), atol=1e-12)
+
+
+def test_save_load_round_trip(tmp_path):
+    m = _loops(_material(True))
+    res = identify(m, levels=N, method="lstsq", grid=GRID, name="synthetic")
+    path = res.material.save(tmp_path / "mat.npz")
+    back = Material.load(path)
+    np.testing.assert_array_equal(back.mu, res.material.mu)
+    assert (back.u_min, back.u_max, back.name) == (res.material.u_min, res.material.u_max, "synthetic")
+
+
+# -- bad files ------------------------------------------------------------------------------------------
+def _write(tmp_path, body, header="voltage_V,displacement_nm", name="loop.csv"):
+    p = tmp_path / name
+    p.write_text("# a comment\n" + (header + "\n" if header else "") + body)
+    return p
+
+
+def _good_body(n=40):
+    u = 100 * np.sin(2 * np.pi * np.arange(n) / n)
+    y = 5 * np.sin(2 * np.pi * np.arange(n) / n + 0.5)
+    return "".join(f"{a:.6f},{b:.6f}\n" for a, b in zip(u, y))
+
+
+def test_good_file_loads(tmp_path):
+    lp = load_loop(_write(tmp_path, _good_body()))
+    assert lp.u.size == 40 and lp.span > 0
+
+
+@pytest.mark.parametrize("header,body,match", [
+    ("volts,nm", None, r"line 2: expected the header 'voltage_V,displacement_nm'"),
+    ("voltage_V,displacement_nm,extra", None, "expected the header"),
+    (None, "1,2\n", "expected the header"),
+])
+def test_wrong_columns(tmp_path, header, body, match):
+    p = _write(tmp_path, body or _good_body(), header=header)
+    with pytest.raises(ValueError, match=match):
+        load_loop(p)
+
+
+def test_nan_named_with_line_and_column(tmp_path):
+    lines = _good_body().splitlines()
+    lines[4] = lines[4].split(",")[0] + ",nan"
+    p = _write(tmp_path, "\n".join(lines) + "\n")
+    with pytest.raises(ValueError, match=r"loop.csv line 7, column displacement_nm: nan is not a finite number"):
+        load_loop(p)
+
+
+def test_not_a_number(tmp_path):
+    p = _write(tmp_path, "1.0,abc\n" + _good_body())
+    with pytest.raises(ValueError, match=r"line 3, column displacement_nm: 'abc' is not a number"):
+        load_loop(p)
+
+
+def test_too_few_samples(tmp_path):
+    with pytest.raises(ValueError, match="only 5 samples; a loop needs at least 20"):
+        load_loop(_write(tmp_path, _good_body(5)))
+
+
+def test_non_periodic(tmp_path):
+    body = "".join(f"{v:.3f},{v / 10:.3f}\n" for v in np.linspace(0, 100, 50))
+    with pytest.raises(ValueError, match="not a periodic loop.*Trim the file to exactly one period"):
+        load_loop(_write(tmp_path, body))
+
+
+def test_voltage_outside_grid(tmp_path):
+    p = _write(tmp_path, _good_body())
+    with pytest.raises(ValueError, match=r"loop.csv line \d+: voltage [\d.]+ V is outside the grid \[-50, 50\] V; widen the grid"):
+        identify([p], levels=4, method="lstsq", grid=(-50, 50))
+
+
+def test_missing_file_and_bad_options(tmp_path):
+    with pytest.raises(ValueError, match="no such loop file"):
+        load_loop(tmp_path / "nope.csv")
+    p = _write(tmp_path, _good_body())
+    with pytest.raises(ValueError, match="method must be one of"):
+        identify([p], method="magic")
+    with pytest.raises(ValueError, match="lam must be a number or 'cv'"):
+        identify([p], method="ridge", lam="big")

@@ -143,6 +143,142 @@ def paper_cmd(material, rule, lam, target, pulses, w0, plot_path, as_json):
         click.echo(f"figure written to {plot_path}")
 
 
+class _Progress:
+    """One status line on stderr, rewritten after every chunk (only on a terminal)."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self.t0 = None
+
+    def __call__(self, run, block):
+        import time
+
+        if not self.enabled or block.slot.size == 0:
+            return
+        self.t0 = self.t0 or time.perf_counter()
+        n = run.mirror.channels
+        conv = int(block.converged[-1])
+        bar_w = 24
+        fill = int(bar_w * conv / max(n, 1))
+        click.echo(f"\r[{'#' * fill}{'.' * (bar_w - fill)}] slot {int(block.slot[-1]):>7}  converged {conv:>7}/{n}"
+                   f"  rms {float(block.rms_error[-1]):8.3f} nm  {time.perf_counter() - self.t0:6.1f} s",
+                   err=True, nl=False)
+
+    def close(self):
+        if self.enabled and self.t0 is not None:
+            click.echo("", err=True)
+
+
+@cli.command("run")
+@click.argument("array", required=False)
+@click.option("--target", default=None, help="Zernike terms like Z4=100,Z7=-30 (nm RMS), remnant=NM, "
+              "a height map (.npy/.csv/.png@PV) or a channel CSV  [default: Z4=100]")
+@click.option("--out", "out_path", type=click.Path(), default=None,
+              help="Zarr run store to write  [default: run.zarr]")
+@click.option("--no-store", is_flag=True, help="Write no run store.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing run store.")
+@click.option("--rrd", "rrd_path", type=click.Path(dir_okay=False), default=None,
+              help="Save a Rerun recording here  [default with no ARRAY: run.rrd]")
+@click.option("--view", "spawn", is_flag=True, help="Spawn the Rerun viewer (needs a display).")
+@click.option("--connect", default=None, metavar="URL", help="Stream to a running Rerun viewer.")
+@click.option("--rule", type=click.Choice(["fixed", "secant"]), default=None, help="Override the array's rule.")
+@click.option("--policy", type=click.Choice(["round-robin", "worst-first"]), default=None,
+              help="Override the array's scheduler policy.")
+@click.option("--seed", type=click.IntRange(0), default=0, show_default=True, help="Sensor noise seed.")
+@click.option("--clamp", is_flag=True, help="Clamp per-channel targets beyond reach instead of failing.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object with the result.")
+@click.option("--quiet", is_flag=True, help="No progress line.")
+def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, connect, rule, policy, seed, clamp,
+            as_json, quiet):
+    """Shape a mirror: reset, solve remnant targets, multiplexed recursive control.
+
+    With no ARRAY it runs the embedded default, dm-32x32 with a defocus
+    target (Z4=100), and writes run.zarr and run.rrd. ARRAY is a TOML file or
+    the name of a shipped array (see `remnant arrays`).
+
+    \b
+    Exit status: 0 converged, 1 ended without converging, 2 bad input.
+    Examples:
+      remnant run
+      remnant run hdm-64x64 --target Z4=80,Z7=-20 --policy worst-first --json
+    """
+    import sys
+
+    from .io.observers import Broadcast
+    from .mirror.arrayfile import load_array
+    from .shaping import shape
+
+    default = array is None
+    spec = load_array(array or "dm-32x32")
+    target = target or "Z4=100"
+    changes = {k: v for k, v in (("rule", rule), ("policy", policy)) if v}
+    if changes:
+        spec = spec.with_changes(controller=changes)
+    if out_path is None and not no_store:
+        out_path = "run.zarr"
+    if rrd_path is None and default:
+        rrd_path = "run.rrd"
+    observers = []
+    if out_path and not no_store:
+        from .io.record import ZarrRecorder
+
+        observers.append(ZarrRecorder(out_path, overwrite=overwrite))
+    if rrd_path or spawn or connect:
+        if rrd_path:
+            _check_writable(rrd_path)
+        from .io.viewer import RerunViewer
+
+        observers.append(RerunViewer(rrd=rrd_path, spawn=spawn, connect=connect))
+    progress = _Progress(enabled=not quiet and not as_json and sys.stderr.isatty())
+    with Broadcast(observers) as obs:
+        try:
+            result = shape(spec, target, seed=seed, observer=obs, progress=progress, clamp_target=clamp)
+        except KeyboardInterrupt:
+            progress.close()
+            raise UserError(f"interrupted; the store {out_path} is marked failed" if out_path else "interrupted")
+        finally:
+            progress.close()
+    out = result.as_json()
+    if as_json:
+        _dump_json(out)
+    else:
+        state = "converged" if result.converged else "did NOT converge"
+        click.echo(f"{spec.name}: {result.channels} channels, {result.drivers} drivers: {state} in {result.slots} "
+                   f"slots ({result.mirror_time_s:.3g} s of mirror time), {result.pulses} pulses, "
+                   f"{result.reentries} crosstalk re-entries")
+        click.echo(f"target RMS {result.target_rms_nm:.3f} nm; residual RMS {result.residual_rms_nm:.3f} nm "
+                   f"(PV {result.residual_pv_nm:.3f}) = fitting {result.fit_rms_nm:.3f} nm (grid alone "
+                   f"{result.grid_fit_rms_nm:.3f}) + control {result.control_rms_nm:.3f} nm")
+        click.echo(f"max |e| {result.max_abs_error_nm:.3f} nm, {result.unreachable} channels at their reach limit, "
+                   f"energy {result.energy_j:.4g} J, wall {result.wall_s:.2f} s")
+        for note in result.notes:
+            click.echo(f"note: {note}")
+        if out_path and not no_store:
+            click.echo(f"store: {out_path}  (remnant inspect {out_path})")
+        if rrd_path:
+            click.echo(f"recording: {rrd_path}  (rerun {rrd_path})")
+    if not result.converged:
+        bad = int((result.status != 1).sum())
+        click.echo(f"{bad} of {result.channels} channels did not reach |e| <= tol within their pulse limit", err=True)
+        sys.exit(1)
+
+
+@cli.command("arrays")
+def arrays_cmd():
+    """List the shipped actuator arrays and what they are.
+
+    \b
+    Example:
+      remnant arrays
+    """
+    from .mirror.arrayfile import shipped_arrays
+
+    rows = shipped_arrays()
+    width = max(len(n) for n, _ in rows)
+    for name, desc in rows:
+        click.echo(f"{name:<{width}}  {desc}")
+
+
 def _check_writable(path) -> None:
     """Fail early, before any work, when an output file cannot be written."""
     import os

@@ -12,6 +12,7 @@ import numpy as np
 
 from .control import ControlTrace, RemnantController
 from .preisach import ActuatorBank, Material
+from .preisach.signals import triangle_phase, triangle_train
 from .preisach import materials as _materials
 from .preisach.theory import check_conditions, lambda_bound, remnant_range, sector_bounds
 
@@ -145,10 +146,8 @@ def sampled_train(w: np.ndarray, samples_per_pulse: int, hold: int, tau: float):
 
     Each pulse has its peak on a sample and ends exactly at zero.
     """
-    half = max(samples_per_pulse // 2, 1)
-    phase = np.concatenate([np.arange(1, half + 1) / half, np.arange(half - 1, -1, -1) / half])  # (2 half,)
-    per = phase.size
-    u = np.concatenate([[0.0], (w[:, None] * phase[None, :]).ravel(), np.zeros(hold * per)])
+    per = triangle_phase(samples_per_pulse).size
+    u = np.concatenate([[0.0], triangle_train(w[None, :], samples_per_pulse)[0], np.zeros(hold * per)])
     t = np.arange(u.size) * (tau / per)
     return t, u
 

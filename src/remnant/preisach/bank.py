@@ -395,6 +395,17 @@ class ActuatorBank:
         s = self.state
         return {"drops": int(s.drops.sum()), "max_depth": int(s.depth.max()), "capacity": self.capacity}
 
+    def subset(self, channels) -> "ActuatorBank":
+        """An independent bank of some actuators (their state, gain and offset copied)."""
+        idx = self._channels(channels)
+        new = object.__new__(ActuatorBank)
+        new.material, new.count, new.capacity = self.material, int(idx.size), self.capacity
+        new.gain, new.offset = self.gain[idx].copy(), self.offset[idx].copy()
+        s = self.state
+        new.state = BankState(s.stack[idx].copy(), s.psum[idx].copy(), s.depth[idx].copy(), s.last[idx].copy(),
+                              s.drops[idx].copy())
+        return new
+
     def copy(self) -> "ActuatorBank":
         """An independent copy (state, gain and offset are copied; the material is shared)."""
         new = object.__new__(ActuatorBank)

@@ -1,0 +1,277 @@
+"""Multiplexed remnant control: drivers x channels x time slots, compiled.
+
+In each slot of length tau, every driver of every segment pulses one channel of
+its bank (chosen by the policy). A pulse of amplitude ``w`` on channel ``j``
+also reaches channel ``i`` as a pulse of amplitude ``c_ij * w`` in the same
+slot (crosstalk); all of these go through the Preisach engine, so crosstalk
+changes memory exactly as a pulse does. A sensor then measures the remnants
+of every channel the slot touched (with noise), and each pulsed channel takes
+its recursive update. A converged channel that crosstalk pushes out of
+tolerance re-enters. A segment stops when every channel is within tolerance or
+has used its pulse limit.
+
+The slot loop runs inside one numba kernel (parallel over segments, which
+share nothing); the Python side calls it once per chunk of slots so that
+observers and progress bars see the run as it goes.
+
+Sensor noise is a counter-based hash of ``(seed, slot, channel)``, so a run is
+bit-identical whatever the thread count and can be resumed at any chunk.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from .._jit import inline_kernel, parallel_kernel, prange
+from ..preisach.kernels import _clip, _everett, _move
+from .laws import _dead_zone, _next_amplitude
+
+ACTIVE, CONVERGED, EXHAUSTED = 0, 1, 2
+POLICIES = {"round-robin": 0, "worst-first": 1}
+
+_M1 = np.uint64(0x9E3779B97F4A7C15)
+_M2 = np.uint64(0xBF58476D1CE4E5B9)
+_M3 = np.uint64(0x94D049BB133111EB)
+
+
+@inline_kernel
+def _mix(z):
+    z = (z ^ (z >> np.uint64(30))) * _M2
+    z = (z ^ (z >> np.uint64(27))) * _M3
+    return z ^ (z >> np.uint64(31))
+
+
+@inline_kernel
+def _normal(seed, slot, channel):
+    """A standard normal number from the hash of ``(seed, slot, channel)`` (Box-Muller)."""
+    h = _mix(np.uint64(seed) * _M1 + np.uint64(slot) * _M2 + np.uint64(channel) + _M1)
+    h2 = _mix(h + _M1)
+    u1 = (np.float64(h >> np.uint64(11)) + 0.5) * (1.0 / 9007199254740992.0)
+    u2 = np.float64(h2 >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+    return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
+
+
+@parallel_kernel
+def _noise_many(seed, slot, out):
+    """``out[c]`` = the sensor's standard normal for channel ``c`` at ``slot``."""
+    for c in prange(out.shape[0]):
+        out[c] = _normal(seed, slot, c)
+
+
+@inline_kernel
+def _pulse_one(i, w, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops):
+    """Pulse 0 -> w -> 0 on actuator ``i`` (its input at zero); return its remnant."""
+    zero = _clip(0.0, u_min, u_max)
+    K = depth[i]
+    if last[i] != zero:
+        K = _move(S, P, i, K, last[i], zero, T, u_min, inv_du, n, drops)
+    wc = _clip(w, u_min, u_max)
+    K = _move(S, P, i, K, zero, wc, T, u_min, inv_du, n, drops)
+    K = _move(S, P, i, K, wc, zero, T, u_min, inv_du, n, drops)
+    depth[i] = K
+    last[i] = zero
+    return gain[i] * (P[i, K] + 2.0 * _everett(T, u_min, inv_du, n, zero, S[i, K])) + offset[i]
+
+
+@inline_kernel
+def _measure(c, g, slot, seed, noise, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_conv, g_idx,
+             drv_active, driver_of, pulses):
+    """Record a new measurement of channel ``c``; update status counters. Returns (e, reentered)."""
+    e = g + noise * _normal(seed, slot, c) - target[c]
+    old = e_meas[c]
+    seg_sum_e2[g_idx] += e * e - old * old
+    e_meas[c] = e
+    st = status[c]
+    reentered = 0
+    if abs(e) <= tol:
+        if st == ACTIVE:
+            drv_active[driver_of[c]] -= 1
+        if st != CONVERGED:
+            seg_conv[g_idx] += 1
+        status[c] = CONVERGED
+    elif st == CONVERGED:
+        reentered = 1
+        seg_conv[g_idx] -= 1
+        if pulses[c] < max_pulses:
+            status[c] = ACTIVE
+            drv_active[driver_of[c]] += 1
+        else:
+            status[c] = EXHAUSTED
+    return e, reentered
+
+
+@parallel_kernel
+def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, lo, hi, tol, max_pulses, noise,
+               cap_f, c_all,
+               seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, drv_ch, driver_of, xt_ptr, xt_idx, xt_val,
+               target, w_next, w_last, w_prev, g_prev, e_meas, pulses, status, rr_ptr, drv_active,
+               seg_sum_e2, seg_conv, seg_energy, seg_reentries, inp, touched, stack, trace_of,
+               T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops,
+               rec_ch, rec_w, rec_meas, rec_true, rec_err, rec_sum_e2, rec_conv_seg, rec_maxe_seg, rec_trace):
+    """Run ``nslots`` slots from ``slot0`` on every segment (parallel over segments).
+
+    Writes per slot and driver the pulsed channel (-1 when idle), ``w``, the
+    measured and true remnant and the error; per slot and segment the sum of
+    squared errors, the converged count and max ``|e|``; for traced channels
+    (``trace_of[c] >= 0``) the amplitude they felt in each slot into
+    ``rec_trace`` (which must come in zeroed). All state arrays are updated in
+    place.
+    """
+    nseg = seg_ch_ptr.shape[0] - 1
+    for g_idx in prange(nseg):
+        c0, c1 = seg_ch_ptr[g_idx], seg_ch_ptr[g_idx + 1]
+        d0, d1 = seg_drv_ptr[g_idx], seg_drv_ptr[g_idx + 1]
+        for s in range(nslots):
+            slot = slot0 + s
+            for d in range(d0, d1):
+                rec_ch[s, d] = -1
+                rec_w[s, d] = np.nan
+                rec_meas[s, d] = np.nan
+                rec_true[s, d] = np.nan
+                rec_err[s, d] = np.nan
+            busy = False
+            for d in range(d0, d1):
+                if drv_active[d] > 0:
+                    busy = True
+            if busy:
+                sum_w = 0.0
+                nt = 0  # touched channels, kept on this segment's slice of ``stack``
+                # 1. every driver picks a channel and pulses it; crosstalk spreads to others
+                for d in range(d0, d1):
+                    if drv_active[d] == 0:
+                        continue
+                    a, b = drv_ch_ptr[d], drv_ch_ptr[d + 1]
+                    m = b - a
+                    pick = -1
+                    if policy == 0:
+                        for k in range(m):
+                            pos = (rr_ptr[d] + k) % m
+                            c = drv_ch[a + pos]
+                            if status[c] == ACTIVE:
+                                pick = c
+                                rr_ptr[d] = (pos + 1) % m
+                                break
+                    else:
+                        worst = -1.0
+                        for k in range(a, b):
+                            c = drv_ch[k]
+                            if status[c] == ACTIVE and abs(e_meas[c]) > worst:
+                                worst = abs(e_meas[c])
+                                pick = c
+                    if pick < 0:
+                        continue
+                    w = w_next[pick]
+                    rec_ch[s, d] = pick
+                    rec_w[s, d] = w
+                    sum_w += w
+                    if touched[pick] == 0:
+                        touched[pick] = 1
+                        stack[c0 + nt] = pick
+                        nt += 1
+                    inp[pick] += w
+                    for k in range(xt_ptr[pick], xt_ptr[pick + 1]):
+                        i = xt_idx[k]
+                        if touched[i] == 0:
+                            touched[i] = 1
+                            stack[c0 + nt] = i
+                            nt += 1
+                        inp[i] += xt_val[k] * w
+                    seg_energy[g_idx] += cap_f * w * w
+                if c_all != 0.0:
+                    for k in range(c0, c1):
+                        c = seg_ch[k]
+                        own = 0.0
+                        for d in range(d0, d1):
+                            if rec_ch[s, d] == c:
+                                own = rec_w[s, d]
+                        if touched[c] == 0:
+                            touched[c] = 1
+                            stack[c0 + nt] = c
+                            nt += 1
+                        inp[c] += c_all * (sum_w - own)
+                # 2. the engine pulses every touched channel; the sensor measures it
+                for k in range(nt):
+                    c = stack[c0 + k]
+                    touched[c] = 0
+                    amp = inp[c]
+                    inp[c] = 0.0
+                    if trace_of[c] >= 0:
+                        rec_trace[s, trace_of[c]] = amp
+                    g = _pulse_one(c, amp, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops)
+                    pulsed_here = -1
+                    for d in range(d0, d1):
+                        if rec_ch[s, d] == c:
+                            pulsed_here = d
+                    if pulsed_here >= 0:
+                        pulses[c] += 1
+                    e, re = _measure(c, g, slot, seed, noise, target, tol, max_pulses, e_meas, status,
+                                     seg_sum_e2, seg_conv, g_idx, drv_active, driver_of, pulses)
+                    seg_reentries[g_idx] += re
+                    m_edge, M_edge = _dead_zone(S, c, depth[c])
+                    if pulsed_here >= 0:
+                        d = pulsed_here
+                        rec_true[s, d] = g
+                        rec_meas[s, d] = e + target[c]
+                        rec_err[s, d] = e
+                        wk = rec_w[s, d]
+                        w_next[c] = _next_amplitude(rule, wk, e, w_prev[c], g_prev[c], e + target[c], lam, sign,
+                                                    slope_max, lo, hi, aware, m_edge, M_edge)
+                        w_prev[c] = wk
+                        g_prev[c] = e + target[c]
+                        w_last[c] = wk
+                        if status[c] == ACTIVE and pulses[c] >= max_pulses:
+                            status[c] = EXHAUSTED
+                            drv_active[driver_of[c]] -= 1
+                    elif pulses[c] > 0:
+                        # disturbed by crosstalk: the next pulse answers the new error, and the
+                        # secant's last pair no longer describes this state. A channel not pulsed
+                        # yet keeps its first guess, which overrides a small disturbance.
+                        w_next[c] = _next_amplitude(0, w_last[c], e, np.nan, np.nan, 0.0, lam, sign, slope_max,
+                                                    lo, hi, aware, m_edge, M_edge)
+                        w_prev[c] = np.nan
+            # 3. per-slot summary of the segment
+            maxe = 0.0
+            for k in range(c0, c1):
+                x = abs(e_meas[seg_ch[k]])
+                if x > maxe:
+                    maxe = x
+            rec_sum_e2[s, g_idx] = seg_sum_e2[g_idx]
+            rec_conv_seg[s, g_idx] = seg_conv[g_idx]
+            rec_maxe_seg[s, g_idx] = maxe
+
+
+@dataclass
+class SchedulerState:
+    """Struct-of-arrays state of the controller and scheduler (everything a resume needs).
+
+    Per channel (N,): ``w_next`` (next amplitude), ``w_last`` (last driver pulse),
+    ``w_prev``/``g_prev`` (the secant's last pair, NaN when unusable), ``e_meas``
+    (last measured error), ``pulses`` (driver pulses used), ``status`` (0 active,
+    1 converged, 2 out of pulses). Per driver (D,): ``rr_ptr`` (round-robin
+    position), ``drv_active`` (active channels). Per segment (G,): ``sum_e2``, ``conv``,
+    ``energy_j``, ``reentries``. ``slot`` is the next slot to run.
+    """
+
+    w_next: np.ndarray
+    w_last: np.ndarray
+    w_prev: np.ndarray
+    g_prev: np.ndarray
+    e_meas: np.ndarray
+    pulses: np.ndarray
+    status: np.ndarray
+    rr_ptr: np.ndarray
+    drv_active: np.ndarray
+    sum_e2: np.ndarray
+    conv: np.ndarray
+    energy_j: np.ndarray
+    reentries: np.ndarray
+    slot: int = 0
+
+    def copy(self) -> "SchedulerState":
+        return SchedulerState(**{f.name: (getattr(self, f.name).copy() if f.name != "slot" else self.slot)
+                                 for f in fields(self)})
+
+    def arrays(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "slot"}

@@ -1,0 +1,168 @@
+"""The mirror model built from an array file: actuators, drivers, crosstalk, influence, pixels."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..preisach import Material
+from ..preisach import materials as _materials
+from .arrayfile import ArraySpec
+from .geometry import Layout, make_layout
+from .influence import gaussian_influence, load_influence
+from .targets import PixelGrid, pixel_grid
+
+
+@dataclass(frozen=True)
+class Mirror:
+    """Everything physical about a mirror, as plain arrays.
+
+    Attributes
+    ----------
+    spec : ArraySpec
+    layout : Layout
+    material : Material
+    gain : ndarray, shape (N,)
+        Per-actuator output gain (actuator-to-actuator spread).
+    driver_of : ndarray of int, shape (N,)
+        Global driver of each channel.
+    seg_ch_ptr, seg_ch : ndarray of int
+        CSR: the channels of segment ``g`` are ``seg_ch[seg_ch_ptr[g]:seg_ch_ptr[g+1]]``.
+    seg_drv_ptr : ndarray of int, shape (G + 1,)
+        Drivers of segment ``g`` are ``seg_drv_ptr[g] .. seg_drv_ptr[g+1]-1``.
+    drv_ch_ptr, drv_ch : ndarray of int
+        CSR: the channels wired to driver ``d``.
+    xt_ptr, xt_idx, xt_val : ndarray
+        CSR by source: a pulse ``w`` on channel ``j`` puts ``xt_val[k] * w`` on
+        channel ``xt_idx[k]`` for ``k`` in ``xt_ptr[j]:xt_ptr[j+1]``.
+    c_all : float
+        All-to-all crosstalk coefficient within a segment.
+    grid : PixelGrid
+    influence : scipy.sparse.csr_matrix, shape (P, N)
+    clamp : (beta2, alpha2)
+        Pulse amplitude limits (V).
+    """
+
+    spec: ArraySpec
+    layout: Layout
+    material: Material
+    gain: np.ndarray
+    driver_of: np.ndarray
+    seg_ch_ptr: np.ndarray
+    seg_ch: np.ndarray
+    seg_drv_ptr: np.ndarray
+    drv_ch_ptr: np.ndarray
+    drv_ch: np.ndarray
+    xt_ptr: np.ndarray
+    xt_idx: np.ndarray
+    xt_val: np.ndarray
+    c_all: float
+    grid: PixelGrid
+    influence: sp.csr_matrix
+    clamp: tuple
+
+    @property
+    def channels(self) -> int:
+        return self.layout.count
+
+    @property
+    def drivers(self) -> int:
+        return self.drv_ch_ptr.shape[0] - 1
+
+    @property
+    def segments(self) -> int:
+        return self.seg_ch_ptr.shape[0] - 1
+
+    def surface(self, remnant: np.ndarray) -> np.ndarray:
+        """Surface (P,) in nm over the aperture pixels for per-channel remnants (N,)."""
+        return self.influence @ remnant
+
+
+def material_of(spec: ArraySpec) -> Material:
+    """The material an array file names (a library name or a ``.npz`` file)."""
+    m = spec.material
+    if m["file"]:
+        return Material.load(spec.resolve(m["file"]))
+    return getattr(_materials, m["name"])()
+
+
+def _wiring(layout: Layout, drivers: int, wiring: str):
+    N = layout.count
+    driver_of = np.empty(N, dtype=np.int64)
+    seg_ch_ptr = np.zeros(layout.segments + 1, dtype=np.int64)
+    for g in range(layout.segments):
+        ch = np.flatnonzero(layout.segment_of == g)
+        if ch.size < drivers:
+            raise ValueError(f"drivers.count = {drivers} exceeds the {ch.size} channels of a segment; "
+                             "use fewer drivers")
+        if wiring == "interleaved":
+            local = np.arange(ch.size) % drivers
+        else:
+            local = (np.arange(ch.size) * drivers) // ch.size
+        driver_of[ch] = g * drivers + local
+        seg_ch_ptr[g + 1] = seg_ch_ptr[g] + ch.size
+    order = np.argsort(driver_of, kind="stable")
+    counts = np.bincount(driver_of, minlength=layout.segments * drivers)
+    drv_ch_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    seg_ch = np.argsort(layout.segment_of, kind="stable").astype(np.int64)
+    seg_drv_ptr = np.arange(layout.segments + 1, dtype=np.int64) * drivers
+    return driver_of, seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, order.astype(np.int64)
+
+
+def _crosstalk(spec: ArraySpec, layout: Layout):
+    xt = spec.crosstalk
+    N = layout.count
+    if xt["matrix"]:
+        path = spec.resolve(xt["matrix"])
+        try:
+            C = sp.load_npz(path) if path.suffix == ".npz" else sp.csr_matrix(np.load(path, allow_pickle=False))
+        except Exception as exc:
+            raise ValueError(f"crosstalk.matrix: cannot read {path}: {exc}") from None
+        if C.shape != (N, N):
+            raise ValueError(f"crosstalk.matrix {path} has shape {C.shape}, expected ({N}, {N})")
+        C = C.tocsr()
+        C.setdiag(0.0)
+        C.eliminate_zeros()
+        if C.nnz and (not np.all(np.isfinite(C.data)) or np.abs(C.data).max() >= 1):
+            raise ValueError(f"crosstalk.matrix {path}: coefficients must be finite with |c| < 1")
+        C = C.tocoo()
+    else:
+        C = sp.coo_matrix((N, N))
+    if xt["neighbour"]:
+        rows, cols = layout.neighbours()
+        C = (C + sp.coo_matrix((np.full(rows.size, float(xt["neighbour"])), (rows, cols)), shape=(N, N))).tocoo()
+    # CSR by source channel j (column of c_ij)
+    src = sp.csr_matrix((C.data, (C.col, C.row)), shape=(N, N))
+    src.sum_duplicates()
+    return src.indptr.astype(np.int64), src.indices.astype(np.int64), src.data.astype(np.float64)
+
+
+def build_mirror(spec: ArraySpec) -> Mirror:
+    """Build the :class:`Mirror` an array file describes (validated spec in, arrays out)."""
+    geo = spec.geometry
+    layout = make_layout(geo["layout"], geo["nx"], geo["ny"], geo["pitch_mm"], geo["aperture_radius_mm"],
+                         tuple(geo["segments"]))
+    material = material_of(spec)
+    lo, hi = spec.pulse["clamp_V"]
+    if lo < material.u_min or hi > material.u_max:
+        raise ValueError(f"pulse.clamp_V = {[lo, hi]} leaves the material's input range "
+                         f"[{material.u_min:g}, {material.u_max:g}] V")
+    rng = np.random.default_rng(int(spec.material["seed"]))
+    spread = float(spec.material["gain_spread"])
+    gain = np.clip(1.0 + spread * rng.standard_normal(layout.count), 0.05, None) if spread else np.ones(layout.count)
+    driver_of, seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, drv_ch = _wiring(
+        layout, int(spec.drivers["count"]), spec.drivers["wiring"])
+    xt_ptr, xt_idx, xt_val = _crosstalk(spec, layout)
+    grid = pixel_grid(layout, float(spec.surface["pixels_per_pitch"]))
+    inf = spec.influence
+    if inf["kind"] == "matrix":
+        A = load_influence(spec.resolve(inf["matrix"]), grid.pixels, layout.count)
+    else:
+        A = gaussian_influence(layout.positions_mm, grid.x_mm, grid.y_mm, layout.pitch_mm, float(inf["coupling"]),
+                               float(inf["cutoff_pitches"]), grid.index)
+    return Mirror(spec=spec, layout=layout, material=material, gain=gain, driver_of=driver_of,
+                  seg_ch_ptr=seg_ch_ptr, seg_ch=seg_ch, seg_drv_ptr=seg_drv_ptr, drv_ch_ptr=drv_ch_ptr,
+                  drv_ch=drv_ch, xt_ptr=xt_ptr, xt_idx=xt_idx, xt_val=xt_val, c_all=float(spec.crosstalk["all_to_all"]),
+                  grid=grid, influence=A, clamp=(float(lo), float(hi)))

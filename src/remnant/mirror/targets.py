@@ -1,0 +1,259 @@
+"""Target surfaces on the pixel grid, and per-channel remnant targets by bounded least squares."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import lsq_linear
+
+from . import zernike
+from .geometry import Layout
+
+
+@dataclass(frozen=True)
+class PixelGrid:
+    """A regular grid of surface pixels over the mirror.
+
+    Attributes
+    ----------
+    x_mm : ndarray, shape (W,)
+    y_mm : ndarray, shape (H,)
+    mask : ndarray of bool, shape (H, W)
+        Pixels inside an aperture.
+    index : ndarray of int, shape (H, W)
+        Row of each masked pixel in influence matrices, -1 outside.
+    segment : ndarray of int, shape (P,)
+        Segment of each masked pixel.
+    radius_mm : float
+        Radius of the disk the Zernike modes are defined on.
+    """
+
+    x_mm: np.ndarray
+    y_mm: np.ndarray
+    mask: np.ndarray
+    index: np.ndarray
+    segment: np.ndarray
+    radius_mm: float
+
+    @property
+    def pixels(self) -> int:
+        return int(self.mask.sum())
+
+    def image(self, values: np.ndarray) -> np.ndarray:
+        """Masked pixel values (P,) as an (H, W) image, NaN outside the aperture."""
+        img = np.full(self.mask.shape, np.nan)
+        img[self.mask] = values
+        return img
+
+
+def pixel_grid(layout: Layout, pixels_per_pitch: float = 2.0) -> PixelGrid:
+    """Pixels at ``pitch / pixels_per_pitch`` over every segment's aperture."""
+    if not pixels_per_pitch > 0:
+        raise ValueError(f"surface.pixels_per_pitch must be positive, got {pixels_per_pitch}")
+    step = layout.pitch_mm / pixels_per_pitch
+    pos = layout.positions_mm
+    lo = pos.min(axis=0) - layout.pitch_mm / 2
+    hi = pos.max(axis=0) + layout.pitch_mm / 2
+    cen = layout.segment_centres_mm
+    lo = np.minimum(lo, cen.min(axis=0) - layout.aperture_radius_mm)
+    hi = np.maximum(hi, cen.max(axis=0) + layout.aperture_radius_mm)
+    x = np.arange(lo[0] + step / 2, hi[0], step)
+    y = np.arange(lo[1] + step / 2, hi[1], step)
+    X, Y = np.meshgrid(x, y)
+    # each pixel belongs to its nearest segment centre, and is kept inside that segment's aperture
+    seg = np.zeros(X.shape, dtype=np.int64)
+    if cen.shape[0] > 1:
+        d = (X[..., None] - cen[:, 0]) ** 2 + (Y[..., None] - cen[:, 1]) ** 2
+        seg = np.argmin(d, axis=-1)
+    r = np.hypot(X - cen[seg, 0], Y - cen[seg, 1])
+    mask = r <= layout.aperture_radius_mm
+    # for square segments with no aperture cut, keep the segment's square instead
+    if np.isclose(layout.aperture_radius_mm, _enclosing_radius(layout)):
+        sq = np.zeros_like(mask)
+        for s in range(cen.shape[0]):
+            p = pos[layout.segment_of == s]
+            in_s = ((X >= p[:, 0].min() - layout.pitch_mm / 2) & (X <= p[:, 0].max() + layout.pitch_mm / 2)
+                    & (Y >= p[:, 1].min() - layout.pitch_mm / 2) & (Y <= p[:, 1].max() + layout.pitch_mm / 2))
+            sq |= in_s & (seg == s)
+        mask = sq
+    index = np.full(mask.shape, -1, dtype=np.int64)
+    index[mask] = np.arange(int(mask.sum()))
+    radius = float(np.hypot(X[mask], Y[mask]).max()) if mask.any() else layout.aperture_radius_mm
+    return PixelGrid(x_mm=x, y_mm=y, mask=mask, index=index, segment=seg[mask], radius_mm=radius)
+
+
+def _enclosing_radius(layout: Layout) -> float:
+    p = layout.positions_mm[layout.segment_of == 0] - layout.segment_centres_mm[0]
+    return float(np.hypot(p[:, 0], p[:, 1]).max() + layout.pitch_mm / 2)
+
+
+@dataclass(frozen=True)
+class Target:
+    """What the mirror should become: a surface on the pixels, or remnants per channel.
+
+    Exactly one of ``surface`` (P,) nm and ``remnant`` (N,) nm is set; ``spec`` is the
+    text the user gave.
+    """
+
+    spec: str
+    surface: np.ndarray | None = None
+    remnant: np.ndarray | None = None
+
+
+def parse_target(spec: str, grid: PixelGrid, channels: int) -> Target:
+    """Read a target: Zernike modes ``"Z4=120,Z7=-30"`` (nm RMS), a height map, or channel remnants.
+
+    ``remnant=NM`` asks every channel for the same remnant.
+    Height maps: ``.npy`` or ``.csv`` 2-D arrays in nm, or a grayscale ``.png`` given as
+    ``FILE.png@PV`` (PV in nm, default 200); they are resampled onto the pixel grid.
+    Per-channel remnants: a ``.csv`` with header ``channel,remnant_nm``.
+    """
+    spec = spec.strip()
+    low = spec.lower()
+    if low.startswith("remnant="):
+        try:
+            value = float(spec.split("=", 1)[1])
+        except ValueError:
+            raise ValueError(f"cannot read target {spec!r}; write remnant=NM, e.g. remnant=250") from None
+        if not np.isfinite(value):
+            raise ValueError(f"target remnant must be finite, got {value}")
+        return Target(spec=spec, remnant=np.full(channels, value))
+    path_part = spec.split("@")[0]
+    if low.startswith("z") and not Path(path_part).suffix:
+        modes = zernike.parse_modes(spec)
+        X, Y = np.meshgrid(grid.x_mm, grid.y_mm)
+        surf = zernike.surface(modes, X[grid.mask], Y[grid.mask], grid.radius_mm)
+        return Target(spec=spec, surface=surf)
+    path = Path(path_part)
+    if not path.is_file():
+        raise ValueError(f"target {spec!r} is neither Zernike terms (like Z4=120) nor an existing file")
+    if path.suffix == ".csv" and _is_channel_csv(path):
+        return Target(spec=spec, remnant=_read_channel_csv(path, channels))
+    img = _read_height_map(path, spec)
+    return Target(spec=spec, surface=_resample(img, grid))
+
+
+def _is_channel_csv(path: Path) -> bool:
+    with open(path, newline="") as fh:
+        head = fh.readline().strip().lower().replace(" ", "")
+    return head.startswith("channel,")
+
+
+def _read_channel_csv(path: Path, channels: int) -> np.ndarray:
+    out = np.full(channels, np.nan)
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    for ln, row in enumerate(rows[1:], start=2):
+        if not row or not "".join(row).strip():
+            continue
+        try:
+            c, v = int(row[0]), float(row[1])
+        except (ValueError, IndexError):
+            raise ValueError(f"{path}:{ln}: expected 'channel,remnant_nm', got {','.join(row)!r}") from None
+        if not 0 <= c < channels:
+            raise ValueError(f"{path}:{ln}: channel {c} is out of range 0..{channels - 1}")
+        if not np.isfinite(v):
+            raise ValueError(f"{path}:{ln}: remnant of channel {c} is {v}; give a finite value in nm")
+        out[c] = v
+    missing = np.flatnonzero(np.isnan(out))
+    if missing.size:
+        raise ValueError(f"{path}: no remnant for channel {missing[0]} ({missing.size} channels missing)")
+    return out
+
+
+def _read_height_map(path: Path, spec: str) -> np.ndarray:
+    try:
+        if path.suffix == ".npy":
+            img = np.load(path, allow_pickle=False)
+        elif path.suffix == ".csv":
+            img = np.loadtxt(path, delimiter=",", ndmin=2)
+        elif path.suffix == ".png":
+            import matplotlib.image as mpimg
+
+            raw = mpimg.imread(path)
+            gray = raw[..., :3].mean(axis=-1) if raw.ndim == 3 else raw
+            pv = float(spec.split("@")[1]) if "@" in spec else 200.0
+            img = (gray - 0.5 * (gray.max() + gray.min())) * (pv / max(np.ptp(gray), 1e-12))
+        else:
+            raise ValueError(f"height map {path} must be .npy, .csv or .png")
+    except ValueError:
+        raise
+    except Exception as exc:
+        raise ValueError(f"cannot read height map {path}: {exc}") from None
+    img = np.asarray(img, dtype=float)
+    if img.ndim != 2 or min(img.shape) < 2:
+        raise ValueError(f"height map {path} must be a 2-D array of at least 2x2, got shape {img.shape}")
+    if not np.all(np.isfinite(img)):
+        raise ValueError(f"height map {path} holds NaN or inf")
+    return img
+
+
+def _resample(img: np.ndarray, grid: PixelGrid) -> np.ndarray:
+    from scipy.ndimage import map_coordinates
+
+    H, W = grid.mask.shape
+    rows, cols = np.nonzero(grid.mask)
+    r = rows * (img.shape[0] - 1) / max(H - 1, 1)
+    c = cols * (img.shape[1] - 1) / max(W - 1, 1)
+    return map_coordinates(img, [r, c], order=1)
+
+
+@dataclass(frozen=True)
+class RemnantSolution:
+    """Per-channel remnant targets for a target surface.
+
+    Attributes
+    ----------
+    remnant : ndarray, shape (N,)
+        Bounded least-squares remnants ``gamma_d`` (nm).
+    piston : float
+        Free piston added to the surface (nm); optics ignore it.
+    at_bound : ndarray of bool, shape (N,)
+        Channels whose remnant sits on its reachable bound (the target asks for more).
+    fit_rms_nm : float
+        Residual RMS of the unconstrained least-squares fit: the fitting error of
+        the actuator grid alone.
+    bounded_rms_nm : float
+        Residual RMS of the bounded fit (adds what the reachable range costs).
+    """
+
+    remnant: np.ndarray
+    piston: float
+    at_bound: np.ndarray
+    fit_rms_nm: float
+    bounded_rms_nm: float
+
+
+def rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if x.size else 0.0
+
+
+def solve_remnants(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                   tol: float = 1e-10) -> RemnantSolution:
+    """Remnant targets ``r`` in ``[lo, hi]`` minimising ``||A r + p - surface||`` (piston ``p`` free).
+
+    Uses ``scipy.optimize.lsq_linear`` (trust-region reflective, sparse).
+    """
+    P, N = A.shape
+    if surface.shape != (P,):
+        raise ValueError(f"target surface has {surface.shape} pixels, expected ({P},)")
+    ones = sp.csr_matrix(np.ones((P, 1)))
+    Aug = sp.hstack([A, ones]).tocsr()
+    free = lsq_linear(Aug, surface, method="trf", lsq_solver="lsmr", tol=tol, max_iter=2000)
+    fit_rms = rms(Aug @ free.x - surface)
+    lb = np.concatenate([lo, [-np.inf]])
+    ub = np.concatenate([hi, [np.inf]])
+    if np.all((free.x[:N] >= lo) & (free.x[:N] <= hi)):
+        x = free.x
+    else:
+        res = lsq_linear(Aug, surface, bounds=(lb, ub), method="trf", lsq_solver="lsmr", tol=tol, max_iter=2000)
+        x = np.clip(res.x, lb, ub)
+    r = x[:N]
+    span = np.maximum(hi - lo, 1e-12)
+    at_bound = (r - lo <= 1e-6 * span) | (hi - r <= 1e-6 * span)
+    return RemnantSolution(remnant=r, piston=float(x[N]), at_bound=at_bound, fit_rms_nm=fit_rms,
+                           bounded_rms_nm=rms(Aug @ x - surface))

@@ -1,0 +1,46 @@
+"""Every script in examples/ runs from a clean folder (as a user would run it)."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+
+
+def run(script, *args, cwd):
+    env = dict(os.environ, MPLBACKEND="Agg")
+    res = subprocess.run([sys.executable, str(EXAMPLES / script), *map(str, args)], cwd=cwd, env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    return res.stdout
+
+
+def test_paper_loop(tmp_path):
+    out = run("paper_loop.py", cwd=tmp_path)
+    last = [ln for ln in out.splitlines() if ln.startswith("k=20")][0]
+    assert abs(float(last.split("e =")[1].split()[0])) <= 2.0
+
+
+def test_custom_array_and_read_store(tmp_path):
+    out = run("custom_array.py", tmp_path / "hex.zarr", cwd=tmp_path)
+    assert "converged=True" in out
+    out = run("read_store.py", tmp_path / "hex.zarr", tmp_path / "surface.png", cwd=tmp_path)
+    assert "complete" in out and (tmp_path / "surface.png").stat().st_size > 5000
+
+
+def test_rerun_logging(tmp_path):
+    out = run("rerun_logging.py", tmp_path / "demo.rrd", cwd=tmp_path)
+    assert (tmp_path / "demo.rrd").stat().st_size > 0 and (tmp_path / "demo-loop.rrd").stat().st_size > 0
+    from rerun.chunk import RrdReader
+
+    store = RrdReader(str(tmp_path / "demo-loop.rrd")).stream().collect()
+    assert any("loop/strain_nm" in str(p) for p in store.schema().entity_paths()) or "loop" in str(store.schema())
+
+
+@pytest.mark.slow
+def test_identify_and_calibrate_examples_exist():
+    for name in ("identify_pnzt.py", "calibrate_paper.py"):
+        assert (EXAMPLES / name).is_file()

@@ -31,7 +31,7 @@ class _Group(click.Group):
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
-        except (ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        except (ValueError, FileNotFoundError, FileExistsError, IsADirectoryError, PermissionError) as exc:
             raise UserError(str(exc)) from None
 
 
@@ -95,7 +95,8 @@ def _lambda_value(value):
 
 
 @cli.command("paper")
-@click.option("--material", default="paper", show_default=True, help="Material of the scenario.")
+@click.option("--material", type=click.Choice(["paper", "pnzt"]), default="paper", show_default=True,
+              help="paper: the calibrated PZT of the paper; pnzt: identified from the measured loops.")
 @click.option("--rule", type=click.Choice(["fixed", "secant"]), default="fixed", show_default=True,
               help="Update law: the paper's fixed gain, or the safeguarded secant.")
 @click.option("--lambda", "lam", default=None, help="Gain lambda, or 'auto' = 1/max(Gamma^Q)  [paper: 0.28]")
@@ -111,14 +112,19 @@ def paper_cmd(material, rule, lam, target, pulses, w0, plot_path, as_json):
     \b
     Paper material and its I0, lambda = 0.28, gamma_d = 250 nm, w0 = 500 V,
     tau = 1 s, 20 pulses, then the input is held at zero.
+    With --material pnzt the material identified from the measured PNZT loops
+    runs with its own I0, Q and defaults (target -1016.6 nm, lambda auto,
+    w0 800 V, 100 pulses).
+
+    \b
     Examples:
       remnant paper --plot paper.png
       remnant paper --rule secant --json
+      remnant paper --material pnzt
     """
-    from .paper import PaperScenario, plot_paper, run_paper, with_overrides
+    from .paper import plot_paper, run_paper, scenario_for
 
-    sc = with_overrides(PaperScenario(), material=material, rule=rule, lam=_lambda_value(lam), target=target,
-                        pulses=pulses, w0=w0)
+    sc = scenario_for(material, rule=rule, lam=_lambda_value(lam), target=target, pulses=pulses, w0=w0)
     if plot_path:
         _check_writable(plot_path)
     result = run_paper(sc)

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .control import ControlTrace, RemnantController
-from .preisach import ActuatorBank, Material
+from .preisach import ActuatorBank, Interface, Material
 from .preisach.signals import triangle_phase, triangle_train
 from .preisach import materials as _materials
 from .preisach.theory import check_conditions, lambda_bound, remnant_range, sector_bounds
@@ -40,7 +40,8 @@ class PaperScenario:
     hold : int
         Pulse lengths of zero input shown after the train.
     material : str
-        ``"paper"`` (the calibrated butterfly of the paper).
+        ``"paper"`` (the calibrated butterfly of the paper) or ``"pnzt"`` (identified
+        from the measured loops; its own I0, Q and defaults, see ``SETUPS``).
     """
 
     lam: float | str = 0.28
@@ -134,11 +135,34 @@ class PaperResult:
         }
 
 
+# per material: I0, Q's corners and the scenario values that replace the paper's when not given
+SETUPS = {
+    # the paper's Sec. V
+    "paper": dict(I0=(1400.0, -800.0, 0.0), alpha2=1400.0, beta2=-850.0, lam=0.28, target=250.0, w0=500.0,
+                  pulses=20),
+    # the PNZT identified from the shared loops (examples/identify_pnzt.py): mu >= 0 only on a thin
+    # Q = [0, 1600] x [-175, 0], reachable remnants about [-1083, -950] nm from I0
+    "pnzt": dict(I0=(1600.0, -175.0, 0.0), alpha2=1600.0, beta2=-175.0, lam="auto", target=-1016.6, w0=800.0,
+                 pulses=100),
+}
+
+
 def paper_setup(name: str):
-    """Material, I0, alpha2 and beta2 of a named scenario material."""
-    if name == "paper":
-        return _materials.paper(), _materials.PAPER_I0, _materials.PAPER_ALPHA2, _materials.PAPER_BETA2
-    raise ValueError(f"unknown material {name!r} for the paper scenario; choose 'paper'")
+    """Material, I0, alpha2 and beta2 of a named scenario material (``"paper"`` or ``"pnzt"``)."""
+    if name not in SETUPS:
+        raise ValueError(f"unknown material {name!r} for the paper scenario; choose one of {', '.join(SETUPS)}")
+    st = SETUPS[name]
+    material = getattr(_materials, name)()
+    return material, Interface(list(st["I0"])), st["alpha2"], st["beta2"]
+
+
+def scenario_for(material: str, **overrides) -> "PaperScenario":
+    """The scenario for a material: its defaults (the paper's for ``"paper"``), then ``overrides``."""
+    if material not in SETUPS:
+        raise ValueError(f"unknown material {material!r} for the paper scenario; choose one of {', '.join(SETUPS)}")
+    st = SETUPS[material]
+    base = PaperScenario(material=material, lam=st["lam"], target=st["target"], w0=st["w0"], pulses=st["pulses"])
+    return with_overrides(base, **overrides)
 
 
 def sampled_train(w: np.ndarray, samples_per_pulse: int, hold: int, tau: float):
@@ -188,7 +212,7 @@ def run_paper(scenario: PaperScenario = PaperScenario()) -> PaperResult:
     # comes back across the dead zone of Prop. 3.1 from its edge
     reversal = "paper" if sc.rule == "fixed" else "edge"
     ctrl = RemnantController(alpha2=alpha2, beta2=beta2, lam=lam, lambda_bound=lam_bound, rule=sc.rule,
-                             tol=0.0, max_pulses=int(sc.pulses), sign=sign, slope_max=slope_max,
+                             tol=-np.inf, max_pulses=int(sc.pulses), sign=sign, slope_max=slope_max,
                              reversal=reversal)
     if ctrl.gain_warning:
         warnings.append(ctrl.gain_warning)

@@ -59,3 +59,10 @@ def test_bad_input_is_one_line_exit_2(tmp_path):
         res = run(*args)
         assert res.exit_code == 2, (args, res.output)
         assert "Traceback" not in res.output
+
+
+def test_pnzt_material_converges():
+    out = json.loads(run("--material", "pnzt", "--json").output)
+    assert out["material"] == "pnzt" and out["lambda"] < out["lambda_bound"]
+    assert out["gamma_min"] <= out["gamma_d"] <= out["gamma_max"]
+    assert abs(out["error"][-1]) <= 1.0 and np.all(np.diff(np.abs(out["error"])) <= 1e-9)

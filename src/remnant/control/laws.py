@@ -196,7 +196,7 @@ def run_control(bank: ActuatorBank, gamma_d, w0, *, lam: float, clamp: tuple[flo
         Amplitudes are clamped to this interval.
     rule : {"fixed", "secant"}
     tol : float
-        Stop a channel once ``|e_k| <= tol`` (``0`` runs all ``max_pulses``).
+        Stop a channel once ``|e_k| <= tol``; ``-inf`` runs all ``max_pulses``.
     max_pulses : int
         Pulse limit per channel.
     sign : {+1, -1}
@@ -223,8 +223,8 @@ def run_control(bank: ActuatorBank, gamma_d, w0, *, lam: float, clamp: tuple[flo
         raise ValueError(f"clamp must be a finite interval (beta2, alpha2) with beta2 < alpha2, got {clamp}")
     if int(max_pulses) != max_pulses or max_pulses < 1:
         raise ValueError(f"max_pulses must be a positive integer, got {max_pulses}")
-    if not tol >= 0:
-        raise ValueError(f"tol must be >= 0, got {tol}")
+    if not (tol >= 0 or tol == -np.inf):
+        raise ValueError(f"tol must be >= 0 (or -inf to run every pulse), got {tol}")
     idx = bank._channels(channels)
     rows = idx.shape[0]
     gd = np.ascontiguousarray(np.broadcast_to(np.asarray(gamma_d, dtype=np.float64), (rows,)))

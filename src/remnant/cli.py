@@ -192,10 +192,12 @@ class _Progress:
               help="Override the array's scheduler policy.")
 @click.option("--seed", type=click.IntRange(0), default=0, show_default=True, help="Sensor noise seed.")
 @click.option("--clamp", is_flag=True, help="Clamp per-channel targets beyond reach instead of failing.")
+@click.option("--trace", "trace", default=None, metavar="CH,CH,...",
+              help="Channels whose u(t), y(t) are sampled  [default: centre and a few towards the edge]")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object with the result.")
 @click.option("--quiet", is_flag=True, help="No progress line.")
 def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, connect, rule, policy, seed, clamp,
-            as_json, quiet):
+            trace, as_json, quiet):
     """Shape a mirror: reset, solve remnant targets, multiplexed recursive control.
 
     With no ARRAY it runs the embedded default, dm-32x32 with a defocus
@@ -214,6 +216,12 @@ def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, conne
     from .mirror.arrayfile import load_array
     from .shaping import shape
 
+    traced = None
+    if trace:
+        try:
+            traced = [int(x) for x in trace.split(",") if x.strip()]
+        except ValueError:
+            raise UserError(f"--trace takes channel numbers like 0,12,40, got {trace!r}") from None
     default = array is None
     spec = load_array(array or "dm-32x32")
     target = target or "Z4=100"
@@ -238,7 +246,8 @@ def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, conne
     progress = _Progress(enabled=not quiet and not as_json and sys.stderr.isatty())
     with Broadcast(observers) as obs:
         try:
-            result = shape(spec, target, seed=seed, observer=obs, progress=progress, clamp_target=clamp)
+            result = shape(spec, target, seed=seed, observer=obs, progress=progress, clamp_target=clamp,
+                           traced=traced)
         except KeyboardInterrupt:
             progress.close()
             raise UserError(f"interrupted; the store {out_path} is marked failed" if out_path else "interrupted")

@@ -149,7 +149,8 @@ class Run:
     """A shaping run in progress: the mirror, the bank, the scheduler state; stepped in chunks."""
 
     def __init__(self, mirror: Mirror, plan: Plan, bank: ActuatorBank, state: SchedulerState, seed: int,
-                 rule: str, policy: str, tol: float, max_pulses: int, noise: float, reversal: str = "edge"):
+                 rule: str, policy: str, tol: float, max_pulses: int, noise: float, reversal: str = "edge",
+                 traced=None):
         self.mirror, self.plan, self.bank, self.state = mirror, plan, bank, state
         self.seed, self.rule, self.policy, self.reversal = int(seed), rule, policy, reversal
         self.tol, self.max_pulses, self.noise = float(tol), int(max_pulses), float(noise)
@@ -157,7 +158,7 @@ class Run:
         self._inp = np.zeros(N)
         self._touched = np.zeros(N, dtype=np.uint8)
         self._stack = np.zeros(N, dtype=np.int64)
-        self.traced = default_traced(mirror)
+        self.traced = default_traced(mirror) if traced is None else _traced(traced, N)
         self._trace_of = np.full(N, -1, dtype=np.int64)
         self._trace_of[self.traced] = np.arange(self.traced.size)
         self.trace_bank = bank.subset(self.traced)
@@ -168,9 +169,15 @@ class Run:
 
     @property
     def slot_limit(self) -> int:
-        """No run needs more slots than the busiest driver's channels times the pulse limit."""
-        per_driver = np.diff(self.mirror.drv_ch_ptr).max()
-        return int(per_driver * self.max_pulses) + 1
+        """One past the last slot a run can need: the largest segment's channels times the pulse limit.
+
+        A segment is busy in a slot only if one of its drivers pulses, and it never becomes busy
+        again once idle (only its own pulses re-activate its channels), so it has at most
+        ``channels * max_pulses`` busy slots. The busiest driver's share is not a bound: while
+        one driver idles, crosstalk from the others can re-activate its channels later.
+        """
+        per_segment = np.diff(self.mirror.seg_ch_ptr).max()
+        return int(per_segment * self.max_pulses) + 1
 
     def step(self, nslots: int) -> tuple[SlotBlock, Traces]:
         """Run up to ``nslots`` slots (one compiled call); return what they did.
@@ -205,6 +212,8 @@ class Run:
         used = int(busy[-1]) + 1 if busy.size else 0
         slots = np.arange(st.slot, st.slot + used, dtype=np.int64)
         st.slot += used
+        # per segment and slot, for runs split over segments (remnant.scale.distributed)
+        self.last_segment_rows = (sum_e2[:used], conv[:used], maxe[:used])
         N = m.channels
         block = SlotBlock(slot=slots, channel=rec_ch[:used], w=rec[0][:used], measured=rec[1][:used],
                           true=rec[2][:used], error=rec[3][:used],
@@ -309,7 +318,15 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True) -> tup
                 curve_gamma=curve_g, lam=lam, slope_max=slope_max, sign=int(sign)), bank
 
 
-def start_run(mirror: Mirror, plan: Plan, bank: ActuatorBank, seed: int = 0) -> Run:
+def _traced(channels, N: int) -> np.ndarray:
+    idx = np.unique(np.asarray(channels, dtype=np.int64).ravel())
+    if idx.size and (idx[0] < 0 or idx[-1] >= N):
+        bad = idx[(idx < 0) | (idx >= N)][0]
+        raise ValueError(f"traced channel {bad} is out of range 0..{N - 1}")
+    return idx
+
+
+def start_run(mirror: Mirror, plan: Plan, bank: ActuatorBank, seed: int = 0, traced=None) -> Run:
     """Initial scheduler state: measure every channel after the reset, first guesses from the curve."""
     c = mirror.spec.controller
     N = mirror.channels
@@ -331,7 +348,7 @@ def start_run(mirror: Mirror, plan: Plan, bank: ActuatorBank, seed: int = 0) -> 
         conv=np.bincount(seg_of[status == CONVERGED], minlength=G).astype(np.int64),
         energy_j=np.zeros(G), reentries=np.zeros(G, dtype=np.int64), slot=1)
     return Run(mirror, plan, bank, st, seed, c["rule"], c["policy"], tol, int(c["max_pulses"]), noise,
-               c["reversal"])
+               c["reversal"], traced)
 
 
 def default_traced(mirror: Mirror, count: int = 4) -> np.ndarray:
@@ -391,7 +408,8 @@ def scenario_of(spec: ArraySpec, target: str, seed: int) -> dict:
 
 
 def shape(spec: ArraySpec, target: str, seed: int = 0, observer=None, chunk: int = DEFAULT_CHUNK,
-          progress=None, clamp_target: bool = True, snapshot_every: int = 4 * DEFAULT_CHUNK) -> ShapingResult:
+          progress=None, clamp_target: bool = True, snapshot_every: int = 4 * DEFAULT_CHUNK,
+          traced=None) -> ShapingResult:
     """Shape a mirror: build it, reset, solve targets, run the multiplexed control to the end.
 
     Parameters
@@ -411,11 +429,14 @@ def shape(spec: ArraySpec, target: str, seed: int = 0, observer=None, chunk: int
         ``progress(run, block)`` after every chunk.
     snapshot_every : int
         Slots between surface snapshots (one more is taken at the end).
+    traced : sequence of int, optional
+        Channels whose u(t), y(t) are sampled (default: the central one and a
+        few towards the edge).
     """
     t0 = time.perf_counter()
     mirror = build_mirror(spec)
     plan, bank = plan_run(mirror, target, clamp_target=clamp_target)
-    run = start_run(mirror, plan, bank, seed)
+    run = start_run(mirror, plan, bank, seed, traced)
     obs = observer
     if obs is not None:
         obs.start(run_info(run, scenario_of(spec, target, seed)))

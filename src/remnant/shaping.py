@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .control.laws import REVERSALS, RULES
-from .control.scheduler import ACTIVE, CONVERGED, POLICIES, SchedulerState, _noise_many, _run_slots
+from .control.scheduler import ACTIVE, CONVERGED, EXCLUDED, POLICIES, SchedulerState, _run_slots, _sense_many
 from .io.observers import RunInfo, RunSummary, SlotBlock, Snapshot, Traces
 from .mirror.arrayfile import ArraySpec
 from .mirror.model import Mirror, build_mirror
@@ -97,6 +97,7 @@ class ShapingResult:
     status : ndarray of int, shape (N,)
         0 active, 1 converged, 2 out of pulses.
     max_abs_error_nm : float
+        Over the healthy channels.
     unreachable : int
         Channels whose targets were clamped into reach.
     energy_j : float
@@ -104,6 +105,9 @@ class ShapingResult:
     reentries : int
         Times crosstalk pushed a converged channel out of tolerance.
     wall_s : float
+    faults : dict
+        ``dead`` and ``orphaned`` channel lists, ``failed_drivers``, and how
+        many channels were ``rewired``. ``converged`` counts healthy channels only.
     """
 
     converged: bool
@@ -130,6 +134,7 @@ class ShapingResult:
     energy_j: float
     reentries: int
     wall_s: float
+    faults: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
 
     def as_json(self) -> dict:
@@ -141,6 +146,8 @@ class ShapingResult:
             "grid_fit_rms_nm": self.grid_fit_rms_nm, "control_rms_nm": self.control_rms_nm,
             "max_abs_error_nm": self.max_abs_error_nm, "unreachable": self.unreachable,
             "energy_j": self.energy_j, "reentries": self.reentries, "wall_s": self.wall_s,
+            "faulty_channels": len(self.faults.get("dead", [])) + len(self.faults.get("orphaned", [])),
+            "faults": self.faults,
             "notes": list(self.notes),
         }
 
@@ -149,11 +156,11 @@ class Run:
     """A shaping run in progress: the mirror, the bank, the scheduler state; stepped in chunks."""
 
     def __init__(self, mirror: Mirror, plan: Plan, bank: ActuatorBank, state: SchedulerState, seed: int,
-                 rule: str, policy: str, tol: float, max_pulses: int, noise: float, reversal: str = "edge",
+                 rule: str, policy: str, tol: float, max_pulses: int, sensor: np.ndarray, reversal: str = "edge",
                  traced=None):
         self.mirror, self.plan, self.bank, self.state = mirror, plan, bank, state
         self.seed, self.rule, self.policy, self.reversal = int(seed), rule, policy, reversal
-        self.tol, self.max_pulses, self.noise = float(tol), int(max_pulses), float(noise)
+        self.tol, self.max_pulses, self.sensor = float(tol), int(max_pulses), sensor
         N = mirror.channels
         self._inp = np.zeros(N)
         self._touched = np.zeros(N, dtype=np.uint8)
@@ -200,7 +207,7 @@ class Run:
         cap_f = float(m.spec.pulse["capacitance_nF"]) * 1e-9
         _run_slots(st.slot, nslots, self.seed, POLICIES[self.policy], RULES[self.rule],
                    REVERSALS[self.reversal], self.plan.lam,
-                   float(self.plan.sign), self.plan.slope_max, lo, hi, self.tol, self.max_pulses, self.noise,
+                   float(self.plan.sign), self.plan.slope_max, lo, hi, self.tol, self.max_pulses, self.sensor,
                    cap_f, m.c_all, m.seg_ch_ptr, m.seg_ch, m.seg_drv_ptr, m.drv_ch_ptr, m.drv_ch, m.driver_of,
                    m.xt_ptr, m.xt_idx, m.xt_val, self.plan.remnant_target, st.w_next, st.w_last, st.w_prev,
                    st.g_prev, st.e_meas, st.pulses, st.status, st.rr_ptr, st.drv_active, st.sum_e2, st.conv,
@@ -250,17 +257,25 @@ class Run:
             target_rms, res_rms, res_pv, fit, grid_fit = rms(goal - goal.mean()), rms(diff), float(np.ptp(diff)), 0.0, 0.0
             tgt_img = None
         err = remnant - plan.remnant_target
+        healthy = ~m.excluded
+        faults = {"dead": np.flatnonzero(m.dead).tolist(), "orphaned": np.flatnonzero(m.orphaned).tolist(),
+                  "failed_drivers": list(m.failed_drivers), "rewired": int(m.rewired)}
+        if m.excluded.any() or m.failed_drivers:
+            notes.append(f"faults: {len(faults['dead'])} dead channels, {len(faults['failed_drivers'])} failed "
+                         f"drivers ({faults['rewired']} channels rewired, {len(faults['orphaned'])} left unpulsed); "
+                         "targets re-solved without them")
         if self.bank.stats["drops"]:
             notes.append(f"{self.bank.stats['drops']} inner loops dropped on full memory stacks")
         slots_used = int(st.slot) - 1
         return ShapingResult(
-            converged=bool(np.all(st.status == CONVERGED)), channels=m.channels, drivers=m.drivers,
+            converged=bool(np.all(st.status[healthy] == CONVERGED)), channels=m.channels, drivers=m.drivers,
             slots=slots_used, pulses=int(st.pulses.sum()), mirror_time_s=slots_used * float(m.spec.pulse["tau_s"]),
             surface=m.grid.image(surf), target_surface=tgt_img, target_rms_nm=target_rms, residual_rms_nm=res_rms,
             residual_pv_nm=res_pv, fit_rms_nm=fit, grid_fit_rms_nm=grid_fit, control_rms_nm=control_rms,
             remnant_target=plan.remnant_target.copy(), remnant=remnant,
             error=err, pulse_count=st.pulses.copy(), status=st.status.copy(),
-            max_abs_error_nm=float(np.abs(err).max()), unreachable=int(plan.unreachable.sum()),
+            max_abs_error_nm=float(np.abs(err[healthy]).max()) if healthy.any() else 0.0,
+            unreachable=int(plan.unreachable.sum()), faults=faults,
             energy_j=float(st.energy_j.sum()), reentries=int(st.reentries.sum()), wall_s=wall_s, notes=notes)
 
 
@@ -279,6 +294,10 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True) -> tup
     N = mirror.channels
     bank = ActuatorBank(mat, N, initial="negative", gain=mirror.gain)
     bank.pulse(np.full(N, hi))
+    if mirror.dead.any():  # a stuck actuator keeps its reset remnant whatever it is sent
+        stuck = bank.output
+        bank.gain[mirror.dead] = 0.0
+        bank.offset[mirror.dead] = stuck[mirror.dead]
     # the nominal remnant curve from the reset state (gain 1): flat for w >= 0, falling to beta2
     curve_w = np.linspace(lo, 0.0, 513)
     probe = ActuatorBank(mat, curve_w.size, initial="negative")
@@ -298,14 +317,22 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True) -> tup
     lam = 1.0 / slope_max if lam_spec == "auto" else float(lam_spec)
     target = parse_target(target_spec, mirror.grid, N)
     solution = None
+    excluded = mirror.excluded
     if target.surface is not None:
-        solution = solve_remnants(mirror.influence, target.surface, reachable[:, 0], reachable[:, 1])
-        gd = solution.remnant
-        unreachable = solution.at_bound
+        # channels the controller cannot set keep their reset remnant: re-solve without them
+        fixed = bank.output
+        ok = ~excluded
+        A = mirror.influence
+        rest = target.surface - (A[:, excluded] @ fixed[excluded] if excluded.any() else 0.0)
+        solution = solve_remnants(A[:, ok] if excluded.any() else A, rest, reachable[ok, 0], reachable[ok, 1])
+        gd = fixed.copy()
+        gd[ok] = solution.remnant
+        unreachable = np.zeros(N, dtype=bool)
+        unreachable[ok] = solution.at_bound
         tsurf = target.surface
     else:
-        gd = target.remnant
-        unreachable = (gd < reachable[:, 0]) | (gd > reachable[:, 1])
+        gd = target.remnant.copy()
+        unreachable = ((gd < reachable[:, 0]) | (gd > reachable[:, 1])) & ~excluded
         if unreachable.any() and not clamp_target:
             c = int(np.flatnonzero(unreachable)[0])
             raise ValueError(f"target remnant of channel {c} ({gd[c]:.2f} nm) is outside its reachable range "
@@ -316,6 +343,12 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True) -> tup
     return Plan(target=target, target_surface=tsurf, remnant_target=np.ascontiguousarray(gd, dtype=np.float64),
                 reachable=reachable, solution=solution, unreachable=unreachable, curve_w=curve_w,
                 curve_gamma=curve_g, lam=lam, slope_max=slope_max, sign=int(sign)), bank
+
+
+def sensor_params(spec: ArraySpec) -> np.ndarray:
+    """The sensor as the kernel takes it: ``[noise_nm, dropout, outliers, outlier_nm, readings]``."""
+    se = spec.sensor
+    return np.array([se["noise_nm"], se["dropout"], se["outliers"], se["outlier_nm"], se["readings"]], dtype=float)
 
 
 def _traced(channels, N: int) -> np.ndarray:
@@ -330,13 +363,15 @@ def start_run(mirror: Mirror, plan: Plan, bank: ActuatorBank, seed: int = 0, tra
     """Initial scheduler state: measure every channel after the reset, first guesses from the curve."""
     c = mirror.spec.controller
     N = mirror.channels
-    tol, noise = float(c["tol_nm"]), float(mirror.spec.sensor["noise_nm"])
+    tol = float(c["tol_nm"])
+    sensor = sensor_params(mirror.spec)
     order = np.argsort(plan.curve_gamma)
     w0 = np.interp(plan.remnant_target, plan.curve_gamma[order], plan.curve_w[order])
-    noise0 = np.empty(N)
-    _noise_many(seed, 0, noise0)  # the same hash noise as in the slots, at slot 0
-    e0 = bank.output + noise * noise0 - plan.remnant_target
+    y0 = np.empty(N)
+    _sense_many(seed, 0, bank.output, sensor, y0)  # the same sensor as in the slots, at slot 0
+    e0 = y0 - plan.remnant_target
     status = np.where(np.abs(e0) <= tol, CONVERGED, ACTIVE).astype(np.int64)
+    status[mirror.excluded] = EXCLUDED
     drv_active = np.bincount(mirror.driver_of[status == ACTIVE], minlength=mirror.drivers).astype(np.int64)
     seg_of = mirror.layout.segment_of
     G = mirror.segments
@@ -347,7 +382,7 @@ def start_run(mirror: Mirror, plan: Plan, bank: ActuatorBank, seed: int = 0, tra
         sum_e2=np.bincount(seg_of, weights=e0 * e0, minlength=G).astype(np.float64),
         conv=np.bincount(seg_of[status == CONVERGED], minlength=G).astype(np.int64),
         energy_j=np.zeros(G), reentries=np.zeros(G, dtype=np.int64), slot=1)
-    return Run(mirror, plan, bank, st, seed, c["rule"], c["policy"], tol, int(c["max_pulses"]), noise,
+    return Run(mirror, plan, bank, st, seed, c["rule"], c["policy"], tol, int(c["max_pulses"]), sensor,
                c["reversal"], traced)
 
 
@@ -404,7 +439,7 @@ def scenario_of(spec: ArraySpec, target: str, seed: int) -> dict:
     c = spec.controller
     return {"target": target, "seed": int(seed), "rule": c["rule"], "policy": c["policy"], "lambda": c["lambda"],
             "tol_nm": c["tol_nm"], "max_pulses": c["max_pulses"], "reversal": c["reversal"],
-            "noise_nm": spec.sensor["noise_nm"]}
+            "noise_nm": spec.sensor["noise_nm"], "sensor": dict(spec.sensor), "faults": dict(spec.faults)}
 
 
 def shape(spec: ArraySpec, target: str, seed: int = 0, observer=None, chunk: int = DEFAULT_CHUNK,

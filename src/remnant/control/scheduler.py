@@ -14,8 +14,10 @@ The slot loop runs inside one numba kernel (parallel over segments, which
 share nothing); the Python side calls it once per chunk of slots so that
 observers and progress bars see the run as it goes.
 
-Sensor noise is a counter-based hash of ``(seed, slot, channel)``, so a run is
-bit-identical whatever the thread count and can be resumed at any chunk.
+Sensor noise, dropouts and outliers are counter-based hashes of ``(seed, slot,
+channel)``, so a run is bit-identical whatever the thread count and can be
+resumed at any chunk. Channels excluded by faults (dead, or on a failed driver
+with no rewiring) are measured but never pulsed.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from .._jit import inline_kernel, parallel_kernel, prange
 from ..preisach.kernels import _clip, _everett, _move
 from .laws import _dead_zone, _next_amplitude
 
-ACTIVE, CONVERGED, EXHAUSTED = 0, 1, 2
+ACTIVE, CONVERGED, EXHAUSTED, EXCLUDED = 0, 1, 2, 3
 POLICIES = {"round-robin": 0, "worst-first": 1}
 
 _M1 = np.uint64(0x9E3779B97F4A7C15)
@@ -53,11 +55,50 @@ def _normal(seed, slot, channel):
     return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
 
 
+@inline_kernel
+def _uniform(seed, slot, key):
+    """A uniform number in [0, 1) from the hash of ``(seed, slot, key)``."""
+    h = _mix(np.uint64(seed) * _M1 + np.uint64(slot) * _M2 + np.uint64(key) + _M3)
+    return np.float64(h >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+# offsets that separate the sensor's random streams of one channel
+_OUTLIER_KEY = 1 << 41
+_DROPOUT_KEY = 1 << 45
+
+
+@inline_kernel
+def _reading(g, slot, seed, c, k, sensor):
+    """Reading ``k`` of channel ``c``: the remnant plus noise, sometimes plus an outlier."""
+    x = g + sensor[0] * _normal(seed, slot, c + k * 2 * _OUTLIER_KEY)
+    if sensor[2] > 0.0 and _uniform(seed, slot, c + (2 * k + 1) * _OUTLIER_KEY) < sensor[2]:
+        x += sensor[3] if _uniform(seed, slot, c + (2 * k + 2) * _OUTLIER_KEY) < 0.5 else -sensor[3]
+    return x
+
+
+@inline_kernel
+def _sense(g, slot, seed, c, sensor, allow_dropout):
+    """What the sensor reports for a channel whose remnant is ``g``: ``(value, ok)``.
+
+    ``sensor = [noise_nm, dropout, outliers, outlier_nm, readings]``. A dropout
+    gives no reading; with ``readings = 3`` the median of three independent
+    readings is reported, which rejects a single outlier.
+    """
+    if allow_dropout and sensor[1] > 0.0 and _uniform(seed, slot, c + _DROPOUT_KEY) < sensor[1]:
+        return np.nan, False
+    r0 = _reading(g, slot, seed, c, 0, sensor)
+    if sensor[4] < 3.0:
+        return r0, True
+    r1 = _reading(g, slot, seed, c, 1, sensor)
+    r2 = _reading(g, slot, seed, c, 2, sensor)
+    return max(min(r0, r1), min(max(r0, r1), r2)), True
+
+
 @parallel_kernel
-def _noise_many(seed, slot, out):
-    """``out[c]`` = the sensor's standard normal for channel ``c`` at ``slot``."""
+def _sense_many(seed, slot, g, sensor, out):
+    """``out[c]`` = the sensor's reading of every channel at ``slot`` (no dropouts)."""
     for c in prange(out.shape[0]):
-        out[c] = _normal(seed, slot, c)
+        out[c] = _sense(g[c], slot, seed, c, sensor, False)[0]
 
 
 @inline_kernel
@@ -76,15 +117,20 @@ def _pulse_one(i, w, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset
 
 
 @inline_kernel
-def _measure(c, g, slot, seed, noise, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_conv, g_idx,
+def _measure(c, g, slot, seed, sensor, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_conv, g_idx,
              drv_active, driver_of, pulses):
-    """Record a new measurement of channel ``c``; update status counters. Returns (e, reentered)."""
-    e = g + noise * _normal(seed, slot, c) - target[c]
+    """Take a reading of channel ``c``; update its error and status. Returns ``(e, reentered, ok)``."""
+    y, ok = _sense(g, slot, seed, c, sensor, True)
+    if not ok:
+        return np.nan, 0, False
+    e = y - target[c]
     old = e_meas[c]
     seg_sum_e2[g_idx] += e * e - old * old
     e_meas[c] = e
     st = status[c]
     reentered = 0
+    if st == EXCLUDED:
+        return e, 0, True
     if abs(e) <= tol:
         if st == ACTIVE:
             drv_active[driver_of[c]] -= 1
@@ -99,11 +145,11 @@ def _measure(c, g, slot, seed, noise, target, tol, max_pulses, e_meas, status, s
             drv_active[driver_of[c]] += 1
         else:
             status[c] = EXHAUSTED
-    return e, reentered
+    return e, reentered, True
 
 
 @parallel_kernel
-def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, lo, hi, tol, max_pulses, noise,
+def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, lo, hi, tol, max_pulses, sensor,
                cap_f, c_all,
                seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, drv_ch, driver_of, xt_ptr, xt_idx, xt_val,
                target, w_next, w_last, w_prev, g_prev, e_meas, pulses, status, rr_ptr, drv_active,
@@ -206,9 +252,16 @@ def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, l
                             pulsed_here = d
                     if pulsed_here >= 0:
                         pulses[c] += 1
-                    e, re = _measure(c, g, slot, seed, noise, target, tol, max_pulses, e_meas, status,
-                                     seg_sum_e2, seg_conv, g_idx, drv_active, driver_of, pulses)
+                    e, re, ok = _measure(c, g, slot, seed, sensor, target, tol, max_pulses, e_meas, status,
+                                         seg_sum_e2, seg_conv, g_idx, drv_active, driver_of, pulses)
                     seg_reentries[g_idx] += re
+                    if not ok:  # a dropout: no reading, so no update; the pulse still counts
+                        if pulsed_here >= 0:
+                            rec_true[s, pulsed_here] = g
+                            if status[c] == ACTIVE and pulses[c] >= max_pulses:
+                                status[c] = EXHAUSTED
+                                drv_active[driver_of[c]] -= 1
+                        continue
                     m_edge, M_edge = _dead_zone(S, c, depth[c])
                     if pulsed_here >= 0:
                         d = pulsed_here

@@ -69,10 +69,21 @@ def _pair(inner, ordered=True):
     return check
 
 
+def _flag(key, v):
+    return None if isinstance(v, bool) else f"{key} must be true or false, got {v!r}"
+
+
+def _int_list(key, v):
+    if not isinstance(v, list) or any(isinstance(x, bool) or not isinstance(x, int) or x < 0 for x in v):
+        return f"{key} must be a list of channel or driver numbers (whole numbers >= 0), got {v!r}"
+    return None
+
+
 def _lambda(key, v):
     if v == "auto":
         return None
-    return _num(0, lo_open=True)(key, v)
+    err = _num(0, lo_open=True)(key, v)
+    return f"{err} (or 'auto')" if err else None
 
 
 # section -> key -> (check, default); a default of ... means required
@@ -114,7 +125,20 @@ SCHEMA: dict[str, dict[str, tuple[Callable, Any]]] = {
         "matrix": (_text, None),
     },
     "surface": {"pixels_per_pitch": (_num(0, 16, lo_open=True), 2.0)},
-    "sensor": {"noise_nm": (_num(0), 0.0)},
+    "sensor": {
+        "noise_nm": (_num(0), 0.0),
+        "dropout": (_num(0, 1, hi_open=True), 0.0),
+        "outliers": (_num(0, 1, hi_open=True), 0.0),
+        "outlier_nm": (_num(0), 50.0),
+        "readings": (_choice(1, 3), 1),
+    },
+    "faults": {
+        "dead_channels": (_int_list, []),
+        "dead_fraction": (_num(0, 0.5), 0.0),
+        "failed_drivers": (_int_list, []),
+        "rewire": (_flag, True),
+        "seed": (_num(0, integer=True), 0),
+    },
     "controller": {
         "rule": (_choice("fixed", "secant"), "fixed"),
         "lambda": (_lambda, "auto"),
@@ -133,7 +157,7 @@ class ArraySpec:
     Attributes
     ----------
     name, description : str
-    geometry, material, drivers, pulse, crosstalk, influence, surface, sensor, controller : dict
+    geometry, material, drivers, pulse, crosstalk, influence, surface, sensor, controller, faults : dict
     source : Path or None
         The file it was read from (relative file names in it resolve against its folder).
     text : str
@@ -151,6 +175,7 @@ class ArraySpec:
     surface: dict
     sensor: dict
     controller: dict
+    faults: dict
     source: Path | None = None
     text: str = field(default="", repr=False)
 
@@ -195,6 +220,8 @@ def validate(data: dict, source: Path | None = None, text: str = "") -> ArraySpe
             if key not in sections:
                 raise ValueError(f"{where}unknown section [{key}]{_suggest(key, sections)}; "
                                  f"allowed: {', '.join(sorted(sections))}")
+        elif key in sections:
+            raise ValueError(f"{where}{key} must be a table ([{key}] section), got {value!r}")
         elif key not in SCHEMA[""]:
             raise ValueError(f"{where}unknown top-level key {key!r}{_suggest(key, list(SCHEMA['']) + list(sections))}")
     for sec, keys in SCHEMA.items():

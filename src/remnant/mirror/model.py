@@ -43,6 +43,13 @@ class Mirror:
     influence : scipy.sparse.csr_matrix, shape (P, N)
     clamp : (beta2, alpha2)
         Pulse amplitude limits (V).
+    dead : ndarray of bool, shape (N,)
+        Stuck actuators (fault injection): they do not respond to pulses.
+    orphaned : ndarray of bool, shape (N,)
+        Healthy actuators left on a failed driver that could not be rewired.
+    failed_drivers : tuple of int
+    rewired : int
+        Channels moved from failed drivers to the healthy drivers of their segment.
     """
 
     spec: ArraySpec
@@ -62,6 +69,15 @@ class Mirror:
     grid: PixelGrid
     influence: sp.csr_matrix
     clamp: tuple
+    dead: np.ndarray
+    orphaned: np.ndarray
+    failed_drivers: tuple = ()
+    rewired: int = 0
+
+    @property
+    def excluded(self) -> np.ndarray:
+        """Channels the controller cannot set: dead or orphaned, shape (N,)."""
+        return self.dead | self.orphaned
 
     @property
     def channels(self) -> int:
@@ -111,6 +127,39 @@ def _wiring(layout: Layout, drivers: int, wiring: str):
     return driver_of, seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, order.astype(np.int64)
 
 
+def _faults(spec: ArraySpec, layout: Layout, driver_of: np.ndarray, drivers: int):
+    """Dead channels and failed drivers; rewire a failed driver's channels if allowed."""
+    f = spec.faults
+    N = layout.count
+    dead = np.zeros(N, dtype=bool)
+    listed = np.asarray(f["dead_channels"], dtype=np.int64)
+    if listed.size and listed.max() >= N:
+        raise ValueError(f"faults.dead_channels: channel {int(listed.max())} is out of range 0..{N - 1}")
+    dead[listed] = True
+    if f["dead_fraction"]:
+        rng = np.random.default_rng(int(f["seed"]))
+        k = int(round(f["dead_fraction"] * N))
+        dead[rng.choice(N, size=k, replace=False)] = True
+    total = layout.segments * drivers
+    failed = sorted(set(int(d) for d in f["failed_drivers"]))
+    if failed and failed[-1] >= total:
+        raise ValueError(f"faults.failed_drivers: driver {failed[-1]} is out of range 0..{total - 1}")
+    orphaned = np.zeros(N, dtype=bool)
+    driver_of = driver_of.copy()
+    rewired = 0
+    for d in failed:
+        g = d // drivers
+        healthy = [x for x in range(g * drivers, (g + 1) * drivers) if x not in failed]
+        ch = np.flatnonzero(driver_of == d)
+        if f["rewire"] and healthy:
+            driver_of[ch] = np.asarray(healthy)[np.arange(ch.size) % len(healthy)]
+            rewired += ch.size
+        else:
+            orphaned[ch] = True
+    orphaned &= ~dead
+    return dead, orphaned, tuple(failed), rewired, driver_of
+
+
 def _crosstalk(spec: ArraySpec, layout: Layout):
     xt = spec.crosstalk
     N = layout.count
@@ -128,6 +177,13 @@ def _crosstalk(spec: ArraySpec, layout: Layout):
         if C.nnz and (not np.all(np.isfinite(C.data)) or np.abs(C.data).max() >= 1):
             raise ValueError(f"crosstalk.matrix {path}: coefficients must be finite with |c| < 1")
         C = C.tocoo()
+        # segments run in parallel and share nothing: a coupling across them would race
+        across = layout.segment_of[C.row] != layout.segment_of[C.col]
+        if across.any():
+            k = int(np.flatnonzero(across)[0])
+            raise ValueError(f"crosstalk.matrix {path}: c[{C.row[k]}, {C.col[k]}] couples channels of segments "
+                             f"{layout.segment_of[C.row[k]]} and {layout.segment_of[C.col[k]]}; crosstalk must "
+                             f"stay inside a segment ({int(across.sum())} such entries)")
     else:
         C = sp.coo_matrix((N, N))
     if xt["neighbour"]:
@@ -152,8 +208,13 @@ def build_mirror(spec: ArraySpec) -> Mirror:
     rng = np.random.default_rng(int(spec.material["seed"]))
     spread = float(spec.material["gain_spread"])
     gain = np.clip(1.0 + spread * rng.standard_normal(layout.count), 0.05, None) if spread else np.ones(layout.count)
-    driver_of, seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, drv_ch = _wiring(
-        layout, int(spec.drivers["count"]), spec.drivers["wiring"])
+    drivers = int(spec.drivers["count"])
+    driver_of, seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, drv_ch = _wiring(layout, drivers, spec.drivers["wiring"])
+    dead, orphaned, failed, rewired, driver_of = _faults(spec, layout, driver_of, drivers)
+    if rewired:
+        drv_ch = np.argsort(driver_of, kind="stable").astype(np.int64)
+        counts = np.bincount(driver_of, minlength=layout.segments * drivers)
+        drv_ch_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     xt_ptr, xt_idx, xt_val = _crosstalk(spec, layout)
     grid = pixel_grid(layout, float(spec.surface["pixels_per_pitch"]))
     inf = spec.influence
@@ -165,4 +226,5 @@ def build_mirror(spec: ArraySpec) -> Mirror:
     return Mirror(spec=spec, layout=layout, material=material, gain=gain, driver_of=driver_of,
                   seg_ch_ptr=seg_ch_ptr, seg_ch=seg_ch, seg_drv_ptr=seg_drv_ptr, drv_ch_ptr=drv_ch_ptr,
                   drv_ch=drv_ch, xt_ptr=xt_ptr, xt_idx=xt_idx, xt_val=xt_val, c_all=float(spec.crosstalk["all_to_all"]),
-                  grid=grid, influence=A, clamp=(float(lo), float(hi)))
+                  grid=grid, influence=A, clamp=(float(lo), float(hi)), dead=dead, orphaned=orphaned,
+                  failed_drivers=failed, rewired=rewired)

@@ -15,7 +15,7 @@ import numpy as np
 
 from .control.laws import REVERSALS, RULES
 from .control.scheduler import ACTIVE, CONVERGED, EXCLUDED, POLICIES, SchedulerState, _run_slots, _sense_many
-from .io.observers import RunInfo, RunSummary, SlotBlock, Snapshot, Traces
+from .io.observers import ENGINE_STATE_FIELDS, Broadcast, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
 from .mirror.arrayfile import ArraySpec
 from .mirror.model import Mirror, build_mirror
 from .mirror.targets import RemnantSolution, Target, parse_target, rms, solve_remnants
@@ -210,7 +210,7 @@ class Run:
                    float(self.plan.sign), self.plan.slope_max, lo, hi, self.tol, self.max_pulses, self.sensor,
                    cap_f, m.c_all, m.seg_ch_ptr, m.seg_ch, m.seg_drv_ptr, m.drv_ch_ptr, m.drv_ch, m.driver_of,
                    m.xt_ptr, m.xt_idx, m.xt_val, self.plan.remnant_target, st.w_next, st.w_last, st.w_prev,
-                   st.g_prev, st.e_meas, st.pulses, st.status, st.rr_ptr, st.drv_active, st.sum_e2, st.conv,
+                   st.g_prev, st.boost, st.e_meas, st.pulses, st.status, st.rr_ptr, st.drv_active, st.sum_e2, st.conv,
                    st.energy_j, st.reentries, self._inp, self._touched, self._stack, self._trace_of,
                    T, u_min, u_max, inv, n, s.stack, s.psum, s.depth, s.last, b.gain, b.offset, s.drops,
                    rec_ch, *rec, sum_e2, conv, maxe, amp)
@@ -377,7 +377,7 @@ def start_run(mirror: Mirror, plan: Plan, bank: ActuatorBank, seed: int = 0, tra
     G = mirror.segments
     st = SchedulerState(
         w_next=np.ascontiguousarray(w0, dtype=np.float64), w_last=np.zeros(N), w_prev=np.full(N, np.nan),
-        g_prev=np.full(N, np.nan), e_meas=e0, pulses=np.zeros(N, dtype=np.int64), status=status,
+        g_prev=np.full(N, np.nan), boost=np.ones(N), e_meas=e0, pulses=np.zeros(N, dtype=np.int64), status=status,
         rr_ptr=np.zeros(mirror.drivers, dtype=np.int64), drv_active=drv_active,
         sum_e2=np.bincount(seg_of, weights=e0 * e0, minlength=G).astype(np.float64),
         conv=np.bincount(seg_of[status == CONVERGED], minlength=G).astype(np.int64),
@@ -439,7 +439,8 @@ def scenario_of(spec: ArraySpec, target: str, seed: int) -> dict:
     c = spec.controller
     return {"target": target, "seed": int(seed), "rule": c["rule"], "policy": c["policy"], "lambda": c["lambda"],
             "tol_nm": c["tol_nm"], "max_pulses": c["max_pulses"], "reversal": c["reversal"],
-            "noise_nm": spec.sensor["noise_nm"], "sensor": dict(spec.sensor), "faults": dict(spec.faults)}
+            "noise_nm": spec.sensor["noise_nm"], "sensor": dict(spec.sensor), "faults": dict(spec.faults),
+            "array_file": str(spec.source.resolve()) if spec.source is not None else None}
 
 
 def shape(spec: ArraySpec, target: str, seed: int = 0, observer=None, chunk: int = DEFAULT_CHUNK,
@@ -476,8 +477,20 @@ def shape(spec: ArraySpec, target: str, seed: int = 0, observer=None, chunk: int
     if obs is not None:
         obs.start(run_info(run, scenario_of(spec, target, seed)))
         obs.snapshot(Snapshot(slot=0, remnant=bank.output, surface=mirror.grid.image(mirror.surface(bank.output))))
+    return _drive(run, obs, chunk, snapshot_every, snapshot_every, progress, t0, first_checkpoint=True)
+
+
+def _drive(run: Run, obs, chunk: int, snapshot_every: int, next_snap: int, progress, t0: float,
+           first_checkpoint: bool = False) -> ShapingResult:
+    """The run loop of :func:`shape` and :func:`resume_run`: chunks, observer events, checkpoints, finish.
+
+    After every chunk the observers are offered a checkpoint (the recorder writes one when it is
+    due), so a resume from it continues with the same chunk boundaries and snapshot slots.
+    """
+    mirror, bank = run.mirror, run.bank
     try:
-        next_snap = snapshot_every
+        if obs is not None and first_checkpoint:
+            _offer_checkpoint(obs, run, next_snap, chunk, snapshot_every, force=True)
         while not run.done and run.state.slot < run.slot_limit:
             block, traces = run.step(chunk)
             if block.slot.size == 0:
@@ -490,6 +503,7 @@ def shape(spec: ArraySpec, target: str, seed: int = 0, observer=None, chunk: int
                     rem = bank.output
                     obs.snapshot(Snapshot(slot=last, remnant=rem, surface=mirror.grid.image(mirror.surface(rem))))
                     next_snap = last + snapshot_every
+                _offer_checkpoint(obs, run, next_snap, chunk, snapshot_every)
             if progress is not None:
                 progress(run, block)
         result = run.result(time.perf_counter() - t0)
@@ -502,3 +516,100 @@ def shape(spec: ArraySpec, target: str, seed: int = 0, observer=None, chunk: int
             obs.fail(reason)
         raise
     return result
+
+
+def _offer_checkpoint(obs, run: Run, next_snap: int, chunk: int, snapshot_every: int, force: bool = False) -> None:
+    """Hand the run's state to every observer that takes checkpoints (the recorder), through Broadcasts."""
+    targets = list(getattr(obs, "observers", None) or ()) if isinstance(obs, Broadcast) else [obs]
+    takers = [o for o in targets if isinstance(o, Broadcast) or callable(getattr(o, "checkpoint", None))]
+    if not takers:
+        return
+    s, t = run.bank.state, run.trace_bank.state
+    ck = {"slot": int(run.state.slot), "next_snap": int(next_snap), "chunk": int(chunk),
+          "snapshot_every": int(snapshot_every), "traced": run.traced,
+          "engine": {f: getattr(s, f) for f in ENGINE_STATE_FIELDS},
+          "trace_engine": {f: getattr(t, f) for f in ENGINE_STATE_FIELDS},
+          "scheduler": run.state.arrays()}
+    for o in takers:
+        if isinstance(o, Broadcast):
+            _offer_checkpoint(o, run, next_snap, chunk, snapshot_every, force)
+        else:
+            o.checkpoint(ck, force=force)
+
+
+def spec_from_store(store) -> ArraySpec:
+    """The array spec of a run store: its TOML text with the scenario's overrides applied.
+
+    Files the array names resolve against the array file's folder when the scenario recorded
+    it (``array_file``).
+    """
+    import tomllib
+    from pathlib import Path
+
+    from .mirror.arrayfile import validate
+
+    sc = store.scenario
+    text = store.array_toml
+    if not text:
+        raise ValueError(f"run store {store.path} keeps no array file text (array_toml); it cannot be resumed")
+    src = sc.get("array_file")
+    spec = validate(tomllib.loads(text), source=Path(src) if src else None, text=text)
+    controller = {k: sc[k] for k in ("rule", "policy", "lambda", "tol_nm", "max_pulses", "reversal") if k in sc}
+    return spec.with_changes(controller=controller, sensor=dict(sc.get("sensor", {})),
+                             faults=dict(sc.get("faults", {})))
+
+
+def resume_run(path, observers=(), progress=None) -> ShapingResult | None:
+    """Continue the run store at ``path`` from its last checkpoint to the end of the run.
+
+    The mirror is rebuilt from the stored array text and scenario, the plan re-made (it is
+    deterministic) and checked against the stored targets, the engine, trace and scheduler state
+    restored, and the run loop continues with the checkpoint's chunk size and snapshot position,
+    appending to the store. The final store equals the one an uninterrupted run writes. Extra
+    ``observers`` (a viewer) see the resumed part only. Returns the result, or None when the
+    store had been killed inside ``finish`` and only needed its final status written.
+    ``ValueError`` when the store is complete, has no checkpoint, or does not match the rebuild.
+    """
+    from .io.observers import Broadcast
+    from .io.record import ZarrRecorder, open_run
+
+    t0 = time.perf_counter()
+    store = open_run(path)
+    rec = ZarrRecorder.resume_from(path)
+    if rec.finalize_only:
+        rec.finalize()
+        return None
+    ck = rec.resume_state
+    meta = ck["meta"]
+    sc = store.scenario
+    spec = spec_from_store(store)
+    mirror = build_mirror(spec)
+    plan, bank = plan_run(mirror, sc["target"], clamp_target=True)
+    if not np.array_equal(plan.remnant_target, store.array("target_remnant")):
+        raise ValueError(f"cannot resume {store.path}: re-planning target {sc['target']!r} gives other remnant "
+                         f"targets than the store's (a target file changed, or is read from another folder)")
+    run = start_run(mirror, plan, bank, int(sc.get("seed", store.seed)), ck["traced"])
+    for name, src_dict, dst in (("engine", ck["engine"], run.bank.state),
+                                ("trace_engine", ck["trace_engine"], run.trace_bank.state)):
+        for f in ENGINE_STATE_FIELDS:
+            _restore(dst, f, src_dict[f], f"{name}.{f}", store.path)
+    for f in run.state.arrays():
+        if f not in ck["scheduler"]:
+            raise ValueError(f"cannot resume {store.path}: its checkpoint lacks scheduler.{f}")
+        _restore(run.state, f, ck["scheduler"][f], f"scheduler.{f}", store.path)
+    run.state.slot = int(meta["slot"])
+    obs = Broadcast([rec, *observers])
+    with obs:
+        obs.start(run_info(run, sc))
+        return _drive(run, obs, int(meta["chunk"]), int(meta["snapshot_every"]), int(meta["next_snap"]),
+                      progress, t0)
+
+
+def _restore(obj, name: str, value, label: str, path) -> None:
+    """Copy a saved array into the live one in place (same shape and dtype, so bit for bit)."""
+    dst = getattr(obj, name)
+    src = np.asarray(value)
+    if src.shape != dst.shape:
+        raise ValueError(f"cannot resume {path}: checkpoint {label} has shape {src.shape}, the rebuilt run "
+                         f"{dst.shape}")
+    dst[...] = src.astype(dst.dtype, copy=False)

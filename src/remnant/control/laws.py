@@ -57,24 +57,31 @@ def _dead_zone(S, i, K):
 
 
 @inline_kernel
-def _next_amplitude(rule, w, e, w_prev, g_prev, g, lam, sign, slope_max, lo, hi, aware, m_edge, M_edge):
+def _next_amplitude(rule, w, e, w_prev, g_prev, g, lam, sign, slope_max, lo, hi, aware, S, i, K, boost):
     """The next amplitude from the last pulse ``w`` and its error ``e`` (fixed gain or secant).
 
     The step has the size ``lambda |e|`` (or ``|e / s|`` for a usable secant
     slope ``s``) and the direction that moves the remnant towards the target.
     ``aware`` off is the paper's law as written, ``w_{k+1} = w_k - lambda e_k``.
+
     With ``aware`` on, the step starts from ``w_k`` or from the edge of the
-    dead zone ``[m, M]`` on its side, whichever lies farther in the step's
-    direction: amplitudes inside the dead zone change nothing (Prop. 3.1), so
-    a step that reverses direction, or follows a crosstalk pulse that went
-    past ``w_k``, would otherwise spend pulses crossing it. When crosstalk
-    only nicked the memory, re-applying ``w_k`` first restores it. In the
-    paper's monotone regime the edge is ``w_k`` and both laws agree.
+    dead zone ``[m, M]`` of actuator ``i`` (stack depth ``K``) on its side,
+    whichever lies farther in the step's direction: amplitudes inside the
+    dead zone change nothing (Prop. 3.1), so a step that reverses direction,
+    or follows a crosstalk pulse that went past ``w_k``, would otherwise spend
+    pulses crossing it; when crosstalk only nicked the memory, re-applying
+    ``w_k`` restores it. Past the dead zone, a small inner loop (a small
+    correction, a crosstalk pulse) leaves a weak stretch that only slowly
+    undoes that loop, up to the turning point the loop sits inside; there the
+    caller grows ``boost`` (the step is ``boost`` times longer), and the step
+    never goes more than one plain step past that turning point. In the
+    paper's monotone regime the base is ``w_k`` and both laws agree.
     """
     if e == 0.0:
         return w
     direction = -sign if e > 0.0 else sign
     size = lam * abs(e)
+    plain = size
     span = hi - lo
     if rule == 1 and w != w_prev and w_prev == w_prev:  # w_prev is nan when unusable
         # the last two pulses must have moved outward on the side the step goes to,
@@ -85,15 +92,34 @@ def _next_amplitude(rule, w, e, w_prev, g_prev, g, lam, sign, slope_max, lo, hi,
                 size = min(abs(e / s), SECANT_TRUST * size, span)
     base = w
     if aware:
+        m_edge, M_edge = _dead_zone(S, i, K)
         edge = M_edge if direction > 0.0 else m_edge
         if edge * direction > w * direction:
             base = edge
-    nxt = base + direction * size
+    nxt = base + direction * size * boost
+    if boost > 1.0:
+        for k in range(K, 0, -1):  # the turning point the weak stretch ends at
+            v = S[i, k]
+            if v * direction > base * direction and lo < v < hi:
+                if nxt * direction > (v + direction * plain) * direction:
+                    nxt = v + direction * plain
+                break
     if nxt < lo:
         nxt = lo
     elif nxt > hi:
         nxt = hi
     return nxt
+
+
+@inline_kernel
+def _weak(w, w_prev, g, g_prev, target, sign):
+    """The last pulse moved the same way as the one before but changed the remnant by little."""
+    if not (w_prev == w_prev) or w == w_prev:
+        return False
+    e_prev = g_prev - target
+    e = g - target
+    direction = -sign if e_prev > 0.0 else sign
+    return e_prev * e > 0.0 and (w - w_prev) * direction > 0.0 and abs(g - g_prev) < 0.25 * abs(e_prev)
 
 
 @parallel_kernel
@@ -129,9 +155,8 @@ def _control(idx, w0, gamma_d, rule, lam, sign, slope_max, lo, hi, tol, max_puls
             e = g - gamma_d[r]
             if abs(e) <= tol:
                 break
-            m_edge, M_edge = _dead_zone(S, i, K)
             nxt = _next_amplitude(rule, w, e, w_prev, g_prev, g, lam, sign, slope_max, lo, hi, aware,
-                                  m_edge, M_edge)
+                                  S, i, K, 1.0)
             w_prev = w
             g_prev = g
             w = nxt

@@ -28,10 +28,11 @@ import numpy as np
 
 from .._jit import inline_kernel, parallel_kernel, prange
 from ..preisach.kernels import _clip, _everett, _move
-from .laws import _dead_zone, _next_amplitude
+from .laws import _next_amplitude, _weak
 
 ACTIVE, CONVERGED, EXHAUSTED, EXCLUDED = 0, 1, 2, 3
 POLICIES = {"round-robin": 0, "worst-first": 1}
+MAX_BOOST = 64.0  # a step through a weak stretch grows at most this many times
 
 _M1 = np.uint64(0x9E3779B97F4A7C15)
 _M2 = np.uint64(0xBF58476D1CE4E5B9)
@@ -152,7 +153,7 @@ def _measure(c, g, slot, seed, sensor, target, tol, max_pulses, e_meas, status, 
 def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, lo, hi, tol, max_pulses, sensor,
                cap_f, c_all,
                seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, drv_ch, driver_of, xt_ptr, xt_idx, xt_val,
-               target, w_next, w_last, w_prev, g_prev, e_meas, pulses, status, rr_ptr, drv_active,
+               target, w_next, w_last, w_prev, g_prev, boost, e_meas, pulses, status, rr_ptr, drv_active,
                seg_sum_e2, seg_conv, seg_energy, seg_reentries, inp, touched, stack, trace_of,
                T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops,
                rec_ch, rec_w, rec_meas, rec_true, rec_err, rec_sum_e2, rec_conv_seg, rec_maxe_seg, rec_trace):
@@ -262,15 +263,18 @@ def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, l
                                 status[c] = EXHAUSTED
                                 drv_active[driver_of[c]] -= 1
                         continue
-                    m_edge, M_edge = _dead_zone(S, c, depth[c])
                     if pulsed_here >= 0:
                         d = pulsed_here
                         rec_true[s, d] = g
                         rec_meas[s, d] = e + target[c]
                         rec_err[s, d] = e
                         wk = rec_w[s, d]
+                        if aware and _weak(wk, w_prev[c], e + target[c], g_prev[c], target[c], sign):
+                            boost[c] = min(2.0 * boost[c], MAX_BOOST)
+                        else:
+                            boost[c] = 1.0
                         w_next[c] = _next_amplitude(rule, wk, e, w_prev[c], g_prev[c], e + target[c], lam, sign,
-                                                    slope_max, lo, hi, aware, m_edge, M_edge)
+                                                    slope_max, lo, hi, aware, S, c, depth[c], boost[c])
                         w_prev[c] = wk
                         g_prev[c] = e + target[c]
                         w_last[c] = wk
@@ -282,8 +286,9 @@ def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, l
                         # secant's last pair no longer describes this state. A channel not pulsed
                         # yet keeps its first guess, which overrides a small disturbance.
                         w_next[c] = _next_amplitude(0, w_last[c], e, np.nan, np.nan, 0.0, lam, sign, slope_max,
-                                                    lo, hi, aware, m_edge, M_edge)
+                                                    lo, hi, aware, S, c, depth[c], 1.0)
                         w_prev[c] = np.nan
+                        boost[c] = 1.0
             # 3. per-slot summary of the segment
             maxe = 0.0
             for k in range(c0, c1):
@@ -300,7 +305,8 @@ class SchedulerState:
     """Struct-of-arrays state of the controller and scheduler (everything a resume needs).
 
     Per channel (N,): ``w_next`` (next amplitude), ``w_last`` (last driver pulse),
-    ``w_prev``/``g_prev`` (the secant's last pair, NaN when unusable), ``e_meas``
+    ``w_prev``/``g_prev`` (the last pair, NaN when unusable), ``boost`` (step
+    multiplier through a weak stretch), ``e_meas``
     (last measured error), ``pulses`` (driver pulses used), ``status`` (0 active,
     1 converged, 2 out of pulses). Per driver (D,): ``rr_ptr`` (round-robin
     position), ``drv_active`` (active channels). Per segment (G,): ``sum_e2``, ``conv``,
@@ -311,6 +317,7 @@ class SchedulerState:
     w_last: np.ndarray
     w_prev: np.ndarray
     g_prev: np.ndarray
+    boost: np.ndarray
     e_meas: np.ndarray
     pulses: np.ndarray
     status: np.ndarray

@@ -85,6 +85,118 @@ def bench_engine_cmd(count, levels, repeats, quick, as_json):
         click.echo(format_engine(result))
 
 
+@bench.command("shaping")
+@click.option("--array", default="giant-1024", show_default=True, help="Array file or shipped array.")
+@click.option("--target", default="remnant=300", show_default=True, help="Target of the run.")
+@click.option("--quick", is_flag=True, help="A tiny array, to check that it runs (numbers mean nothing).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of the table.")
+def bench_shaping_cmd(array, target, quick, as_json):
+    """A shaping run's wall time against the engine alone on the same pulses (target: 3x or less).
+
+    \b
+    Every pulse of the run (driver pulses and the crosstalk pulses they cause)
+    is replayed through ActuatorBank.pulse_train on a freshly reset bank.
+    Example:
+      remnant bench shaping --json
+    """
+    from .scale.bench import bench_shaping, format_shaping
+
+    result = bench_shaping(array="dm-32x32" if quick else array, target=target)
+    _dump_json(result) if as_json else click.echo(format_shaping(result))
+
+
+@bench.command("scaling")
+@click.option("--max-actuators", type=click.IntRange(100), default=1_000_000, show_default=True,
+              help="Largest size (sizes are powers of ten from 100).")
+@click.option("--quick", is_flag=True, help="Sizes 100 and 1000 only (numbers mean nothing).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of the table.")
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
+              help="PNG of throughput against actuators (log axes), one line per mode and threads.")
+def bench_scaling_cmd(max_actuators, quick, as_json, plot_path):
+    """Throughput of the sampled, pulse and shaping modes, 10^2..10^6 actuators, 1 and 2 threads.
+
+    \b
+    The NumPy relay-grid baseline runs up to 1000 actuators. Parallel
+    efficiency = rate(2 threads) / (2 x rate(1 thread)).
+    Example:
+      remnant bench scaling --plot scaling.png
+    """
+    from .scale.bench import bench_scaling, format_scaling, plot_scaling
+
+    if plot_path:
+        _check_writable(plot_path)
+    top = 1000 if quick else max_actuators
+    sizes = [10 ** k for k in range(2, 8) if 10 ** k <= top]
+    result = bench_scaling(sizes=sizes, n=16 if quick else 128, pulses=4 if quick else 20)
+    if plot_path:
+        plot_scaling(result, plot_path)
+        result["plot"] = plot_path
+    _dump_json(result) if as_json else click.echo(format_scaling(result))
+
+
+@bench.command("dask")
+@click.option("--array", default="giant-1024", show_default=True, help="A segmented array.")
+@click.option("--target", default="remnant=300", show_default=True, help="Target of the run.")
+@click.option("--workers", type=click.IntRange(1), default=2, show_default=True, help="Local worker processes.")
+@click.option("--quick", is_flag=True, help="A tiny segmented array (numbers mean nothing).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of the table.")
+def bench_dask_cmd(array, target, workers, quick, as_json):
+    """The same segmented shaping run threaded against --dask local:N, as a ratio (target: 1.3x or less).
+
+    \b
+    Example:
+      remnant bench dask --json
+    """
+    from .scale.bench import bench_dask, format_dask
+
+    result = bench_dask(array="dm-32x32" if quick else array, target=target, workers=workers)
+    _dump_json(result) if as_json else click.echo(format_dask(result))
+
+
+@cli.command("sweep")
+@click.argument("sweep_file", type=click.Path(dir_okay=False))
+@click.option("--dask", "dask_address", default=None, metavar="local:N|tcp://HOST:PORT",
+              help="Run the points as Dask tasks  [default: in this process]")
+@click.option("--out", "out_path", type=click.Path(), default=None,
+              help="Zarr group of the summary table  [default: SWEEP.zarr next to the file's name]")
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
+              help="PNG of residual and slots per point  [default: SWEEP.png]")
+@click.option("--overwrite", is_flag=True, help="Replace an existing table.")
+@click.option("--json", "as_json", is_flag=True, help="Print the rows as JSON.")
+def sweep_cmd(sweep_file, dask_address, out_path, plot_path, overwrite, as_json):
+    """Run a grid of scenarios (lambda, drivers, policy, crosstalk, ...) and tabulate their metrics.
+
+    \b
+    SWEEP.toml: array = "...", target = "...", seed = 0, and [grid] with lists,
+    e.g. lambda = [0.1, "auto"], policy = ["round-robin", "worst-first"].
+    Example:
+      remnant sweep examples/sweep-lambda.toml --dask local:2
+    """
+    import os
+
+    from .scale.distributed import dask_client, load_sweep, parse_dask, run_sweep
+
+    sweep = load_sweep(sweep_file)
+    stem = os.path.splitext(os.path.basename(sweep_file))[0]
+    out_path = out_path or f"{stem}.zarr"
+    plot_path = plot_path or f"{stem}.png"
+    _check_writable(plot_path)
+    if dask_address:
+        parse_dask(dask_address)
+        with dask_client(dask_address) as client:
+            rows = run_sweep(sweep, client=client, out=out_path, overwrite=overwrite, plot=plot_path)
+    else:
+        rows = run_sweep(sweep, out=out_path, overwrite=overwrite, plot=plot_path)
+    if as_json:
+        _dump_json({"rows": rows, "table": out_path, "plot": plot_path})
+        return
+    cols = list(sweep["keys"]) + ["converged", "slots", "residual_rms_nm", "control_rms_nm", "energy_j"]
+    click.echo("  ".join(f"{c:>14}" for c in cols))
+    for r in rows:
+        click.echo("  ".join(f"{r[c]:>14.4g}" if isinstance(r[c], float) else f"{str(r[c]):>14}" for c in cols))
+    click.echo(f"{len(rows)} points; table {out_path}, plot {plot_path}")
+
+
 def _lambda_value(value):
     if value is None or value == "auto":
         return value
@@ -175,6 +287,53 @@ class _Progress:
             click.echo("", err=True)
 
 
+def _run_local(spec, target, seed, clamp, traced, out_path, no_store, overwrite, rrd_path, spawn, connect, quiet,
+               as_json):
+    """`remnant run` in this process, with the store and viewer as observers."""
+    from .io.observers import Broadcast
+    from .shaping import shape
+
+    observers = []
+    if out_path and not no_store:
+        from .io.record import ZarrRecorder
+
+        observers.append(ZarrRecorder(out_path, overwrite=overwrite))
+    if rrd_path or spawn or connect:
+        if rrd_path:
+            _check_writable(rrd_path)
+        from .io.viewer import RerunViewer
+
+        observers.append(RerunViewer(rrd=rrd_path, spawn=spawn, connect=connect))
+    progress = _Progress(enabled=not quiet and not as_json and sys.stderr.isatty())
+    with Broadcast(observers) as obs:
+        try:
+            return shape(spec, target, seed=seed, observer=obs, progress=progress, clamp_target=clamp,
+                         traced=traced)
+        except KeyboardInterrupt:
+            progress.close()
+            raise UserError(f"interrupted; the store {out_path} is marked failed; continue it with "
+                            f"`remnant resume {out_path}`" if out_path and not no_store else "interrupted")
+        finally:
+            progress.close()
+
+
+def _run_dask(spec, target, seed, clamp, address, segments_per_task, out_path, overwrite):
+    """`remnant run --dask`: one Dask task per group of segments (remnant.scale.distributed)."""
+    from .scale.distributed import dask_client, parse_dask, shape_dask
+
+    parse_dask(address)  # bad address: exit 2 before any cluster starts
+    if out_path:
+        from .io.record import _check_target
+
+        _check_target(out_path, overwrite)
+    try:
+        with dask_client(address) as client:
+            return shape_dask(spec, target, seed, client=client, store=out_path, overwrite=overwrite,
+                              group_segments=segments_per_task, clamp_target=clamp)
+    except OSError as exc:
+        raise UserError(f"cannot use the Dask scheduler {address}: {exc}") from None
+
+
 @cli.command("run")
 @click.argument("array", required=False)
 @click.option("--target", default=None, help="Zernike terms like Z4=100,Z7=-30 (nm RMS), remnant=NM, "
@@ -192,12 +351,27 @@ class _Progress:
               help="Override the array's scheduler policy.")
 @click.option("--seed", type=click.IntRange(0), default=0, show_default=True, help="Sensor noise seed.")
 @click.option("--clamp", is_flag=True, help="Clamp per-channel targets beyond reach instead of failing.")
+@click.option("--dead", type=click.FloatRange(0, 0.5), default=None, metavar="FRACTION",
+              help="Fault injection: this fraction of stuck actuators (seeded by faults.seed).")
+@click.option("--fail-driver", "fail_driver", type=click.IntRange(0), multiple=True,
+              help="Fault injection: this driver fails (repeatable); its channels are rewired if allowed.")
+@click.option("--dropout", type=click.FloatRange(0, 1, max_open=True), default=None,
+              help="Fault injection: probability that a sensor reading is missing.")
+@click.option("--outliers", type=click.FloatRange(0, 1, max_open=True), default=None,
+              help="Fault injection: probability that a reading is off by sensor.outlier_nm.")
+@click.option("--noise", type=click.FloatRange(0), default=None, help="Sensor noise in nm (overrides the array).")
 @click.option("--trace", "trace", default=None, metavar="CH,CH,...",
               help="Channels whose u(t), y(t) are sampled  [default: centre and a few towards the edge]")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object with the result.")
 @click.option("--quiet", is_flag=True, help="No progress line.")
+@click.option("--dask", "dask_address", default=None, metavar="local:N|tcp://HOST:PORT",
+              help="Run the segments as Dask tasks: a LocalCluster of N worker processes, or an existing "
+                   "scheduler. The result equals the single-process run bit for bit.")
+@click.option("--segments-per-task", type=click.IntRange(1), default=None,
+              help="With --dask: segments per task  [default: about two tasks per worker]")
 def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, connect, rule, policy, seed, clamp,
-            trace, as_json, quiet):
+            dead, fail_driver, dropout, outliers, noise, trace, as_json, quiet, dask_address=None,
+            segments_per_task=None):
     """Shape a mirror: reset, solve remnant targets, multiplexed recursive control.
 
     With no ARRAY it runs the embedded default, dm-32x32 with a defocus
@@ -209,12 +383,9 @@ def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, conne
     Examples:
       remnant run
       remnant run hdm-64x64 --target Z4=80,Z7=-20 --policy worst-first --json
+      remnant run giant-1024 --target remnant=300 --dask local:2 --out giant.zarr
     """
-    import sys
-
-    from .io.observers import Broadcast
     from .mirror.arrayfile import load_array
-    from .shaping import shape
 
     traced = None
     if trace:
@@ -226,33 +397,24 @@ def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, conne
     spec = load_array(array or "dm-32x32")
     target = target or "Z4=100"
     changes = {k: v for k, v in (("rule", rule), ("policy", policy)) if v}
-    if changes:
-        spec = spec.with_changes(controller=changes)
+    faults = {k: v for k, v in (("dead_fraction", dead), ("failed_drivers", list(fail_driver) or None))
+              if v is not None}
+    sensor = {k: v for k, v in (("dropout", dropout), ("outliers", outliers), ("noise_nm", noise)) if v is not None}
+    if changes or faults or sensor:
+        spec = spec.with_changes(controller=changes, faults=faults, sensor=sensor)
     if out_path is None and not no_store:
         out_path = "run.zarr"
-    if rrd_path is None and default:
-        rrd_path = "run.rrd"
-    observers = []
-    if out_path and not no_store:
-        from .io.record import ZarrRecorder
-
-        observers.append(ZarrRecorder(out_path, overwrite=overwrite))
-    if rrd_path or spawn or connect:
-        if rrd_path:
-            _check_writable(rrd_path)
-        from .io.viewer import RerunViewer
-
-        observers.append(RerunViewer(rrd=rrd_path, spawn=spawn, connect=connect))
-    progress = _Progress(enabled=not quiet and not as_json and sys.stderr.isatty())
-    with Broadcast(observers) as obs:
-        try:
-            result = shape(spec, target, seed=seed, observer=obs, progress=progress, clamp_target=clamp,
-                           traced=traced)
-        except KeyboardInterrupt:
-            progress.close()
-            raise UserError(f"interrupted; the store {out_path} is marked failed" if out_path else "interrupted")
-        finally:
-            progress.close()
+    if dask_address is not None:
+        if rrd_path or spawn or connect or trace:
+            raise UserError("--dask writes the run store only: drop --rrd/--view/--connect/--trace "
+                            "(replay the store with `remnant view`)")
+        result = _run_dask(spec, target, seed, clamp, dask_address, segments_per_task,
+                           None if no_store else out_path, overwrite)
+    else:
+        if rrd_path is None and default:
+            rrd_path = "run.rrd"
+        result = _run_local(spec, target, seed, clamp, traced, out_path, no_store, overwrite, rrd_path, spawn,
+                            connect, quiet, as_json)
     out = result.as_json()
     if as_json:
         _dump_json(out)
@@ -268,12 +430,15 @@ def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, conne
                    f"energy {result.energy_j:.4g} J, wall {result.wall_s:.2f} s")
         for note in result.notes:
             click.echo(f"note: {note}")
+        f = result.faults
+        if f.get("dead") or f.get("orphaned"):
+            click.echo(f"faulty channels: dead {f['dead']}, unpulsed {f['orphaned']}")
         if out_path and not no_store:
             click.echo(f"store: {out_path}  (remnant inspect {out_path})")
         if rrd_path:
             click.echo(f"recording: {rrd_path}  (rerun {rrd_path})")
     if not result.converged:
-        bad = int((result.status != 1).sum())
+        bad = int((result.status == 0).sum() + (result.status == 2).sum())
         click.echo(f"{bad} of {result.channels} channels did not reach |e| <= tol within their pulse limit", err=True)
         sys.exit(1)
 
@@ -347,7 +512,7 @@ def inspect_cmd(store, as_json):
                 ("mirror time [s]", "mirror_time_s"), ("energy [J]", "energy_j"), ("wall [s]", "wall_s"),
                 ("re-entries", "reentries"), ("unreachable", "unreachable"),
                 ("last slot", "last_slot"), ("RMS after last slot [nm]", "last_rms_error_nm"),
-                ("converged after last slot", "last_converged"),
+                ("converged after last slot", "last_converged"), ("checkpoint at slot", "checkpoint_slot"),
                 ("started", "started_at"), ("finished", "finished_at")]
     rows += [(label, info[key]) for label, key in optional if info.get(key) is not None]
     rows += [("scenario", info["scenario"]), ("versions", info["versions"])]
@@ -487,6 +652,62 @@ def identify_cmd(loops, levels, method, lam, design, umin, umax, out_path, plot_
         for lf in res.loops:
             click.echo(f"  {lf.name}: RMS {lf.rms_pct:.2f}% of {lf.span:.4g}, offset {lf.offset:.4g}")
         click.echo(f"material written to {out_path}" + (f", figure to {plot_path}" if plot_path else ""))
+
+
+# -- resume: continue a run store from its last checkpoint (issue 8) ---------------------------
+
+
+@cli.command("resume")
+@click.argument("store", type=click.Path())
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object with the result.")
+@click.option("--quiet", is_flag=True, help="No progress line.")
+def resume_cmd(store, as_json, quiet):
+    """Continue a run store (RUN.zarr) that died or was interrupted, from its last checkpoint.
+
+    \b
+    The mirror is rebuilt from the array text and scenario kept in the store;
+    the run goes on with the same chunks and snapshots, so the finished store
+    equals the one an uninterrupted run with the same seed writes.
+    Exit status: 0 converged, 1 ended without converging, 2 a complete store,
+    no checkpoint, or not a run store.
+    Example:
+      remnant resume run.zarr
+    """
+    from .io.record import open_run
+    from .shaping import resume_run
+
+    before = open_run(store)  # missing or not a run store: exit 2
+    if before.status == "complete":
+        raise UserError(f"run store {store} is complete: there is nothing to resume")
+    progress = _Progress(enabled=not quiet and not as_json and sys.stderr.isatty())
+    try:
+        result = resume_run(store, progress=progress)
+    except KeyboardInterrupt:
+        progress.close()
+        raise UserError(f"interrupted; the store {store} is marked failed; continue it with "
+                        f"`remnant resume {store}`") from None
+    finally:
+        progress.close()
+    if result is None:
+        status = open_run(store).status
+        if as_json:
+            _dump_json({"store": store, "status": status, "finalized": True})
+        else:
+            click.echo(f"{store}: the run had ended; its store is now marked {status}")
+        return
+    out = result.as_json()
+    if as_json:
+        out["store"] = store
+        _dump_json(out)
+    else:
+        state = "converged" if result.converged else "did NOT converge"
+        click.echo(f"resumed {store}: {result.channels} channels, {result.drivers} drivers: {state} in "
+                   f"{result.slots} slots, {result.pulses} pulses; residual RMS {result.residual_rms_nm:.3f} nm, "
+                   f"max |e| {result.max_abs_error_nm:.3f} nm  (remnant inspect {store})")
+    if not result.converged:
+        bad = int((result.status == 0).sum() + (result.status == 2).sum())
+        click.echo(f"{bad} of {result.channels} channels did not reach |e| <= tol within their pulse limit", err=True)
+        sys.exit(1)
 
 
 def main(argv=None):

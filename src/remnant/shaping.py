@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .control.laws import REVERSALS, RULES
-from .control.scheduler import ACTIVE, CONVERGED, EXCLUDED, POLICIES, SchedulerState, _run_slots, _sense_many
+from .control.scheduler import (ACTIVE, CHANNEL_FIELDS, CONVERGED, EXCLUDED, POLICIES, SchedulerState, _run_slots,
+                                 _sense_many)
 from .io.observers import ENGINE_STATE_FIELDS, Broadcast, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
 from .mirror.arrayfile import ArraySpec
 from .mirror.model import Mirror, build_mirror
@@ -163,7 +164,7 @@ class Run:
         self.tol, self.max_pulses, self.sensor = float(tol), int(max_pulses), sensor
         N = mirror.channels
         self._inp = np.zeros(N)
-        self._touched = np.zeros(N, dtype=np.uint8)
+        self._touched = np.zeros(N, dtype=np.int64)
         self._stack = np.zeros(N, dtype=np.int64)
         self.traced = default_traced(mirror) if traced is None else _traced(traced, N)
         self._trace_of = np.full(N, -1, dtype=np.int64)
@@ -210,7 +211,7 @@ class Run:
                    float(self.plan.sign), self.plan.slope_max, lo, hi, self.tol, self.max_pulses, self.sensor,
                    cap_f, m.c_all, m.seg_ch_ptr, m.seg_ch, m.seg_drv_ptr, m.drv_ch_ptr, m.drv_ch, m.driver_of,
                    m.xt_ptr, m.xt_idx, m.xt_val, self.plan.remnant_target, st.w_next, st.w_last, st.w_prev,
-                   st.g_prev, st.boost, st.e_meas, st.pulses, st.status, st.rr_ptr, st.drv_active, st.sum_e2, st.conv,
+                   st.g_prev, st.boost, st.e_meas, st.pulses, st.status, st.rr_ptr, st.drv_active, st.sum_e2, st.conv, st.max_e, st.arg_e,
                    st.energy_j, st.reentries, self._inp, self._touched, self._stack, self._trace_of,
                    T, u_min, u_max, inv, n, s.stack, s.psum, s.depth, s.last, b.gain, b.offset, s.drops,
                    rec_ch, *rec, sum_e2, conv, maxe, amp)
@@ -381,7 +382,13 @@ def start_run(mirror: Mirror, plan: Plan, bank: ActuatorBank, seed: int = 0, tra
         rr_ptr=np.zeros(mirror.drivers, dtype=np.int64), drv_active=drv_active,
         sum_e2=np.bincount(seg_of, weights=e0 * e0, minlength=G).astype(np.float64),
         conv=np.bincount(seg_of[status == CONVERGED], minlength=G).astype(np.int64),
+        max_e=np.zeros(G), arg_e=np.zeros(G, dtype=np.int64),
         energy_j=np.zeros(G), reentries=np.zeros(G, dtype=np.int64), slot=1)
+    ptr, chans = mirror.seg_ch_ptr, mirror.seg_ch
+    for g in range(G):  # once per segment, at the start
+        ch = chans[ptr[g]:ptr[g + 1]]
+        k = int(np.argmax(np.abs(e0[ch])))
+        st.max_e[g], st.arg_e[g] = abs(e0[ch[k]]), ch[k]
     return Run(mirror, plan, bank, st, seed, c["rule"], c["policy"], tol, int(c["max_pulses"]), sensor,
                c["reversal"], traced)
 
@@ -430,8 +437,7 @@ def run_summary(run: Run, result: ShapingResult) -> RunSummary:
                       converged_flag=result.status == CONVERGED,
                       engine_state={"stack": s.stack, "psum": s.psum, "depth": s.depth, "last": s.last,
                                     "drops": s.drops},
-                      controller_state={k: v for k, v in run.state.arrays().items()
-                                        if v.shape[:1] == (run.mirror.channels,)})
+                      controller_state={k: getattr(run.state, k) for k in CHANNEL_FIELDS})
 
 
 def scenario_of(spec: ArraySpec, target: str, seed: int) -> dict:
@@ -570,7 +576,6 @@ def resume_run(path, observers=(), progress=None) -> ShapingResult | None:
     store had been killed inside ``finish`` and only needed its final status written.
     ``ValueError`` when the store is complete, has no checkpoint, or does not match the rebuild.
     """
-    from .io.observers import Broadcast
     from .io.record import ZarrRecorder, open_run
 
     t0 = time.perf_counter()

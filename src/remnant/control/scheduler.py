@@ -154,7 +154,7 @@ def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, l
                cap_f, c_all,
                seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, drv_ch, driver_of, xt_ptr, xt_idx, xt_val,
                target, w_next, w_last, w_prev, g_prev, boost, e_meas, pulses, status, rr_ptr, drv_active,
-               seg_sum_e2, seg_conv, seg_energy, seg_reentries, inp, touched, stack, trace_of,
+               seg_sum_e2, seg_conv, seg_maxe, seg_arg, seg_energy, seg_reentries, inp, touched, stack, trace_of,
                T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops,
                rec_ch, rec_w, rec_meas, rec_true, rec_err, rec_sum_e2, rec_conv_seg, rec_maxe_seg, rec_trace):
     """Run ``nslots`` slots from ``slot0`` on every segment (parallel over segments).
@@ -179,6 +179,7 @@ def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, l
                 rec_true[s, d] = np.nan
                 rec_err[s, d] = np.nan
             busy = False
+            dirty = False
             for d in range(d0, d1):
                 if drv_active[d] > 0:
                     busy = True
@@ -214,9 +215,9 @@ def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, l
                     rec_w[s, d] = w
                     sum_w += w
                     if touched[pick] == 0:
-                        touched[pick] = 1
                         stack[c0 + nt] = pick
                         nt += 1
+                    touched[pick] = d + 2  # 0 untouched, 1 crosstalk only, d + 2 pulsed by driver d
                     inp[pick] += w
                     for k in range(xt_ptr[pick], xt_ptr[pick + 1]):
                         i = xt_idx[k]
@@ -229,10 +230,7 @@ def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, l
                 if c_all != 0.0:
                     for k in range(c0, c1):
                         c = seg_ch[k]
-                        own = 0.0
-                        for d in range(d0, d1):
-                            if rec_ch[s, d] == c:
-                                own = rec_w[s, d]
+                        own = rec_w[s, touched[c] - 2] if touched[c] >= 2 else 0.0
                         if touched[c] == 0:
                             touched[c] = 1
                             stack[c0 + nt] = c
@@ -241,21 +239,25 @@ def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, l
                 # 2. the engine pulses every touched channel; the sensor measures it
                 for k in range(nt):
                     c = stack[c0 + k]
+                    pulsed_here = touched[c] - 2
                     touched[c] = 0
                     amp = inp[c]
                     inp[c] = 0.0
                     if trace_of[c] >= 0:
                         rec_trace[s, trace_of[c]] = amp
                     g = _pulse_one(c, amp, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops)
-                    pulsed_here = -1
-                    for d in range(d0, d1):
-                        if rec_ch[s, d] == c:
-                            pulsed_here = d
                     if pulsed_here >= 0:
                         pulses[c] += 1
                     e, re, ok = _measure(c, g, slot, seed, sensor, target, tol, max_pulses, e_meas, status,
                                          seg_sum_e2, seg_conv, g_idx, drv_active, driver_of, pulses)
                     seg_reentries[g_idx] += re
+                    if ok:  # keep the segment's max |e| without rescanning every slot
+                        x = abs(e)
+                        if x >= seg_maxe[g_idx]:
+                            seg_maxe[g_idx] = x
+                            seg_arg[g_idx] = c
+                        elif c == seg_arg[g_idx]:
+                            dirty = True
                     if not ok:  # a dropout: no reading, so no update; the pulse still counts
                         if pulsed_here >= 0:
                             rec_true[s, pulsed_here] = g
@@ -289,15 +291,22 @@ def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, l
                                                     lo, hi, aware, S, c, depth[c], 1.0)
                         w_prev[c] = np.nan
                         boost[c] = 1.0
-            # 3. per-slot summary of the segment
-            maxe = 0.0
-            for k in range(c0, c1):
-                x = abs(e_meas[seg_ch[k]])
-                if x > maxe:
-                    maxe = x
+            # 3. per-slot summary of the segment (rescan for max |e| only when its holder fell)
+            if dirty:
+                maxe = -1.0
+                for k in range(c0, c1):
+                    x = abs(e_meas[seg_ch[k]])
+                    if x > maxe:
+                        maxe = x
+                        seg_arg[g_idx] = seg_ch[k]
+                seg_maxe[g_idx] = maxe
             rec_sum_e2[s, g_idx] = seg_sum_e2[g_idx]
             rec_conv_seg[s, g_idx] = seg_conv[g_idx]
-            rec_maxe_seg[s, g_idx] = maxe
+            rec_maxe_seg[s, g_idx] = seg_maxe[g_idx]
+
+
+#: the per-channel fields of SchedulerState (the others are per driver or per segment)
+CHANNEL_FIELDS = ("w_next", "w_last", "w_prev", "g_prev", "boost", "e_meas", "pulses", "status")
 
 
 @dataclass
@@ -309,7 +318,8 @@ class SchedulerState:
     multiplier through a weak stretch), ``e_meas``
     (last measured error), ``pulses`` (driver pulses used), ``status`` (0 active,
     1 converged, 2 out of pulses). Per driver (D,): ``rr_ptr`` (round-robin
-    position), ``drv_active`` (active channels). Per segment (G,): ``sum_e2``, ``conv``,
+    position), ``drv_active`` (active channels). Per segment (G,): ``sum_e2``, ``conv``, ``max_e``/``arg_e``
+    (max ``|e|`` and who holds it),
     ``energy_j``, ``reentries``. ``slot`` is the next slot to run.
     """
 
@@ -325,6 +335,8 @@ class SchedulerState:
     drv_active: np.ndarray
     sum_e2: np.ndarray
     conv: np.ndarray
+    max_e: np.ndarray
+    arg_e: np.ndarray
     energy_j: np.ndarray
     reentries: np.ndarray
     slot: int = 0

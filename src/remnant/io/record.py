@@ -31,6 +31,29 @@ Lifecycle: ``start`` writes status ``running``; ``finish`` flushes everything, w
 arrays, consolidates the metadata once, and only then writes status ``complete`` (or ``failed``
 if the summary says so). ``fail(reason)`` (or an exception in a ``with`` block) writes ``failed``.
 A store whose run died before ``finish`` reads ``running``.
+
+Checkpoints (crash safety and resume): while the run goes, the recorder commits its progress
+in steps. A checkpoint holds everything a resume needs at one chunk boundary (slot ``S``, the
+next slot to run): the engine state (``engine/``), the traced channels' engine state
+(``trace_engine/``), the full scheduler state (``scheduler/``, plus ``slot`` in the attributes),
+the per-slot rows the recorder still buffers (``pending/``: slots ``slots_written + 1 .. S - 1``,
+less than one shard, so the slot arrays only ever receive whole shards), the traced channels, and
+in its attributes the lengths of the slot, snapshot and trace arrays at that moment and the run
+loop's position (``next_snap``, ``chunk``, ``snapshot_every``)::
+
+      checkpoint_a/, checkpoint_b/   alternating; attributes seq, slot, slots_written, snapshots,
+                                     trace_len, next_snap, chunk, snapshot_every, written_at
+      checkpoint/                    the pointer: a group whose attributes are {"group", "seq", "slot"},
+                                     its zarr.json written by tmp file + fsync + os.replace
+
+Checkpoint ``k`` is written into the group the pointer does not name (cleared first), its
+attributes last, and only then does the pointer switch to it (one ``os.replace``), so a SIGKILL
+at any moment leaves the pointer naming a complete checkpoint. Committed slot, snapshot and trace
+rows are never rewritten (appends only add rows beyond them; zarr's LocalStore writes every file
+through a temporary file and a rename), so the store up to the checkpoint's lengths stays
+consistent with it; :meth:`ZarrRecorder.resume_from` cuts whatever lies beyond. One checkpoint is
+taken at the start, then one after every chunk in which whole shards were written (or every
+``checkpoint_every`` slots). ``finish`` removes the checkpoints before the final status.
 """
 
 from __future__ import annotations
@@ -43,11 +66,11 @@ from datetime import datetime, timezone
 
 import numpy as np
 
-from .observers import (ENGINE_STATE_FIELDS, NullObserver, RunInfo, RunSummary, SlotBlock, Snapshot,
-                        Traces)
+from .observers import (ENGINE_STATE_FIELDS, SLOT_FIELDS_2D, NullObserver, RunInfo, RunSummary, SlotBlock,
+                        Snapshot, Traces)
 
 __all__ = ["ZarrRecorder", "RunStore", "open_run", "read_engine_state", "read_controller_state",
-           "FORMAT", "FORMAT_VERSION"]
+           "read_checkpoint_pointer", "FORMAT", "FORMAT_VERSION"]
 
 FORMAT = "remnant-run"
 FORMAT_VERSION = 1
@@ -134,15 +157,30 @@ class ZarrRecorder(NullObserver):
         Chunk length along ``channel`` of every channel-dim array (default: all channels, at
         most 65536). A writer that owns whole ``channel_chunk`` ranges may write in parallel.
 
+    checkpoint_every : int, optional
+        Slots between checkpoints (taken at the first chunk boundary after that many slots).
+        Default (None): after every chunk in which whole shards were written. 0: no checkpoints.
+
     Errors raised here propagate to the run (the recorder is ``critical``).
+    To continue a run that died, use :meth:`ZarrRecorder.resume_from` (``remnant resume``).
     """
 
     critical = True
 
     def __init__(self, path, overwrite: bool = False, shard_slots: int | None = None,
-                 chunk_slots: int | None = None, channel_chunk: int | None = None):
+                 chunk_slots: int | None = None, channel_chunk: int | None = None,
+                 checkpoint_every: int | None = None):
         self.path = os.fspath(path)
         self.overwrite = bool(overwrite)
+        if checkpoint_every is not None and (not isinstance(checkpoint_every, (int, np.integer))
+                                             or checkpoint_every < 0):
+            raise ValueError(f"ZarrRecorder checkpoint_every must be a non-negative integer, got "
+                             f"{checkpoint_every!r}")
+        self.checkpoint_every = None if checkpoint_every is None else int(checkpoint_every)
+        self._resume = None  # the checkpoint being resumed from (resume_from)
+        self._ck_seq = 0
+        self._ck_slot = 0
+        self._ck_written = -1
         for name, v in (("shard_slots", shard_slots), ("chunk_slots", chunk_slots),
                         ("channel_chunk", channel_chunk)):
             if v is not None and (not isinstance(v, (int, np.integer)) or v < 1):
@@ -210,6 +248,8 @@ class ZarrRecorder(NullObserver):
         if self._group is not None:
             raise RuntimeError("ZarrRecorder.start called twice")
         info.validate()
+        if self._resume is not None:
+            return self._reopen(info)
         _check_target(self.path, self.overwrite)
         self._choose_chunks(info)
         n, d = int(info.channels), int(info.drivers)
@@ -225,6 +265,7 @@ class ZarrRecorder(NullObserver):
             "tau_s": float(info.tau_s), "started_at": _now(),
             "chunking": {"chunk_slots": self.chunk_slots, "shard_slots": self.shard_slots,
                          "channel_chunk": cc},
+            "checkpointing": {"every": self.checkpoint_every},
         }))
         cs, ss = self.chunk_slots, self.shard_slots
         self._array("slot", (0,), "int64", ("slot",), (cs,), (ss,), fill=-1, doc="global slot index")
@@ -360,6 +401,9 @@ class ZarrRecorder(NullObserver):
                 self._state_array(cs, key, np.asarray(value), n, cc, None)
         g.attrs.update(_jsonable({"summary": summary.scalars(), "slots_written": self._written,
                                   "snapshots": self._snapshots, "finished_at": _now()}))
+        # every final array is written: the checkpoints go (a resume of a store killed from
+        # here on only finalizes it), then the metadata is consolidated and the status set
+        _drop_checkpoints(self.path, self._group)
         self._end(summary.status, summary.reason or "")
 
     def _state_array(self, group, key, a, n, cc, second_dim):
@@ -405,6 +449,276 @@ class ZarrRecorder(NullObserver):
         self.closed = True
         if self._group is not None and self.status == "running":
             self._flush_slots(whole_shards_only=False)
+
+    # -- checkpoints and resume -----------------------------------------------------------------
+    def checkpoint(self, ck: dict, force: bool = False) -> bool:
+        """Commit a checkpoint if one is due (``force``: now); return whether one was written.
+
+        ``ck`` is the run's state at a chunk boundary (built by ``remnant.shaping``): ``slot``
+        (the next slot to run), ``next_snap``, ``chunk``, ``snapshot_every``, ``traced`` and the
+        dicts ``engine``, ``trace_engine`` (BankState fields) and ``scheduler`` (SchedulerState
+        arrays). Every slot before ``slot`` must have been sent to :meth:`slots`.
+        """
+        self._require_started("checkpoint")
+        if self.checkpoint_every == 0:
+            return False
+        slot = int(ck["slot"])
+        if self._next_slot is not None and self._next_slot != slot:
+            raise ValueError(f"checkpoint at slot {slot}, but the recorder has slots up to {self._next_slot - 1}")
+        if self.checkpoint_every is None:
+            due = self._written != self._ck_written
+        else:
+            due = slot - self._ck_slot >= self.checkpoint_every
+        if not (force or due):
+            return False
+        self._write_checkpoint(ck, slot)
+        return True
+
+    def _write_checkpoint(self, ck: dict, slot: int) -> None:
+        g, info = self._group, self._info
+        n, d = int(info.channels), int(info.drivers)
+        seq = self._ck_seq + 1
+        name = _CK_GROUPS[seq % 2]  # never the group the pointer names
+        grp = g.create_group(name, overwrite=True)
+        fields = {}
+        for section in ("engine", "trace_engine", "scheduler"):
+            sub = grp.create_group(section)
+            fields[section] = list(ck[section])
+            for key, value in ck[section].items():
+                a = np.ascontiguousarray(value)
+                if section == "scheduler":
+                    first = {n: "channel", d: "driver"}.get(a.shape[0], "segment")
+                else:
+                    first = "channel" if section == "engine" else "trace_channel"
+                dims = (first, "stack_slot")[:a.ndim]
+                chunks = ((min(self.channel_chunk, a.shape[0]) if first == "channel" else a.shape[0]),) + a.shape[1:]
+                self._ck_array(sub, key, a, dims, chunks)
+        pend = grp.create_group("pending")
+        fields["pending"] = []
+        for f, a in self._pending().items():
+            self._ck_array(pend, f, a, ("pending_slot", "driver")[:a.ndim], a.shape)
+            fields["pending"].append(f)
+        traced = np.asarray(ck["traced"], dtype=np.int64)
+        self._array("traced", traced.shape, "int64", ("trace_channel",), group=grp, data=traced)
+        trace_len = int(g["time"].shape[0]) if self._traced is not None else None
+        # the attributes go last: a group whose seq matches the pointer is complete
+        grp.attrs.put(_jsonable({
+            "seq": seq, "slot": slot, "slots_written": self._written, "pending": self._buffered,
+            "snapshots": self._snapshots, "trace_len": trace_len, "next_snap": int(ck["next_snap"]),
+            "chunk": int(ck["chunk"]), "snapshot_every": int(ck["snapshot_every"]), "fields": fields,
+            "written_at": _now()}))
+        _write_pointer(self.path, {"group": name, "seq": seq, "slot": slot})
+        self._ck_seq, self._ck_slot, self._ck_written = seq, slot, self._written
+
+    def _ck_array(self, group, key, a, dims, chunks):
+        dt = "bool" if a.dtype.kind == "b" else a.dtype.str
+        self._array(key, a.shape, dt, dims, chunks, fill=None if dt == "bool" else 0, group=group, data=a)
+
+    def _pending(self) -> dict:
+        """The buffered slot rows as one dict of arrays (SlotBlock field names)."""
+        names = ("slot",) + tuple(v[0] for v in _SLOT_2D.values()) + tuple(v[0] for v in _SLOT_1D.values())
+        dts = {"slot": "int64", **{v[0]: v[1] for v in {**_SLOT_2D, **_SLOT_1D}.values()}}
+        d = int(self._info.drivers)
+        out = {}
+        for f in names:
+            parts = [np.asarray(getattr(b, f)) for b in self._buf]
+            if parts:
+                out[f] = np.concatenate(parts, axis=0).astype(dts[f], copy=False)
+            else:
+                out[f] = np.zeros((0, d) if f in SLOT_FIELDS_2D else (0,), dtype=dts[f])
+        return out
+
+    @classmethod
+    def resume_from(cls, path) -> "ZarrRecorder":
+        """A recorder that continues the run store at ``path`` from its last checkpoint.
+
+        Its :attr:`resume_state` holds the checkpoint (``meta``, ``engine``, ``trace_engine``,
+        ``scheduler``, ``traced``); :meth:`start` then re-opens the store for appending, cuts
+        the slot, snapshot and trace arrays back to the checkpoint and restores the buffered
+        rows. A store killed inside ``finish`` (final arrays written, checkpoints already gone)
+        has :attr:`finalize_only` set: :meth:`finalize` just writes its final status.
+        ``ValueError`` for a complete store, a store with no checkpoint, or a torn pointer.
+        """
+        import zarr
+
+        store = open_run(path)
+        if store.status == "complete":
+            raise ValueError(f"run store {store.path} is complete: there is nothing to resume")
+        ch = store.attrs.get("chunking", {})
+        every = store.attrs.get("checkpointing", {}).get("every")
+        rec = cls(path, overwrite=True, shard_slots=ch.get("shard_slots"), chunk_slots=ch.get("chunk_slots"),
+                  channel_chunk=ch.get("channel_chunk"), checkpoint_every=every)
+        group = zarr.open_group(rec.path, mode="r", use_consolidated=False)
+        rec.finalize_only = False
+        ck = _load_checkpoint(rec.path, group)
+        if ck is None:
+            if store.summary is not None and "engine_state" in group:
+                rec.finalize_only = True
+                rec.resume_state = None
+                return rec
+            raise ValueError(f"run store {store.path} has no checkpoint to resume from (status {store.status}; "
+                             f"the run stopped before its first one): start it again with `remnant run`")
+        rec._resume = rec.resume_state = ck
+        return rec
+
+    def _reopen(self, info: RunInfo) -> None:
+        """``start`` in resume mode: cut the store back to the checkpoint and append from there."""
+        import zarr
+
+        meta = self._resume["meta"]
+        _remove_partials(self.path)
+        g = zarr.open_group(self.path, mode="r+", use_consolidated=False)
+        attrs = g.attrs.asdict()
+        for key in ("channels", "drivers"):
+            if int(attrs.get(key, -1)) != int(getattr(info, key)):
+                raise ValueError(f"cannot resume {self.path}: the store has {key} = {attrs.get(key)}, "
+                                 f"the rebuilt run {getattr(info, key)}")
+        ch = attrs.get("chunking", {})
+        self.chunk_slots, self.shard_slots = int(ch["chunk_slots"]), int(ch["shard_slots"])
+        self.channel_chunk = int(ch["channel_chunk"])
+        # status first, in one metadata write that also drops a stale consolidated view
+        for key in ("summary", "finished_at", "slots_written", "snapshots"):
+            attrs.pop(key, None)
+        attrs.update(status="running", reason="")
+        attrs["resumes"] = list(attrs.get("resumes", [])) + [{"slot": int(meta["slot"]), "at": _now()}]
+        g.attrs.put(_jsonable(attrs))
+        rows, snaps = int(meta["slots_written"]), int(meta["snapshots"])
+        for name in ("slot",) + tuple(_SLOT_2D) + tuple(_SLOT_1D):
+            g[name].resize((rows,) + g[name].shape[1:])
+        for name in ("snapshot_slot", "remnant", "surface"):
+            g[name].resize((snaps,) + g[name].shape[1:])
+        tl = meta.get("trace_len")
+        if tl is None:
+            for name in ("trace_channel", "time", "trace_u", "trace_y"):
+                if name in g:
+                    del g[name]
+            self._traced = None
+        else:
+            g["time"].resize((int(tl),))
+            for name in ("trace_u", "trace_y"):
+                g[name].resize((g[name].shape[0], int(tl)))
+            self._traced = np.asarray(g["trace_channel"][...])
+        for name in ("engine_state", "controller_state"):
+            if name in g:
+                del g[name]
+        pend = self._resume["pending"]
+        p = int(np.shape(pend["slot"])[0])
+        self._buf = [SlotBlock(**pend)] if p else []
+        self._buffered = p
+        self._written = rows
+        self._next_slot = int(meta["slot"]) if rows + p else None
+        self._snapshots = snaps
+        self._ck_seq, self._ck_slot, self._ck_written = int(meta["seq"]), int(meta["slot"]), rows
+        self._group, self._info = g, info
+        self._resume = None
+        self.status = "running"
+
+    def finalize(self) -> str:
+        """Finish a store killed inside ``finish`` (see :meth:`resume_from`); return its status."""
+        import zarr
+
+        if not getattr(self, "finalize_only", False):
+            raise RuntimeError("ZarrRecorder.finalize is only for a store killed inside finish()")
+        _remove_partials(self.path)
+        self._group = zarr.open_group(self.path, mode="r+", use_consolidated=False)
+        _drop_checkpoints(self.path, self._group)
+        s = self._group.attrs.asdict().get("summary", {})
+        self._end(str(s.get("status", "complete")), str(s.get("reason", "")))
+        return self.status
+
+
+# ---------------------------------------------------------------------------------------------
+# checkpoint files
+
+POINTER_GROUP = "checkpoint"  # a group whose attributes are the pointer {"group", "seq", "slot"}
+POINTER = POINTER_GROUP + "/zarr.json"
+_CK_GROUPS = ("checkpoint_b", "checkpoint_a")  # checkpoint k goes into _CK_GROUPS[k % 2]
+_CK_SECTIONS = ("engine", "trace_engine", "scheduler", "pending")
+
+
+def _fsync_dir(path: str) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except OSError:
+        pass
+
+
+def _write_pointer(path: str, obj: dict) -> None:
+    """Switch the checkpoint pointer atomically: write a temporary file, fsync, rename over.
+
+    The pointer is the metadata document of the group ``checkpoint`` (so zarr and xarray see a
+    plain group, with the pointer as its attributes).
+    """
+    folder = os.path.join(path, POINTER_GROUP)
+    os.makedirs(folder, exist_ok=True)
+    final = os.path.join(path, POINTER)
+    tmp = final + ".tmp"
+    doc = {"zarr_format": 3, "node_type": "group", "attributes": obj}
+    with open(tmp, "w") as f:
+        json.dump(doc, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, final)
+    _fsync_dir(folder)
+
+
+def read_checkpoint_pointer(path) -> dict | None:
+    """The pointer ``{"group", "seq", "slot"}`` of a run store's last checkpoint, or None."""
+    p = os.path.join(os.fspath(path), POINTER)
+    try:
+        with open(p) as f:
+            return dict(json.load(f)["attributes"])
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"run store {path}: unreadable checkpoint pointer ({exc})") from None
+
+
+def _load_checkpoint(path: str, group) -> dict | None:
+    ptr = read_checkpoint_pointer(path)
+    if ptr is None:
+        return None
+    name = ptr.get("group")
+    if name not in _CK_GROUPS or name not in group:
+        raise ValueError(f"run store {path}: the checkpoint pointer names {name!r}, which is missing")
+    grp = group[name]
+    meta = grp.attrs.asdict()
+    if meta.get("seq") != ptr.get("seq") or meta.get("slot") != ptr.get("slot"):
+        raise ValueError(f"run store {path}: checkpoint {name} does not match its pointer (seq "
+                         f"{meta.get('seq')} != {ptr.get('seq')})")
+    out = {"meta": meta, "traced": np.asarray(grp["traced"][...])}
+    for section in _CK_SECTIONS:
+        sub = grp[section]
+        out[section] = {k: np.asarray(sub[k][...]) for k in meta["fields"][section]}
+    return out
+
+
+def _drop_checkpoints(path: str, group) -> None:
+    """Remove the pointer (first: from then on there is no checkpoint), then both groups."""
+    import shutil
+
+    p = os.path.join(path, POINTER)
+    if os.path.exists(p):
+        os.remove(p)
+    shutil.rmtree(os.path.join(path, POINTER_GROUP), ignore_errors=True)
+    for name in _CK_GROUPS:
+        if name in group:
+            del group[name]
+
+
+def _remove_partials(path: str) -> None:
+    """Delete the temporary files a killed writer left (zarr's ``*.partial``, the pointer's ``.tmp``)."""
+    for root, _, files in os.walk(path):
+        for f in files:
+            if f.endswith(".partial") or f == "zarr.json.tmp":
+                try:
+                    os.remove(os.path.join(root, f))
+                except OSError:
+                    pass
 
 
 # ---------------------------------------------------------------------------------------------
@@ -569,6 +883,9 @@ class RunStore:
                 out[k] = s[k]
         if "final_converged" in self.group and s:
             out["channels_converged"] = int(np.count_nonzero(self.array("final_converged")))
+        ptr = read_checkpoint_pointer(self.path)
+        if ptr is not None:
+            out["checkpoint_slot"] = int(ptr.get("slot", 0))
         out["scenario"] = self.scenario
         out["versions"] = self.versions
         out["chunking"] = self.attrs.get("chunking", {})

@@ -64,22 +64,27 @@ def pixel_grid(layout: Layout, pixels_per_pitch: float = 2.0) -> PixelGrid:
     x = np.arange(lo[0] + step / 2, hi[0], step)
     y = np.arange(lo[1] + step / 2, hi[1], step)
     X, Y = np.meshgrid(x, y)
-    # each pixel belongs to its nearest segment centre, and is kept inside that segment's aperture
-    seg = np.zeros(X.shape, dtype=np.int64)
-    if cen.shape[0] > 1:
-        d = (X[..., None] - cen[:, 0]) ** 2 + (Y[..., None] - cen[:, 1]) ** 2
-        seg = np.argmin(d, axis=-1)
+    # each pixel belongs to its nearest segment centre; the centres tile a regular grid, so the
+    # nearest one is the nearest column of centres and the nearest row (no (H, W, G) distances)
+    cxs, cys = np.unique(cen[:, 0]), np.unique(cen[:, 1])
+
+    def nearest(values, grid):
+        if grid.size == 1:
+            return np.zeros(values.shape, dtype=np.int64)
+        return np.searchsorted(0.5 * (grid[1:] + grid[:-1]), values)
+
+    seg = nearest(Y, cys) * cxs.size + nearest(X, cxs)
     r = np.hypot(X - cen[seg, 0], Y - cen[seg, 1])
     mask = r <= layout.aperture_radius_mm
     # for square segments with no aperture cut, keep the segment's square instead
     if np.isclose(layout.aperture_radius_mm, _enclosing_radius(layout)):
-        sq = np.zeros_like(mask)
-        for s in range(cen.shape[0]):
-            p = pos[layout.segment_of == s]
-            in_s = ((X >= p[:, 0].min() - layout.pitch_mm / 2) & (X <= p[:, 0].max() + layout.pitch_mm / 2)
-                    & (Y >= p[:, 1].min() - layout.pitch_mm / 2) & (Y <= p[:, 1].max() + layout.pitch_mm / 2))
-            sq |= in_s & (seg == s)
-        mask = sq
+        half = layout.pitch_mm / 2
+        box = np.empty((cen.shape[0], 4))
+        for g in range(cen.shape[0]):  # once per segment
+            p = pos[layout.segment_of == g]
+            box[g] = p[:, 0].min() - half, p[:, 0].max() + half, p[:, 1].min() - half, p[:, 1].max() + half
+        b = box[seg]
+        mask = (X >= b[..., 0]) & (X <= b[..., 1]) & (Y >= b[..., 2]) & (Y <= b[..., 3])
     index = np.full(mask.shape, -1, dtype=np.int64)
     index[mask] = np.arange(int(mask.sum()))
     radius = float(np.hypot(X[mask], Y[mask]).max()) if mask.any() else layout.aperture_radius_mm

@@ -235,3 +235,307 @@ def format_engine(result: dict) -> str:
         lines.append(f"engine / baseline {mode:<12} {r:10.0f}x")
     lines.append(f"state: {result['state_bytes_per_actuator']:.0f} bytes per actuator")
     return "\n".join(lines)
+
+
+# -- shaping: the whole control loop against the engine alone --------------------------------
+def _engine_only_pulses(mirror, blocks):
+    """Every actuator pulse a shaping run made (driver pulses and their crosstalk), per channel in order.
+
+    Returns ``(channels, W)`` groups: ``W`` of shape (len(channels), k) for channels that got k pulses.
+    """
+    import scipy.sparse as sp
+
+    N = mirror.channels
+    X = sp.csr_matrix((mirror.xt_val, mirror.xt_idx, mirror.xt_ptr), shape=(N, N))  # row j: the sources
+    slots, chans, amps = [], [], []
+    row0 = 0
+    for ch, w in blocks:
+        s_idx, d_idx = np.nonzero(ch >= 0)
+        V = sp.csr_matrix((w[s_idx, d_idx], (s_idx, ch[s_idx, d_idx])), shape=(ch.shape[0], N))
+        A = (V + V @ X).tocoo()
+        slots.append(A.row + row0)
+        chans.append(A.col)
+        amps.append(A.data)
+        row0 += ch.shape[0]
+    slot, chan, amp = (np.concatenate(x) if x else np.zeros(0) for x in (slots, chans, amps))
+    order = np.lexsort((slot, chan))
+    chan, amp = chan[order].astype(np.int64), amp[order]
+    counts = np.bincount(chan, minlength=N)
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    groups = []
+    for k in np.unique(counts[counts > 0]):
+        idx = np.flatnonzero(counts == k)
+        groups.append((idx, np.ascontiguousarray(amp[start[idx][:, None] + np.arange(k)[None, :]])))
+    return groups, int(amp.size)
+
+
+def bench_shaping(array: str = "giant-1024", target: str = "remnant=300", seed: int = 0, threads: int | None = None,
+                  chunk: int = 256) -> dict:
+    """``remnant bench shaping``: a shaping run's wall time against the engine alone on the same pulses.
+
+    The run is timed by phase (mirror build, plan and reset, control loop). The
+    engine-only time replays every pulse of the run (driver pulses and the
+    crosstalk pulses they cause, each channel's in order) through
+    :meth:`ActuatorBank.pulse_train` on a freshly reset bank, grouped by pulse count.
+    """
+    from ..mirror.arrayfile import load_array
+    from ..mirror.model import build_mirror
+    from ..shaping import plan_run, start_run
+
+    saved = set_threads(None)
+    try:
+        set_threads(threads)
+        spec = load_array(array)
+        t0 = time.perf_counter()
+        mirror = build_mirror(spec)
+        t_build = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        plan, bank = plan_run(mirror, target)
+        run = start_run(mirror, plan, bank, seed)
+        t_plan = time.perf_counter() - t0
+        blocks = []
+        t0 = time.perf_counter()
+        while not run.done and run.state.slot < run.slot_limit:
+            block, _ = run.step(chunk)
+            if block.slot.size == 0:
+                break
+            blocks.append((block.channel, block.w))
+        t_loop = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        result = run.result(0.0)
+        t_result = time.perf_counter() - t0
+        groups, n_pulses = _engine_only_pulses(mirror, blocks)
+        del blocks
+        _, fresh = plan_run(mirror, target)  # the same reset state
+        t0 = time.perf_counter()
+        for idx, W in groups:
+            fresh.pulse_train(W, channels=idx)
+        t_engine = time.perf_counter() - t0
+        th = set_threads(None)
+    finally:
+        set_threads(saved)
+    shaping = t_plan + t_loop + t_result
+    return {"config": {"array": spec.name, "target": target, "seed": seed, "channels": mirror.channels,
+                       "drivers": mirror.drivers, "segments": mirror.segments, "threads": th, "chunk": chunk},
+            "machine": machine(),
+            "slots": result.slots, "driver_pulses": result.pulses, "actuator_pulses": n_pulses,
+            "converged": result.converged,
+            "build_s": t_build, "plan_s": t_plan, "loop_s": t_loop, "result_s": t_result,
+            "shaping_s": shaping, "engine_only_s": t_engine,
+            "ratio": shaping / t_engine if t_engine > 0 else float("inf"),
+            "loop_ratio": t_loop / t_engine if t_engine > 0 else float("inf"), "target_ratio": 3.0}
+
+
+def format_shaping(r: dict) -> str:
+    c, m = r["config"], r["machine"]
+    return "\n".join([
+        f"shaping benchmark: {c['array']} ({c['channels']} channels, {c['drivers']} drivers, {c['segments']} "
+        f"segments), target {c['target']}, {c['threads']} threads",
+        f"machine: {m['cpu']}, {m['cores']} cores, numba {m['numba']}, {m['date']}",
+        f"{r['slots']} slots, {r['driver_pulses']} driver pulses, {r['actuator_pulses']} actuator pulses "
+        f"(with crosstalk); converged: {r['converged']}",
+        f"mirror build (pixels, influence) {r['build_s']:.2f} s  (not counted)",
+        f"shaping: plan + reset {r['plan_s']:.2f} s, control loop {r['loop_s']:.2f} s, result {r['result_s']:.2f} s"
+        f" = {r['shaping_s']:.2f} s",
+        f"engine only, the same pulses (pulse_train): {r['engine_only_s']:.2f} s",
+        f"shaping / engine-only: {r['ratio']:.2f}x (loop alone {r['loop_ratio']:.2f}x; target <= "
+        f"{r['target_ratio']:.0f}x)"])
+
+
+# -- scaling: throughput against actuators and threads ---------------------------------------
+def _scaling_spec(count: int, n_levels: int):
+    """A segmented array of about ``count`` channels (4 drivers per segment) for shaping."""
+    from ..mirror.arrayfile import validate
+
+    # segments of 10 x 10, 32 x 32 or 64 x 64 (the pixel grid's cost grows with the segment count)
+    side = (64 if count >= 10 ** 6 else 32 if count >= 10 ** 4 else 10) if count >= 100 else \
+        max(2, int(round(np.sqrt(count))))
+    segs = max(1, count // (side * side))
+    sx = int(np.ceil(np.sqrt(segs)))
+    sy = max(1, segs // sx)
+    return validate({"name": f"scaling-{count}", "geometry": {"nx": side, "ny": side, "pitch_mm": 1.0,
+                                                               "segments": [sx, sy]},
+                     "material": {"name": "paper", "gain_spread": 0.03, "seed": 1},
+                     "drivers": {"count": 4}, "pulse": {"clamp_V": [-850.0, 1400.0]},
+                     "crosstalk": {"neighbour": 0.05}, "surface": {"pixels_per_pitch": 1},
+                     "sensor": {"noise_nm": 0.2}, "controller": {"max_pulses": 30}})
+
+
+def bench_scaling(sizes=(100, 1000, 10_000, 100_000, 1_000_000), threads=(1, 2), n: int = 128,
+                  pulses: int = 20, samples_per_pulse: int = 50, baseline_max: int = 1000,
+                  shaping_max: int = 1_000_000, progress=None) -> dict:
+    """``remnant bench scaling``: throughput of the sampled, pulse and shaping modes by size and threads.
+
+    * sampled: :meth:`ActuatorBank.apply` on triangular trains (actuator-samples/s);
+    * pulse: :meth:`ActuatorBank.pulse_train` (actuator-pulses/s);
+    * shaping: :func:`remnant.shaping.shape` loop on a segmented array of that size
+      (segments of 10 x 10 up to 64 x 64, 4 drivers each), remnant target; driver pulses/s of the loop;
+    * baseline: the NumPy relay grid (1 thread) up to ``baseline_max`` actuators.
+
+    Parallel efficiency = rate(max threads) / (max threads * rate(1 thread)).
+    """
+    from ..shaping import plan_run, start_run
+    from ..mirror.model import build_mirror
+
+    material = bench_material(n)
+    rows = []
+    saved = set_threads(None)
+    try:
+        # warm-up: compile (or load from the cache) every kernel once, on every thread count
+        for th in threads:
+            set_threads(th)
+            wb = ActuatorBank(material, 8)
+            wb.apply(np.zeros((8, 10)), out=np.empty((8, 10)))
+            wb.pulse_train(np.zeros((8, 2)))
+            wm = build_mirror(_scaling_spec(100, n))
+            wp, wbank = plan_run(wm, "remnant=300")
+            wr = start_run(wm, wp, wbank, 0)
+            wr.step(8)
+        for N in sizes:
+            W = pulse_amplitudes(N, pulses)
+            U = triangle_blocks(W[:, :4], samples_per_pulse, 100)
+            spec = _scaling_spec(N, n) if N <= shaping_max else None
+            mirror = build_mirror(spec) if spec is not None else None
+            for th in threads:
+                set_threads(th)
+                bank = ActuatorBank(material, N)
+                out = np.empty((N, U.shape[2]))
+                bank.apply(U[0], out=out)
+                t0 = time.perf_counter()
+                for b in range(1, U.shape[0]):
+                    bank.apply(U[b], out=out)
+                dt = time.perf_counter() - t0
+                rows.append({"mode": "sampled", "actuators": N, "threads": th,
+                             "per_s": N * U.shape[2] * (U.shape[0] - 1) / dt, "seconds": dt})
+                bank = ActuatorBank(material, N)
+                bank.pulse_train(W[:, :1])
+                t0 = time.perf_counter()
+                bank.pulse_train(W)
+                dt = time.perf_counter() - t0
+                rows.append({"mode": "pulse", "actuators": N, "threads": th, "per_s": N * pulses / dt, "seconds": dt})
+                if mirror is not None:
+                    plan, b2 = plan_run(mirror, "remnant=300")
+                    run = start_run(mirror, plan, b2, 0)
+                    t0 = time.perf_counter()
+                    while not run.done and run.state.slot < run.slot_limit:
+                        blk, _ = run.step(256)
+                        if blk.slot.size == 0:
+                            break
+                    dt = time.perf_counter() - t0
+                    rows.append({"mode": "shaping", "actuators": mirror.channels, "threads": th,
+                                 "per_s": int(run.state.pulses.sum()) / dt, "seconds": dt})
+                if progress:
+                    progress(N, th)
+            if N <= baseline_max:
+                set_threads(1)
+                base = RelayGridBaseline(material, N)
+                t0 = time.perf_counter()
+                k = 3
+                for j in range(k):
+                    base.pulse(W[:, j])
+                dt = time.perf_counter() - t0
+                rows.append({"mode": "baseline-pulse", "actuators": N, "threads": 1, "per_s": N * k / dt,
+                             "seconds": dt})
+    finally:
+        set_threads(saved)
+    eff = []
+    lo, hi = min(threads), max(threads)
+    rate = {(r["mode"], r["actuators"], r["threads"]): r["per_s"] for r in rows}
+    for (mode, N, th), v in rate.items():
+        if th == hi and hi != lo and (mode, N, lo) in rate:
+            eff.append({"mode": mode, "actuators": N, "speedup": v / rate[(mode, N, lo)],
+                        "efficiency": v / (hi * rate[(mode, N, lo)])})
+    return {"config": {"sizes": list(sizes), "threads": list(threads), "levels": n, "pulses": pulses,
+                       "samples_per_pulse": samples_per_pulse, "baseline_max": baseline_max},
+            "machine": machine(), "rows": rows, "efficiency": eff}
+
+
+def format_scaling(r: dict) -> str:
+    m = r["machine"]
+    lines = [f"scaling benchmark: n = {r['config']['levels']} levels; machine {m['cpu']}, {m['cores']} cores, "
+             f"numba {m['numba']}, {m['date']}", "",
+             f"{'mode':<15} {'actuators':>10} {'threads':>7} {'rate /s':>12}"]
+    for row in r["rows"]:
+        lines.append(f"{row['mode']:<15} {row['actuators']:>10} {row['threads']:>7} {row['per_s']:>12.3e}")
+    lines += ["", "parallel efficiency (max threads / (threads x 1 thread)):"]
+    for e in r["efficiency"]:
+        lines.append(f"  {e['mode']:<10} {e['actuators']:>10}: speedup {e['speedup']:.2f}x, "
+                     f"efficiency {100 * e['efficiency']:.0f}%")
+    return "\n".join(lines)
+
+
+def plot_scaling(r: dict, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 5))
+    series: dict = {}
+    for row in r["rows"]:
+        series.setdefault((row["mode"], row["threads"]), []).append((row["actuators"], row["per_s"]))
+    for (mode, th), pts in sorted(series.items()):
+        pts.sort()
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"{mode}, {th} thread{'s' if th > 1 else ''}")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("actuators")
+    ax.set_ylabel("throughput (actuator-samples/s, actuator-pulses/s, driver pulses/s)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# -- dask: the segmented run threaded against local workers -----------------------------------
+def bench_dask(array: str = "giant-1024", target: str = "remnant=300", workers: int = 2, seed: int = 0) -> dict:
+    """``remnant bench dask``: the same segmented shaping run threaded (all cores) and on ``local:N``.
+
+    Both include the mirror build and plan on the client (the same code); the
+    cluster start is timed apart. Returns the wall times and their ratio.
+    """
+    from ..mirror.arrayfile import load_array
+    from ..shaping import shape
+    from .distributed import dask_client, shape_dask
+
+    spec = load_array(array)
+    cores = os.cpu_count() or 1
+    saved = set_threads(None)
+    try:
+        set_threads(min(cores, saved))
+        t0 = time.perf_counter()
+        ref = shape(spec, target, seed=seed)
+        t_thr = time.perf_counter() - t0
+    finally:
+        set_threads(saved)
+    t0 = time.perf_counter()
+    with dask_client(f"local:{workers}") as client:
+        t_cluster = time.perf_counter() - t0
+        tm: dict = {}
+        t0 = time.perf_counter()
+        res = shape_dask(spec, target, seed, client=client, timings=tm)
+        t_dask = time.perf_counter() - t0
+    equal = bool(np.array_equal(ref.remnant, res.remnant) and np.array_equal(ref.pulse_count, res.pulse_count))
+    return {"config": {"array": spec.name, "channels": ref.channels, "target": target, "workers": workers,
+                       "threads_threaded": min(cores, saved), "tasks": tm.get("tasks"),
+                       "segments_per_task": tm.get("segments_per_task")},
+            "machine": machine(), "threaded_s": t_thr, "dask_s": t_dask, "cluster_start_s": t_cluster,
+            "ratio": t_dask / t_thr, "target_ratio": 1.3, "bit_equal": equal,
+            "dask_phases": {"plan_s": tm.get("plan_s"), "tasks_s": tm.get("tasks_s"),
+                            "assemble_s": tm.get("assemble_s"), "task_setup_s": tm.get("task_setup_s"),
+                            "task_run_s": tm.get("task_run_s")}}
+
+
+def format_dask(r: dict) -> str:
+    c, ph = r["config"], r["dask_phases"]
+    setup = ph["task_setup_s"] or [0.0]
+    runs = ph["task_run_s"] or [0.0]
+    return "\n".join([
+        f"dask benchmark: {c['array']} ({c['channels']} channels), target {c['target']}",
+        f"threaded ({c['threads_threaded']} numba threads, one process): {r['threaded_s']:.2f} s",
+        f"dask local:{c['workers']} ({c['tasks']} tasks of {c['segments_per_task']} segments): {r['dask_s']:.2f} s "
+        f"(+ cluster start {r['cluster_start_s']:.2f} s, not counted)",
+        f"  client build + plan {ph['plan_s']:.2f} s, tasks {ph['tasks_s']:.2f} s (per task: set-up "
+        f"{np.mean(setup):.2f} s, loop {np.mean(runs):.2f} s), assemble {ph['assemble_s']:.2f} s",
+        f"dask / threaded: {r['ratio']:.2f}x (target <= {r['target_ratio']}x); results bit-equal: {r['bit_equal']}"])

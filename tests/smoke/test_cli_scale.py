@@ -1,0 +1,53 @@
+"""Smoke tests of `remnant run --dask`, `remnant sweep` and the new benchmarks (--quick: format only)."""
+
+import json
+import os
+
+import pytest
+from click.testing import CliRunner
+
+from remnant.cli import cli
+
+SPEC = os.path.join(os.path.dirname(__file__), "..", "unit", "scale", "seg-2x2.toml")
+
+
+@pytest.mark.dask
+def test_run_dask_cli(tmp_path):
+    out = str(tmp_path / "r.zarr")
+    res = CliRunner().invoke(cli, ["run", SPEC, "--target", "Z4=60", "--dask", "local:2", "--out", out, "--json"])
+    assert res.exit_code in (0, 1), res.output
+    js = json.loads(res.output)
+    assert js["channels"] == 144 and any("dask" in n for n in js["notes"])
+
+
+def test_run_dask_bad_address():
+    res = CliRunner().invoke(cli, ["run", SPEC, "--dask", "nowhere", "--no-store"])
+    assert res.exit_code == 2
+
+
+def test_bench_scaling_quick(tmp_path):
+    png = str(tmp_path / "s.png")
+    res = CliRunner().invoke(cli, ["bench", "scaling", "--quick", "--json", "--plot", png])
+    assert res.exit_code == 0, res.output
+    js = json.loads(res.output)
+    modes = {r["mode"] for r in js["rows"]}
+    assert {"sampled", "pulse", "shaping", "baseline-pulse"} <= modes
+    assert {e["mode"] for e in js["efficiency"]} >= {"sampled", "pulse", "shaping"}
+    assert os.path.getsize(png) > 0
+
+
+def test_bench_shaping_quick():
+    res = CliRunner().invoke(cli, ["bench", "shaping", "--quick", "--json"])
+    assert res.exit_code == 0, res.output
+    js = json.loads(res.output)
+    assert {"shaping_s", "engine_only_s", "ratio", "actuator_pulses", "machine"} <= set(js)
+    table = CliRunner().invoke(cli, ["bench", "shaping", "--quick"])
+    assert "shaping / engine-only" in table.output
+
+
+@pytest.mark.dask
+def test_bench_dask_quick():
+    res = CliRunner().invoke(cli, ["bench", "dask", "--quick", "--json"])
+    assert res.exit_code == 0, res.output
+    js = json.loads(res.output)
+    assert {"threaded_s", "dask_s", "ratio", "bit_equal"} <= set(js) and js["bit_equal"]

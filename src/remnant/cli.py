@@ -197,13 +197,14 @@ def sweep_cmd(sweep_file, dask_address, out_path, plot_path, overwrite, as_json)
     click.echo(f"{len(rows)} points; table {out_path}, plot {plot_path}")
 
 
-def _lambda_value(value):
-    if value is None or value == "auto":
+def _number_or(value, word: str, option: str):
+    """``value`` as a float, or ``word`` itself (or None); a one-line usage error otherwise."""
+    if value is None or value == word:
         return value
     try:
         return float(value)
     except ValueError:
-        raise click.BadParameter(f"expected a number or 'auto', got {value!r}") from None
+        raise UserError(f"{option} must be a number or '{word}', got {value!r}") from None
 
 
 @cli.command("paper")
@@ -236,7 +237,8 @@ def paper_cmd(material, rule, lam, target, pulses, w0, plot_path, as_json):
     """
     from .paper import plot_paper, run_paper, scenario_for
 
-    sc = scenario_for(material, rule=rule, lam=_lambda_value(lam), target=target, pulses=pulses, w0=w0)
+    sc = scenario_for(material, rule=rule, lam=_number_or(lam, "auto", "--lambda"), target=target, pulses=pulses,
+                      w0=w0)
     if plot_path:
         _check_writable(plot_path)
     result = run_paper(sc)
@@ -569,15 +571,6 @@ def view_cmd(store, rrd, spawn, connect):
 # -- identify: Preisach weights from measured loops (issue 7) ----------------------------------
 
 
-def _identify_lam(value):
-    if value is None or value == "cv":
-        return value
-    try:
-        return float(value)
-    except ValueError:
-        raise UserError(f"--lam must be a number or 'cv', got {value!r}") from None
-
-
 @cli.command("identify")
 @click.argument("loops", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @click.option("--levels", type=click.IntRange(2, 512), default=64, show_default=True, help="Preisach levels n.")
@@ -617,7 +610,8 @@ def identify_cmd(loops, levels, method, lam, design, umin, umax, out_path, plot_
     if (umin is None) != (umax is None):
         raise UserError("give both --umin and --umax, or neither")
     grid = None if umin is None else (umin, umax)
-    res = identify(list(loops), levels=levels, method=method, lam=_identify_lam(lam), grid=grid, design=design)
+    res = identify(list(loops), levels=levels, method=method, lam=_number_or(lam, "cv", "--lam"), grid=grid,
+                   design=design)
     res.material.save(out_path)
     if plot_path:
         import matplotlib

@@ -104,6 +104,19 @@ def material_of(spec: ArraySpec) -> Material:
     return getattr(_materials, m["name"])()
 
 
+def material_and_gain(spec: ArraySpec, count: int):
+    """The array's material (checked against the pulse clamps) and the per-actuator gains (count,)."""
+    material = material_of(spec)
+    lo, hi = spec.pulse["clamp_V"]
+    if lo < material.u_min or hi > material.u_max:
+        raise ValueError(f"pulse.clamp_V = {[lo, hi]} leaves the material's input range "
+                         f"[{material.u_min:g}, {material.u_max:g}] V")
+    rng = np.random.default_rng(int(spec.material["seed"]))
+    spread = float(spec.material["gain_spread"])
+    gain = np.clip(1.0 + spread * rng.standard_normal(count), 0.05, None) if spread else np.ones(count)
+    return material, gain
+
+
 def _wiring(layout: Layout, drivers: int, wiring: str):
     N = layout.count
     driver_of = np.empty(N, dtype=np.int64)
@@ -200,14 +213,8 @@ def build_mirror(spec: ArraySpec) -> Mirror:
     geo = spec.geometry
     layout = make_layout(geo["layout"], geo["nx"], geo["ny"], geo["pitch_mm"], geo["aperture_radius_mm"],
                          tuple(geo["segments"]))
-    material = material_of(spec)
+    material, gain = material_and_gain(spec, layout.count)
     lo, hi = spec.pulse["clamp_V"]
-    if lo < material.u_min or hi > material.u_max:
-        raise ValueError(f"pulse.clamp_V = {[lo, hi]} leaves the material's input range "
-                         f"[{material.u_min:g}, {material.u_max:g}] V")
-    rng = np.random.default_rng(int(spec.material["seed"]))
-    spread = float(spec.material["gain_spread"])
-    gain = np.clip(1.0 + spread * rng.standard_normal(layout.count), 0.05, None) if spread else np.ones(layout.count)
     drivers = int(spec.drivers["count"])
     driver_of, seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, drv_ch = _wiring(layout, drivers, spec.drivers["wiring"])
     dead, orphaned, failed, rewired, driver_of = _faults(spec, layout, driver_of, drivers)

@@ -67,7 +67,7 @@ from ..io.observers import Snapshot
 from ..io.record import ZarrRecorder, _jsonable, _now, default_chunk_slots
 from ..mirror.arrayfile import ArraySpec
 from ..mirror.geometry import Layout, make_layout
-from ..mirror.model import Mirror, _crosstalk, _wiring, build_mirror, material_of
+from ..mirror.model import Mirror, _crosstalk, _wiring, build_mirror, material_and_gain
 from ..preisach import ActuatorBank
 from ..shaping import DEFAULT_CHUNK, Plan, Run, plan_run, run_info, scenario_of, start_run
 
@@ -128,15 +128,9 @@ def sub_mirror(spec: ArraySpec, g0: int, g1: int) -> tuple[Mirror, int, int]:
     lay = Layout(kind=full.kind, pitch_mm=full.pitch_mm, positions_mm=full.positions_mm[c0:c1],
                  grid=full.grid[c0:c1], segment_of=full.segment_of[c0:c1] - g0,
                  segment_centres_mm=full.segment_centres_mm[g0:g1], aperture_radius_mm=full.aperture_radius_mm)
-    material = material_of(spec)
+    material, gain = material_and_gain(spec, full.count)
+    gain = gain[c0:c1].copy()
     lo, hi = spec.pulse["clamp_V"]
-    if lo < material.u_min or hi > material.u_max:
-        raise ValueError(f"pulse.clamp_V = {[lo, hi]} leaves the material's input range "
-                         f"[{material.u_min:g}, {material.u_max:g}] V")
-    rng = np.random.default_rng(int(spec.material["seed"]))
-    spread = float(spec.material["gain_spread"])
-    gain = (np.clip(1.0 + spread * rng.standard_normal(full.count), 0.05, None)[c0:c1].copy() if spread
-            else np.ones(c1 - c0))
     drivers = int(spec.drivers["count"])
     d0, d1 = g0 * drivers, g1 * drivers
     # wiring and faults of the whole mirror (cheap: no pixels), then our part of them

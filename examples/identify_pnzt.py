@@ -8,7 +8,9 @@ What it does
 1. Fit all three loops /work/shared/data/pnzt-loop-{1300,1400,1600}V.csv (one period
    each of a 0.5 Hz triangular sweep, V -> nm) with the default method of
    remnant.preisach.identify ("smooth": engine cells, gradient prior on the density,
-   lam = SMOOTH_LAM), 128 levels on [-1600, 1600] V, one free offset per loop.
+   lam="cv": chosen from the three loops by leave-one-loop-out cross-validation, the
+   geometric mean of the per-fold optima), 128 levels on [-1600, 1600] V, one free
+   offset per loop.
    The identified material's output is in nm, its input in V.
 2. Save it to src/remnant/preisach/data/pnzt.npz (Material.save layout), which
    remnant.materials.pnzt() loads.
@@ -35,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from remnant.preisach import ActuatorBank, Interface, Material
-from remnant.preisach.identify import SMOOTH_LAM, identify
+from remnant.preisach.identify import identify
 from remnant.preisach.theory import (check_conditions, conditioning_pulse, lambda_bound, remnant_range,
                                      sector_bounds)
 
@@ -119,11 +121,12 @@ def main(argv=None) -> int:
     ap.add_argument("--check", action="store_true", help="only report on the shipped file")
     args = ap.parse_args(argv)
     if not args.check:
-        res = identify([str(p) for p in LOOPS], levels=LEVELS, method="smooth", lam=SMOOTH_LAM, grid=GRID,
+        res = identify([str(p) for p in LOOPS], levels=LEVELS, method="smooth", lam="cv", grid=GRID,
                        name="pnzt")
         OUT.parent.mkdir(parents=True, exist_ok=True)
         res.material.save(OUT)
         summary = res.to_dict()
+        print(f"lambda = {res.lam:.4g} (leave-one-loop-out CV)")
         print(f"fit of all three loops: RMS {res.rms:.2f} nm = {res.rms_pct:.2f}% of span; "
               f"condition {res.condition:.3g} (rank {res.rank} of {res.unknowns} merged unknowns)")
         for lp in summary["loops"]:

@@ -226,7 +226,7 @@ def paper_cmd(material, rule, lam, target, pulses, w0, plot_path, as_json):
     Paper material and its I0, lambda = 0.28, gamma_d = 250 nm, w0 = 500 V,
     tau = 1 s, 20 pulses, then the input is held at zero.
     With --material pnzt the material identified from the measured PNZT loops
-    runs with its own I0, Q and defaults (target -1016.6 nm, lambda auto,
+    runs with its own I0, Q and defaults (target -1026.7 nm, lambda auto,
     w0 800 V, 100 pulses).
 
     \b
@@ -576,7 +576,7 @@ def view_cmd(store, rrd, spawn, connect):
 @click.option("--levels", type=click.IntRange(2, 512), default=64, show_default=True, help="Preisach levels n.")
 @click.option("--method", type=click.Choice(["smooth", "ridge", "lstsq", "nnls", "bounded"]), default="smooth",
               show_default=True, help="Solver (see remnant.preisach.identify).")
-@click.option("--lam", default=None, help="Ridge (ridge: 0.1) or smoothness (smooth: 1e10) weight, or 'cv'.")
+@click.option("--lam", default=None, help="Ridge (ridge: 0.1) or smoothness (smooth: 'cv', from the loops) weight, or 'cv'.")
 @click.option("--design", type=click.Choice(["cell", "relay"]), default="cell", show_default=True,
               help="Engine cells, or relays at the cell centres (Groningen).")
 @click.option("--umin", type=float, default=None, help="Grid lower end in V  [default: -max|V|, rounded up]")

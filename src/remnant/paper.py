@@ -141,8 +141,8 @@ SETUPS = {
     "paper": dict(I0=(1400.0, -800.0, 0.0), alpha2=1400.0, beta2=-850.0, lam=0.28, target=250.0, w0=500.0,
                   pulses=20),
     # the PNZT identified from the shared loops (examples/identify_pnzt.py): mu >= 0 only on a thin
-    # Q = [0, 1600] x [-175, 0], reachable remnants about [-1083, -950] nm from I0
-    "pnzt": dict(I0=(1600.0, -175.0, 0.0), alpha2=1600.0, beta2=-175.0, lam="auto", target=-1016.6, w0=800.0,
+    # Q = [0, 1600] x [-200, 0], reachable remnants about [-1104, -950] nm from I0
+    "pnzt": dict(I0=(1600.0, -200.0, 0.0), alpha2=1600.0, beta2=-200.0, lam="auto", target=-1026.7, w0=800.0,
                  pulses=100),
 }
 

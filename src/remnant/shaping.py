@@ -211,7 +211,7 @@ class Run:
                    float(self.plan.sign), self.plan.slope_max, lo, hi, self.tol, self.max_pulses, self.sensor,
                    cap_f, m.c_all, m.seg_ch_ptr, m.seg_ch, m.seg_drv_ptr, m.drv_ch_ptr, m.drv_ch, m.driver_of,
                    m.xt_ptr, m.xt_idx, m.xt_val, self.plan.remnant_target, st.w_next, st.w_last, st.w_prev,
-                   st.g_prev, st.boost, st.e_meas, st.pulses, st.status, st.rr_ptr, st.drv_active, st.sum_e2, st.conv, st.max_e, st.arg_e,
+                   st.g_prev, st.boost, st.kicks, st.e_meas, st.pulses, st.status, st.rr_ptr, st.drv_active, st.sum_e2, st.conv, st.max_e, st.arg_e,
                    st.energy_j, st.reentries, self._inp, self._touched, self._stack, self._trace_of,
                    T, u_min, u_max, inv, n, s.stack, s.psum, s.depth, s.last, b.gain, b.offset, s.drops,
                    rec_ch, *rec, sum_e2, conv, maxe, amp)
@@ -378,7 +378,8 @@ def start_run(mirror: Mirror, plan: Plan, bank: ActuatorBank, seed: int = 0, tra
     G = mirror.segments
     st = SchedulerState(
         w_next=np.ascontiguousarray(w0, dtype=np.float64), w_last=np.zeros(N), w_prev=np.full(N, np.nan),
-        g_prev=np.full(N, np.nan), boost=np.ones(N), e_meas=e0, pulses=np.zeros(N, dtype=np.int64), status=status,
+        g_prev=np.full(N, np.nan), boost=np.ones(N), kicks=np.zeros(N, dtype=np.int64), e_meas=e0,
+        pulses=np.zeros(N, dtype=np.int64), status=status,
         rr_ptr=np.zeros(mirror.drivers, dtype=np.int64), drv_active=drv_active,
         sum_e2=np.bincount(seg_of, weights=e0 * e0, minlength=G).astype(np.float64),
         conv=np.bincount(seg_of[status == CONVERGED], minlength=G).astype(np.int64),

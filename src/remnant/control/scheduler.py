@@ -7,7 +7,24 @@ slot (crosstalk); all of these go through the Preisach engine, so crosstalk
 changes memory exactly as a pulse does. A sensor then measures the remnants
 of every channel the slot touched (with noise), and each pulsed channel takes
 its recursive update. A converged channel that crosstalk pushes out of
-tolerance re-enters. A segment stops when every channel is within tolerance or
+tolerance re-enters.
+
+Policies: ``round-robin`` pulses each driver's active channels in turn;
+``worst-first`` pulses, per driver, first every active channel that has not
+had its first pulse yet (largest ``|e|`` first), then always the active
+channel with the largest ``|e|``. Without that first pass, worst-first keeps
+interleaving large first pulses with fine corrections, and the crosstalk of
+the large ones knocks the fine-tuned neighbours out again (on ``dm-32x32``,
+``Z4=100``: 20 channels out of pulses, 20x the re-entries).
+
+A channel disturbed by crosstalk re-applies its last pulse (which restores
+the state the crosstalk nicked) plus a step for the new error. When that
+last pulse overshot and the crosstalk knocked the channel back past its
+target, re-applying it restores the overshoot; if this happens after
+``KICK_LOOP`` own pulses in a row (``kicks``), the channel is caught in a
+loop with a neighbour that pulses right after it, and it aims instead
+between its dead zone's edge and the last pulse (the secant through the two
+known errors). A segment stops when every channel is within tolerance or
 has used its pulse limit.
 
 The slot loop runs inside one numba kernel (parallel over segments, which
@@ -28,11 +45,12 @@ import numpy as np
 
 from .._jit import inline_kernel, parallel_kernel, prange
 from ..preisach.kernels import _clip, _everett, _move
-from .laws import _next_amplitude, _weak
+from .laws import _dead_zone, _next_amplitude, _weak
 
 ACTIVE, CONVERGED, EXHAUSTED, EXCLUDED = 0, 1, 2, 3
 POLICIES = {"round-robin": 0, "worst-first": 1}
 MAX_BOOST = 64.0  # a step through a weak stretch grows at most this many times
+KICK_LOOP = 4  # after this many knock-backs past the target, a disturbed channel stops re-applying w_last
 
 _M1 = np.uint64(0x9E3779B97F4A7C15)
 _M2 = np.uint64(0xBF58476D1CE4E5B9)
@@ -153,7 +171,7 @@ def _measure(c, g, slot, seed, sensor, target, tol, max_pulses, e_meas, status, 
 def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, lo, hi, tol, max_pulses, sensor,
                cap_f, c_all,
                seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, drv_ch, driver_of, xt_ptr, xt_idx, xt_val,
-               target, w_next, w_last, w_prev, g_prev, boost, e_meas, pulses, status, rr_ptr, drv_active,
+               target, w_next, w_last, w_prev, g_prev, boost, kicks, e_meas, pulses, status, rr_ptr, drv_active,
                seg_sum_e2, seg_conv, seg_maxe, seg_arg, seg_energy, seg_reentries, inp, touched, stack, trace_of,
                T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops,
                rec_ch, rec_w, rec_meas, rec_true, rec_err, rec_sum_e2, rec_conv_seg, rec_maxe_seg, rec_trace):
@@ -202,12 +220,16 @@ def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, l
                                 rr_ptr[d] = (pos + 1) % m
                                 break
                     else:
+                        # channels that have not had their first pulse come first (largest |e|
+                        # first among them), then the active channel with the largest |e|
                         worst = -1.0
                         for k in range(a, b):
                             c = drv_ch[k]
-                            if status[c] == ACTIVE and abs(e_meas[c]) > worst:
-                                worst = abs(e_meas[c])
-                                pick = c
+                            if status[c] == ACTIVE:
+                                x = abs(e_meas[c]) + (1e300 if pulses[c] == 0 else 0.0)
+                                if x > worst:
+                                    worst = x
+                                    pick = c
                     if pick < 0:
                         continue
                     w = w_next[pick]
@@ -289,6 +311,20 @@ def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, l
                         # yet keeps its first guess, which overrides a small disturbance.
                         w_next[c] = _next_amplitude(0, w_last[c], e, np.nan, np.nan, 0.0, lam, sign, slope_max,
                                                     lo, hi, aware, S, c, depth[c], 1.0)
+                        e_own = g_prev[c] - target[c]  # the error right after its last own pulse
+                        knocked = aware and e_own * e < 0.0 and abs(e_own) > abs(e)
+                        if w_prev[c] == w_prev[c]:  # the first disturbance since its own pulse
+                            kicks[c] = kicks[c] + 1 if knocked else 0
+                        if knocked and kicks[c] >= KICK_LOOP:
+                            # caught in a loop: that pulse overshot, crosstalk knocks the channel back
+                            # past its target before it can correct, and re-applying w_last restores
+                            # the overshoot. Aim between the dead zone's edge and w_last instead, at
+                            # the secant through both.
+                            direction = -sign if e > 0.0 else sign
+                            m_edge, M_edge = _dead_zone(S, c, depth[c])
+                            edge = M_edge if direction > 0.0 else m_edge
+                            if (w_last[c] - edge) * direction > 0.0:
+                                w_next[c] = edge + (w_last[c] - edge) * abs(e) / (abs(e) + abs(e_own))
                         w_prev[c] = np.nan
                         boost[c] = 1.0
             # 3. per-slot summary of the segment (rescan for max |e| only when its holder fell)
@@ -306,7 +342,7 @@ def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, l
 
 
 #: the per-channel fields of SchedulerState (the others are per driver or per segment)
-CHANNEL_FIELDS = ("w_next", "w_last", "w_prev", "g_prev", "boost", "e_meas", "pulses", "status")
+CHANNEL_FIELDS = ("w_next", "w_last", "w_prev", "g_prev", "boost", "kicks", "e_meas", "pulses", "status")
 
 
 @dataclass
@@ -314,8 +350,10 @@ class SchedulerState:
     """Struct-of-arrays state of the controller and scheduler (everything a resume needs).
 
     Per channel (N,): ``w_next`` (next amplitude), ``w_last`` (last driver pulse),
-    ``w_prev``/``g_prev`` (the last pair, NaN when unusable), ``boost`` (step
-    multiplier through a weak stretch), ``e_meas``
+    ``w_prev``/``g_prev`` (the last pair, NaN when unusable; ``g_prev`` stays
+    the remnant after the last own pulse), ``boost`` (step multiplier through
+    a weak stretch), ``kicks`` (own pulses in a row whose overshoot crosstalk
+    knocked back past the target), ``e_meas``
     (last measured error), ``pulses`` (driver pulses used), ``status`` (0 active,
     1 converged, 2 out of pulses). Per driver (D,): ``rr_ptr`` (round-robin
     position), ``drv_active`` (active channels). Per segment (G,): ``sum_e2``, ``conv``, ``max_e``/``arg_e``
@@ -328,6 +366,7 @@ class SchedulerState:
     w_prev: np.ndarray
     g_prev: np.ndarray
     boost: np.ndarray
+    kicks: np.ndarray
     e_meas: np.ndarray
     pulses: np.ndarray
     status: np.ndarray

@@ -69,9 +69,17 @@ Methods
     ``1e-8 * lam * (int rho^2 + int rho_d^2)`` (``SMOOTH_RIDGE``), all
     against the sum of squared residuals (output units squared). The penalties are the
     continuum integrals, so one ``lam`` means the same at any ``levels``.
-    ``lam`` defaults to ``SMOOTH_LAM``; ``lam="cv"`` picks it from
-    ``SMOOTH_GRID`` by leave-one-quarter-out cross-validation on the
-    training loops only (every quarter period of every loop held out in turn).
+    ``lam`` defaults to ``"cv"``: chosen from the given (training) loops only.
+    With two or more loops, by leave-one-loop-out cross-validation: every
+    loop is predicted from the others (its offset the least-squares one) for
+    every candidate in ``SMOOTH_GRID``, and ``lam`` is the geometric mean of
+    the per-fold optima. (With two loops the folds are the extrapolation
+    "small loop -> large loop", which favours a weak prior, and the
+    interpolation "large loop -> small loop" from half the data, which
+    favours a strong one; the mean in log-lambda splits the two biases.)
+    With one loop, by leave-one-quarter-out cross-validation (every quarter
+    period held out in turn). ``SMOOTH_LAM`` (1e10) is the old hand-picked
+    value, kept for reference: it was chosen by looking at held-out loops.
 ``"ridge"``
     ``min |y - X mu - c|^2 + lam |mu|^2`` (``lam`` default 0.1): the
     Groningen group's method.
@@ -95,6 +103,7 @@ from typing import Optional, Sequence, Union
 
 import numpy as np
 
+from .._blas import one_blas_thread
 from .material import Material
 
 __all__ = [
@@ -114,11 +123,12 @@ METHODS = ("smooth", "ridge", "lstsq", "nnls", "bounded")
 DESIGNS = ("cell", "relay")
 COLUMNS = ("voltage_V", "displacement_nm")
 MIN_SAMPLES = 20
-#: Default gradient weight of the ``smooth`` method (nm^2 of misfit per unit of
-#: ``int |grad rho|^2``, rho in nm/V^2). Fixed by hand; see the README table.
+#: Hand-picked gradient weight of the ``smooth`` method (nm^2 of misfit per unit of
+#: ``int |grad rho|^2``, rho in nm/V^2), chosen after looking at held-out loops. No
+#: longer the default (``lam="cv"`` is); kept for reference and reproducibility.
 SMOOTH_LAM = 1e10
-#: Candidates for ``lam="cv"`` with the ``smooth`` method.
-SMOOTH_GRID = (1e9, 3e9, 1e10, 3e10, 1e11)
+#: Candidates for ``lam="cv"`` with the ``smooth`` method: quarter decades 1e8 .. 1e12.
+SMOOTH_GRID = tuple(float(v) for v in 10.0 ** np.arange(8.0, 12.01, 0.25))
 #: Small ridge on the density in the ``smooth`` method, relative to ``lam``.
 SMOOTH_RIDGE = 1e-8
 # The loop must close: the voltage gap between the last and first sample at most
@@ -509,18 +519,32 @@ def _smooth_penalty(n: int, lo: float, hi: float, lam: float, ridge: float):
 
 
 def _solve_smooth(Xc, yc, rw, n, lo, hi, lam, ridge=SMOOTH_RIDGE):
+    return _smooth_path(Xc, yc, rw, n, lo, hi, (lam,), ridge)[0]
+
+
+def _smooth_path(Xc, yc, rw, n, lo, hi, lams, ridge=SMOOTH_RIDGE):
+    """Smooth-method weights for every ``lam`` in ``lams`` from one factorisation.
+
+    The penalty is ``lam * P1``, so ``w = P1^-1 A^T (A P1^-1 A^T + lam I)^-1 b``;
+    one eigendecomposition of the (samples x samples) ``A P1^-1 A^T`` gives all.
+    """
     import scipy.sparse.linalg as spl
 
-    if not lam > 0:
-        raise ValueError(f"the smooth method needs lam > 0, got {lam:g}")
-    P = _smooth_penalty(n, lo, hi, lam, ridge * lam)
-    fac = spl.splu(P)
+    lams = [float(v) for v in lams]
+    for lam in lams:
+        if not lam > 0:
+            raise ValueError(f"the smooth method needs lam > 0, got {lam:g}")
+    P1 = _smooth_penalty(n, lo, hi, 1.0, ridge)
+    fac = spl.splu(P1)
     sq = np.sqrt(rw)
     A = Xc * sq[:, None]
-    PiAt = fac.solve(np.ascontiguousarray(A.T))
-    K = A @ PiAt
-    K[np.diag_indices_from(K)] += 1.0
-    return PiAt @ np.linalg.solve(K, yc * sq)
+    Z = fac.solve(np.ascontiguousarray(A.T))
+    K = A @ Z
+    s, V = np.linalg.eigh(0.5 * (K + K.T))
+    s = np.clip(s, 0.0, None)
+    c = V.T @ (yc * sq)
+    ZV = Z @ V
+    return [ZV @ (c / (s + lam)) for lam in lams]
 
 
 def _solve_merged(Xc, yc, rw, labels, first, method, lam, bounds):
@@ -589,8 +613,8 @@ def _prepare(loops, levels, grid, design):
     return loops, lo, hi, Xs
 
 
-def _fit(loops, Xs, lo, hi, n, method, lam, bounds, offsets, keep=None):
-    """Weights (tril vector) and per-loop offsets from the rows ``keep`` (all by default)."""
+def _system(loops, Xs, offsets, keep=None):
+    """Row-merged design and targets of the rows ``keep`` (all by default), and their offset-projected form."""
     groups = len(loops) if offsets == "loop" else 1
     X = np.vstack([X[keep[k]] if keep else X for k, X in enumerate(Xs)])
     y = np.concatenate([lp.y[keep[k]] if keep else lp.y for k, lp in enumerate(loops)])
@@ -598,15 +622,47 @@ def _fit(loops, Xs, lo, hi, n, method, lam, bounds, offsets, keep=None):
                             for k, lp in enumerate(loops)])
     Xm, ym, om, rw = _merge_rows(X, y, owner)
     Xc, yc = _center(Xm, ym, om, rw, groups)
+    return groups, Xm, ym, om, rw, Xc, yc
+
+
+def _offsets(w, groups, Xm, ym, om, rw, nloops):
+    resid = ym - Xm @ w
+    off = np.array([np.average(resid[om == g], weights=rw[om == g]) for g in range(groups)])
+    return off if groups > 1 else np.repeat(off, nloops)
+
+
+def _fit(loops, Xs, lo, hi, n, method, lam, bounds, offsets, keep=None):
+    """Weights (tril vector) and per-loop offsets from the rows ``keep`` (all by default)."""
+    groups, Xm, ym, om, rw, Xc, yc = _system(loops, Xs, offsets, keep)
     if method == "smooth":
         w = _solve_smooth(Xc, yc, rw, n, lo, hi, lam)
         labels = first = None
     else:
         first, labels = _merge_columns(Xc)
         w = _solve_merged(Xc, yc, rw, labels, first, method, lam, bounds)
-    resid = ym - Xm @ w
-    off = np.array([np.average(resid[om == g], weights=rw[om == g]) for g in range(groups)])
-    return w, (off if groups > 1 else np.repeat(off, len(loops))), (Xc, rw, labels, first)
+    return w, _offsets(w, groups, Xm, ym, om, rw, len(loops)), (Xc, rw, labels, first)
+
+
+def _loop_cv(loops, Xs, lo, hi, n, grid_vals, offsets):
+    """Leave-one-loop-out CV of the smooth method within ``loops`` (at least two).
+
+    Every loop is predicted in turn from the others (its offset the least-squares
+    one, as in :func:`predict`) for every candidate. Returns ``(lam, scores,
+    optima)``: the geometric mean of the per-fold optimal ``lam``, the pooled
+    CV RMS % of every candidate, and the optimum of every fold.
+    """
+    errs = np.zeros((len(loops), len(grid_vals)))
+    for k, lp in enumerate(loops):
+        tr = [j for j in range(len(loops)) if j != k]
+        groups, Xm, ym, om, rw, Xc, yc = _system([loops[j] for j in tr], [Xs[j] for j in tr], offsets)
+        for c, w in enumerate(_smooth_path(Xc, yc, rw, n, lo, hi, grid_vals)):
+            pr = Xs[k] @ w
+            r = lp.y - pr
+            errs[k, c] = np.mean((r - r.mean()) ** 2) / lp.span**2
+    optima = [float(grid_vals[int(np.argmin(e))]) for e in errs]
+    lam = float(10.0 ** np.mean(np.log10(optima)))
+    scores = {float(v): float(100.0 * np.sqrt(errs[:, c].mean())) for c, v in enumerate(grid_vals)}
+    return lam, scores, optima
 
 
 def _check_method(method, lam, bounds, design):
@@ -617,7 +673,7 @@ def _check_method(method, lam, bounds, design):
     if method == "smooth" and design != "cell":
         raise ValueError("the smooth method works on the engine's cells: use design='cell'")
     if lam is None:
-        lam = SMOOTH_LAM if method == "smooth" else 0.1
+        lam = "cv" if method == "smooth" else 0.1
     if isinstance(lam, str):
         if lam != "cv":
             raise ValueError(f"lam must be a number or 'cv', got {lam!r}")
@@ -635,6 +691,23 @@ def _check_method(method, lam, bounds, design):
 
 def _quarter_cv(loops, Xs, lo, hi, n, method, grid_vals, bounds, offsets):
     """CV RMS % (pooled over folds) of every candidate: each quarter period of each loop held out."""
+    if method == "smooth":  # one factorisation per fold for all candidates
+        errs = []
+        for k, lp in enumerate(loops):
+            q = (np.arange(lp.u.size) * 4) // lp.u.size
+            for b in range(4):
+                held = q == b
+                keep = [np.ones(l.u.size, bool) for l in loops]
+                keep[k] = ~held
+                groups, Xm, ym, om, rw, Xc, yc = _system(loops, Xs, offsets, keep)
+                row = []
+                for w in _smooth_path(Xc, yc, rw, n, lo, hi, grid_vals):
+                    off = _offsets(w, groups, Xm, ym, om, rw, len(loops))
+                    pr = Xs[k][held] @ w + off[k]
+                    row.append(np.mean((pr - lp.y[held]) ** 2) / lp.span**2)
+                errs.append(row)
+        e = np.asarray(errs)
+        return {float(v): float(100.0 * np.sqrt(e[:, c].mean())) for c, v in enumerate(grid_vals)}
     scores = {}
     for lam in grid_vals:
         errs = []
@@ -651,6 +724,7 @@ def _quarter_cv(loops, Xs, lo, hi, n, method, grid_vals, bounds, offsets):
     return scores
 
 
+@one_blas_thread
 def identify(loops: Union[LoopLike, Sequence[LoopLike]], levels: int = 64, method: str = "smooth",
              lam=None, grid=None, design: str = "cell", bounds=None, offsets: str = "loop",
              name: str = "") -> IdentificationResult:
@@ -665,8 +739,9 @@ def identify(loops: Union[LoopLike, Sequence[LoopLike]], levels: int = 64, metho
     method : {"smooth", "ridge", "lstsq", "nnls", "bounded"}
     lam : float or "cv", optional
         Ridge weight (``ridge``, default 0.1) or gradient weight (``smooth``,
-        default ``SMOOTH_LAM``); ``"cv"`` picks it by cross-validation on
-        these loops (``SMOOTH_GRID``, or ``10**[-3..3]`` for ridge).
+        default ``"cv"``); ``"cv"`` picks it by cross-validation on these
+        loops only (``SMOOTH_GRID`` and leave-one-loop-out, see the module doc;
+        ``10**[-3..3]`` and leave-one-quarter-out for ridge).
     grid : (u_min, u_max), optional
         Input range of the material; default symmetric around the data.
     design : {"cell", "relay"}
@@ -699,9 +774,12 @@ def identify(loops: Union[LoopLike, Sequence[LoopLike]], levels: int = 64, metho
         bounds = (bl, bh)
     cv_scores = {}
     if lam == "cv":
-        cands = SMOOTH_GRID if method == "smooth" else tuple(10.0 ** np.arange(-3, 4))
-        cv_scores = _quarter_cv(loops, Xs, lo, hi, n, method, cands, bounds, offsets)
-        lam = min(cv_scores, key=cv_scores.get)
+        if method == "smooth" and len(loops) >= 2:
+            lam, cv_scores, _ = _loop_cv(loops, Xs, lo, hi, n, SMOOTH_GRID, offsets)
+        else:
+            cands = SMOOTH_GRID if method == "smooth" else tuple(10.0 ** np.arange(-3, 4))
+            cv_scores = _quarter_cv(loops, Xs, lo, hi, n, method, cands, bounds, offsets)
+            lam = min(cv_scores, key=cv_scores.get)
     w, off, (Xc, rw, labels, first) = _fit(loops, Xs, lo, hi, n, method, lam, bounds, offsets)
     if labels is None:
         first, labels = _merge_columns(Xc)
@@ -723,6 +801,7 @@ def identify(loops: Union[LoopLike, Sequence[LoopLike]], levels: int = 64, metho
         cv_scores=cv_scores)
 
 
+@one_blas_thread
 def predict(result: IdentificationResult, loop: LoopLike) -> LoopFit:
     """Periodic steady-state prediction of ``loop`` by an identified material.
 
@@ -740,6 +819,7 @@ def predict(result: IdentificationResult, loop: LoopLike) -> LoopFit:
     return LoopFit(name=lp.name, u=lp.u, y=lp.y, fitted=pr + off, offset=off)
 
 
+@one_blas_thread
 def cross_validate(loops: Sequence[LoopLike], levels: int = 64, method: str = "smooth", lam=None,
                    grid=None, design: str = "cell", bounds=None, offsets: str = "loop") -> list:
     """Fit on all loops but one and predict the held-out one, for every choice of held-out loop.

@@ -23,11 +23,11 @@ def pnzt() -> Material:
     :func:`remnant.preisach.identify.identify` fitted to one period each of
     the 0.5 Hz triangular sweeps at 1300, 1400 and 1600 V
     (``pnzt-loop-*.csv``), 128 levels on ``[-1600, 1600]`` V; RMS error of
-    the fit 0.9% of the loop span. The loops' own zeros are arbitrary, so the
+    the fit 0.77% of the loop span (lambda by leave-one-loop-out CV). The loops' own zeros are arbitrary, so the
     material carries no output offset.
 
     For remnant control (see the example's report) use ``Q`` with
-    ``alpha2 = 1600``, ``beta2 = -175`` (``mu >= 0`` there) and
-    ``I0 = Interface([1600, -175, 0])``.
+    ``alpha2 = 1600``, ``beta2 = -200`` (``mu >= 0`` there) and
+    ``I0 = Interface([1600, -200, 0])``.
     """
     return _load()

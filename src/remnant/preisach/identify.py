@@ -689,37 +689,38 @@ def _check_method(method, lam, bounds, design):
     return lam
 
 
+def _quarter_folds(loops):
+    """``(k, loop, held, keep)`` for every quarter period of every loop held out."""
+    for k, lp in enumerate(loops):
+        q = (np.arange(lp.u.size) * 4) // lp.u.size
+        for b in range(4):
+            held = q == b
+            keep = [np.ones(other.u.size, bool) for other in loops]
+            keep[k] = ~held
+            yield k, lp, held, keep
+
+
 def _quarter_cv(loops, Xs, lo, hi, n, method, grid_vals, bounds, offsets):
     """CV RMS % (pooled over folds) of every candidate: each quarter period of each loop held out."""
     if method == "smooth":  # one factorisation per fold for all candidates
         errs = []
-        for k, lp in enumerate(loops):
-            q = (np.arange(lp.u.size) * 4) // lp.u.size
-            for b in range(4):
-                held = q == b
-                keep = [np.ones(l.u.size, bool) for l in loops]
-                keep[k] = ~held
-                groups, Xm, ym, om, rw, Xc, yc = _system(loops, Xs, offsets, keep)
-                row = []
-                for w in _smooth_path(Xc, yc, rw, n, lo, hi, grid_vals):
-                    off = _offsets(w, groups, Xm, ym, om, rw, len(loops))
-                    pr = Xs[k][held] @ w + off[k]
-                    row.append(np.mean((pr - lp.y[held]) ** 2) / lp.span**2)
-                errs.append(row)
+        for k, lp, held, keep in _quarter_folds(loops):
+            groups, Xm, ym, om, rw, Xc, yc = _system(loops, Xs, offsets, keep)
+            row = []
+            for w in _smooth_path(Xc, yc, rw, n, lo, hi, grid_vals):
+                off = _offsets(w, groups, Xm, ym, om, rw, len(loops))
+                pr = Xs[k][held] @ w + off[k]
+                row.append(np.mean((pr - lp.y[held]) ** 2) / lp.span**2)
+            errs.append(row)
         e = np.asarray(errs)
         return {float(v): float(100.0 * np.sqrt(e[:, c].mean())) for c, v in enumerate(grid_vals)}
     scores = {}
     for lam in grid_vals:
         errs = []
-        for k, lp in enumerate(loops):
-            q = (np.arange(lp.u.size) * 4) // lp.u.size
-            for b in range(4):
-                held = q == b
-                keep = [np.ones(l.u.size, bool) for l in loops]
-                keep[k] = ~held
-                w, off, _ = _fit(loops, Xs, lo, hi, n, method, lam, bounds, offsets, keep)
-                pr = Xs[k][held] @ w + off[k]
-                errs.append(np.mean((pr - lp.y[held]) ** 2) / lp.span**2)
+        for k, lp, held, keep in _quarter_folds(loops):
+            w, off, _ = _fit(loops, Xs, lo, hi, n, method, lam, bounds, offsets, keep)
+            pr = Xs[k][held] @ w + off[k]
+            errs.append(np.mean((pr - lp.y[held]) ** 2) / lp.span**2)
         scores[float(lam)] = float(100.0 * np.sqrt(np.mean(errs)))
     return scores
 

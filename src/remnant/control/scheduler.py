@@ -89,7 +89,9 @@ _DROPOUT_KEY = 1 << 45
 @inline_kernel
 def _reading(g, slot, seed, c, k, sensor):
     """Reading ``k`` of channel ``c``: the remnant plus noise, sometimes plus an outlier."""
-    x = g + sensor[0] * _normal(seed, slot, c + k * 2 * _OUTLIER_KEY)
+    x = g
+    if sensor[0] > 0.0:
+        x += sensor[0] * _normal(seed, slot, c + k * 2 * _OUTLIER_KEY)
     if sensor[2] > 0.0 and _uniform(seed, slot, c + (2 * k + 1) * _OUTLIER_KEY) < sensor[2]:
         x += sensor[3] if _uniform(seed, slot, c + (2 * k + 2) * _OUTLIER_KEY) < 0.5 else -sensor[3]
     return x

@@ -440,9 +440,7 @@ def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, conne
         if rrd_path:
             click.echo(f"recording: {rrd_path}  (rerun {rrd_path})")
     if not result.converged:
-        bad = int((result.status == 0).sum() + (result.status == 2).sum())
-        click.echo(f"{bad} of {result.channels} channels did not reach |e| <= tol within their pulse limit", err=True)
-        sys.exit(1)
+        _not_converged(result)
 
 
 @cli.command("arrays")
@@ -459,6 +457,17 @@ def arrays_cmd():
     width = max(len(n) for n, _ in rows)
     for name, desc in rows:
         click.echo(f"{name:<{width}}  {desc}")
+
+
+def _not_converged(result) -> None:
+    """The summary of a run that ended without converging (stderr), then exit status 1."""
+    import numpy as np
+
+    bad = np.flatnonzero((result.status == 0) | (result.status == 2))
+    names = ", ".join(str(int(c)) for c in bad[:20]) + (", ..." if bad.size > 20 else "")
+    click.echo(f"{bad.size} of {result.channels} channels did not reach |e| <= tol within their pulse limit "
+               f"(channels {names}; max |e| {result.max_abs_error_nm:.3f} nm)", err=True)
+    sys.exit(1)
 
 
 def _check_writable(path) -> None:
@@ -699,9 +708,7 @@ def resume_cmd(store, as_json, quiet):
                    f"{result.slots} slots, {result.pulses} pulses; residual RMS {result.residual_rms_nm:.3f} nm, "
                    f"max |e| {result.max_abs_error_nm:.3f} nm  (remnant inspect {store})")
     if not result.converged:
-        bad = int((result.status == 0).sum() + (result.status == 2).sum())
-        click.echo(f"{bad} of {result.channels} channels did not reach |e| <= tol within their pulse limit", err=True)
-        sys.exit(1)
+        _not_converged(result)
 
 
 def main(argv=None):

@@ -18,18 +18,10 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from remnant import ActuatorBank, Interface, Material
-from remnant._jit import set_threads
 from remnant.preisach import theory as T
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    import numba
-
-    prev = numba.get_num_threads()
-    set_threads(1)
-    yield
-    set_threads(prev)
+pytestmark = pytest.mark.usefixtures("one_numba_thread")
 
 
 @st.composite

@@ -32,7 +32,7 @@ def test_custom_array_and_read_store(tmp_path):
 
 
 def test_rerun_logging(tmp_path):
-    out = run("rerun_logging.py", tmp_path / "demo.rrd", cwd=tmp_path)
+    run("rerun_logging.py", tmp_path / "demo.rrd", cwd=tmp_path)
     assert (tmp_path / "demo.rrd").stat().st_size > 0 and (tmp_path / "demo-loop.rrd").stat().st_size > 0
     from rerun.chunk import RrdReader
 

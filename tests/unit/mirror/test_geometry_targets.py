@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-import scipy.sparse as sp
 
 from remnant.mirror import zernike
 from remnant.mirror.geometry import make_layout

@@ -5,23 +5,15 @@ import pytest
 
 import remnant
 from remnant import ActuatorBank, materials as M
-from remnant._jit import set_threads
 from remnant.preisach import theory as T
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    import numba
-
-    prev = numba.get_num_threads()
-    set_threads(1)
-    yield
-    set_threads(prev)
+pytestmark = pytest.mark.usefixtures("one_numba_thread")
 
 
 def branches(mat):
     """Descending and ascending branches of the major loop at the nodes."""
-    Tb, n, W = mat.everett, mat.n, mat.total_weight
+    Tb, W = mat.everett, mat.total_weight
     return W - 2.0 * Tb[mat.n, :], -W + 2.0 * Tb[:, 0]
 
 

@@ -6,24 +6,15 @@ from scipy import integrate
 
 from reference import RelayGrid
 from remnant import ActuatorBank, Interface, Material
-from remnant._jit import set_threads
 from remnant.preisach import theory as T
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """The engine's parallel kernels are slow to start on a loaded 2-core machine; one thread suffices."""
-    import numba
-
-    prev = numba.get_num_threads()
-    set_threads(1)
-    yield
-    set_threads(prev)
+pytestmark = pytest.mark.usefixtures("one_numba_thread")
 
 
 def brute_bounds(mat, a_hi, b_lo, per_cell=7):
     """Gammas by a double loop over cells, with the free end point sampled finely (nodes included)."""
-    x, du, d = mat.nodes, mat.du, mat.density
+    x, d = mat.nodes, mat.density
     n = mat.n
 
     def row_int(i, b1):  # int_{b1}^0 of row i, off-diagonal cells only

@@ -1,0 +1,47 @@
+"""SIGTERM and SIGINT both raise Interrupted inside `interruptible`, and `finally` blocks run."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from remnant._signals import EXIT_INTERRUPTED, Interrupted, interruptible, signal_name
+
+CHILD = textwrap.dedent("""
+    import sys, time
+    from remnant._signals import Interrupted, interruptible
+    try:
+        with interruptible():
+            print("ready", flush=True)
+            time.sleep(60)
+    except Interrupted as exc:
+        print("interrupted", exc.signum, flush=True)
+    finally:
+        print("cleaned", flush=True)
+""")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_raises_interrupted_and_cleanup_runs(sig):
+    env = dict(os.environ)
+    src = os.path.join(os.path.dirname(__file__), "..", "..", "src")
+    env["PYTHONPATH"] = os.path.abspath(src) + os.pathsep + env.get("PYTHONPATH", "")
+    p = subprocess.Popen([sys.executable, "-c", CHILD], stdout=subprocess.PIPE, text=True, env=env)
+    assert p.stdout.readline().strip() == "ready"
+    p.send_signal(sig)
+    out = p.communicate(timeout=30)[0].split("\n")
+    assert out[0] == f"interrupted {int(sig)}" and out[1] == "cleaned"
+    assert p.returncode == 0
+
+
+def test_handlers_are_restored_and_interrupted_is_a_keyboard_interrupt():
+    before = signal.getsignal(signal.SIGTERM)
+    with interruptible():
+        assert signal.getsignal(signal.SIGTERM) is not before
+    assert signal.getsignal(signal.SIGTERM) is before
+    exc = Interrupted(signal.SIGTERM)
+    assert isinstance(exc, KeyboardInterrupt) and exc.signum == signal.SIGTERM
+    assert signal_name(signal.SIGTERM) == "SIGTERM" and EXIT_INTERRUPTED == 130

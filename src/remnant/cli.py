@@ -7,6 +7,7 @@ input (one line on stderr, no traceback).
 from __future__ import annotations
 
 import json
+import os
 import sys
 
 import click
@@ -438,7 +439,12 @@ def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, conne
         if out_path and not no_store:
             click.echo(f"store: {out_path}  (remnant inspect {out_path})")
         if rrd_path:
-            click.echo(f"recording: {rrd_path}  (rerun {rrd_path})")
+            from .io.viewer import PARTIAL_SUFFIX
+
+            if os.path.exists(rrd_path + PARTIAL_SUFFIX):
+                click.echo(f"recording: incomplete, left as {rrd_path}{PARTIAL_SUFFIX}", err=True)
+            else:
+                click.echo(f"recording: {rrd_path}  (rerun {rrd_path})")
     if not result.converged:
         _not_converged(result)
 
@@ -573,8 +579,11 @@ def view_cmd(store, rrd, spawn, connect):
     for w in caught:
         click.echo(f"warning: {w.message}", err=True)
     click.echo(f"replayed {n} slots and {run.n_snapshots} snapshots of {store} (status {run.status})")
-    if rrd:
+    if rrd and viewer.complete:
         click.echo(f"recording saved to {rrd}; open it with `rerun {rrd}`")
+    elif rrd:
+        raise UserError(f"the recording is incomplete: it was left as {viewer.partial}; check the free space and "
+                        f"run `remnant view` again")
 
 
 # -- identify: Preisach weights from measured loops (issue 7) ----------------------------------

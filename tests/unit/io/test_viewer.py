@@ -171,3 +171,106 @@ def test_diverging_colours():
 @pytest.mark.skipif(not os.environ.get("REMNANT_TEST_SPAWN"), reason="needs a display; set REMNANT_TEST_SPAWN=1")
 def test_spawn_with_display(run):  # pragma: no cover - manual
     play(RerunViewer(spawn=True), run)
+
+
+def _blueprint_timeline(path):
+    r = RrdReader(str(path))
+    bp = r.stream(store=r.blueprints()[0]).collect()
+    df = bp.reader("blueprint", contents="/time_panel", include_semantically_empty_columns=True).to_pandas()
+    return [v[0] for v in df["/time_panel:TimePanelBlueprint:timeline"].dropna()]
+
+
+def test_opens_on_the_time_timeline_where_every_panel_has_data(run, tmp_path):
+    rrd = tmp_path / "run.rrd"
+    play(RerunViewer(rrd=rrd), run)
+    assert _blueprint_timeline(rrd) == ["time"]
+    store = _read(rrd)
+    for entity in ("/residual/rms", "/residual_log10/rms", "/converged", "/drivers/channel", "/drivers/w",
+                   "/traces/u", "/traces/y", "/mirror/surface", "/mirror/residual", "/mirror/actuators",
+                   "/mirror/channel_error"):
+        t = store.reader("time", contents=entity).to_arrow_table()
+        assert t.column("time").drop_null().length() > 0, f"{entity} has no data on the time timeline"
+
+
+def test_log10_residual_panel(run, tmp_path):
+    rrd = tmp_path / "run.rrd"
+    play(RerunViewer(rrd=rrd), run)
+    store = _read(rrd)
+    _, lg = _scalars(store, "/residual_log10/rms")
+    np.testing.assert_allclose(lg[:, 0], np.log10(run.all_slots["rms_error"]))
+    _, lm = _scalars(store, "/residual_log10/max_abs")
+    np.testing.assert_allclose(lm[:, 0], np.log10(run.all_slots["max_abs_error"]))
+    assert {"/mirror/residual_scale", "/mirror/residual_scale/ticks", "/mirror/surface_scale"} <= set(
+        store.schema().entity_paths())
+
+
+def test_tolerance_of_the_scenario_sets_the_colour_threshold(run, tmp_path):
+    from dataclasses import replace
+
+    info = replace(run.info, scenario={**run.info.scenario, "tol_nm": 3.5})
+    v = RerunViewer(rrd=tmp_path / "t.rrd")
+    v.start(info)
+    v.close()
+    assert v._tol == 3.5
+
+
+def test_large_mirror_is_reduced_and_says_so(run, tmp_path, monkeypatch):
+    import remnant.io.viewer as viewer
+
+    monkeypatch.setattr(viewer, "MAX_DRIVER_SERIES", 2)   # the run has 3 drivers
+    monkeypatch.setattr(viewer, "MAX_CHANNEL_MARKS", 10)  # ... 30 channels
+    monkeypatch.setattr(viewer, "WORST_CHANNELS", 5)
+    monkeypatch.setattr(viewer, "MAX_IMAGE_SIDE", 8)      # ... 16 x 12 pixels
+    rrd = tmp_path / "big.rrd"
+    play(RerunViewer(rrd=rrd), run)
+    store = _read(rrd)
+    text = store.reader(None, contents="/info").to_arrow_table().column("/info:TextDocument:text").to_pylist()[0][0]
+    assert "reduced recording" in text and "block-averaged 2 x 2" in text and "only the 5 channels" in text
+    _, active = _scalars(store, "/drivers/channel")
+    np.testing.assert_array_equal(active[:, 0], (run.all_slots["channel"] >= 0).sum(axis=1))
+    _, w = _scalars(store, "/drivers/w")
+    assert w.shape[1] == 3  # min, median, max
+    ww = np.where(run.all_slots["channel"] >= 0, run.all_slots["w"], np.nan)
+    busy = np.isfinite(ww).any(axis=1)
+    np.testing.assert_allclose(w[busy, 2], np.nanmax(ww[busy], axis=1))
+    t = store.reader("slot", contents="/mirror/channel_error").to_arrow_table()
+    bars = [np.asarray(v[0]["buffer"]) for v in t.column("/mirror/channel_error:BarChart:values").to_pylist() if v]
+    err0 = run.snapshots[0].remnant - run.info.target_remnant
+    np.testing.assert_allclose(bars[0], err0[np.argsort(-np.abs(err0))[:5]])  # the worst 5, largest first
+    img = store.reader("slot", contents="/mirror/surface").to_arrow_table()
+    fmt = [c for c in img.column_names if c.endswith("Image:format")][0]
+    f0 = [v for v in img.column(fmt).to_pylist() if v][0][0]
+    assert (f0["width"], f0["height"]) == (8, 6)
+
+
+def test_rrd_keeps_a_partial_name_until_complete(run, tmp_path, monkeypatch):
+    import remnant.io.viewer as viewer
+
+    rrd = tmp_path / "run.rrd"
+    v = RerunViewer(rrd=rrd)
+    v.start(run.info)
+    v.slots(run.blocks[0])
+    v.rec.flush()
+    assert os.path.exists(str(rrd) + ".partial") and not rrd.exists()
+    v.close()
+    assert v.complete and rrd.exists() and not os.path.exists(str(rrd) + ".partial")
+    assert viewer._footer_ok(str(rrd))
+    # a recording whose footer never reached the disk keeps its temporary name, with a warning
+    monkeypatch.setattr(viewer, "_footer_ok", lambda path: False)
+    v2 = RerunViewer(rrd=tmp_path / "cut.rrd")
+    v2.start(run.info)
+    with pytest.warns(RuntimeWarning, match="incomplete.*cut.rrd.partial"):
+        v2.close()
+    assert not v2.complete and not (tmp_path / "cut.rrd").exists()
+
+
+def test_a_hanging_disconnect_does_not_hang_close(run, tmp_path, monkeypatch):
+    v = RerunViewer(rrd=tmp_path / "h.rrd", flush_timeout_s=0.5)
+    v.start(run.info)
+    monkeypatch.setattr(v.rec, "disconnect", lambda: time.sleep(30))
+    t0 = time.monotonic()
+    with pytest.warns(RuntimeWarning) as got:
+        v.close()
+    msgs = [str(w.message) for w in got]
+    assert any("disconnect failed" in m for m in msgs) and any("h.rrd.partial" in m for m in msgs)
+    assert time.monotonic() - t0 < 5 and not v.complete

@@ -712,7 +712,22 @@ def write_sweep_table(path, sweep: dict, rows: list[dict]) -> None:
 
 
 def plot_sweep(path, sweep: dict, rows: list[dict]) -> None:
-    """Residual RMS and slots against the first parameter, one line per value of the others."""
+    """Residual RMS and slots against the first parameter, one line per value of the others.
+
+    Numeric values of the first parameter go on a numeric axis; a word among them (such as
+    ``"auto"`` for lambda) has no place on it, so it is drawn apart: a dashed horizontal line in
+    its series' colour, named in the legend, never joined to the numeric points. A parameter with
+    no numeric value at all gets a categorical axis.
+    """
+    import matplotlib.pyplot as plt
+
+    fig = sweep_figure(sweep, rows)
+    fig.savefig(os.fspath(path), dpi=110)
+    plt.close(fig)
+
+
+def sweep_figure(sweep: dict, rows: list[dict]):
+    """The matplotlib figure of :func:`plot_sweep` (not saved, not closed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -720,26 +735,38 @@ def plot_sweep(path, sweep: dict, rows: list[dict]) -> None:
 
     keys = sweep["keys"]
     first, rest = keys[0], keys[1:]
+
+    def is_num(x):
+        return isinstance(x, (int, float)) and not isinstance(x, bool)
+
     xs = list(dict.fromkeys(r[first] for r in rows))
-    numeric = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in xs)
-    pos = {x: (x if numeric else i) for i, x in enumerate(xs)}
+    any_num = any(is_num(x) for x in xs)
+    cats = {x: i for i, x in enumerate(xs)}
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     lines: dict = {}
     for r in rows:
         lines.setdefault(tuple(r[k] for k in rest), []).append(r)
-    for label, rs in lines.items():
-        name = ", ".join(f"{k}={v}" for k, v in zip(rest, label)) or sweep["name"]
-        x = [pos[r[first]] for r in rs]
-        axes[0].plot(x, [r["residual_rms_nm"] for r in rs], "o-", label=name)
-        axes[1].plot(x, [r["slots"] for r in rs], "o-", label=name)
-    for ax, yl in zip(axes, ("residual RMS (nm)", "slots to finish")):
+    styles = ("-", "--", ":", "-.")
+    for n, (label, rs) in enumerate(lines.items()):
+        name = ", ".join(f"{k}={v}" for k, v in zip(rest, label, strict=True)) or sweep["name"]
+        colour = f"C{n % 10}"
+        for ax, metric in zip(axes, ("residual_rms_nm", "slots"), strict=True):
+            if any_num:
+                num = sorted((r[first], r[metric]) for r in rs if is_num(r[first]))
+                if num:
+                    ax.plot(*zip(*num, strict=True), "o-", color=colour, label=name)
+                for k, r in enumerate(r for r in rs if not is_num(r[first])):
+                    ax.axhline(r[metric], color=colour, ls=styles[(k + 1) % len(styles)], lw=1.2,
+                               label=f"{name}, {first}={r[first]}")
+            else:
+                ax.plot([cats[r[first]] for r in rs], [r[metric] for r in rs], "o", color=colour, label=name)
+    for ax, yl in zip(axes, ("residual RMS [nm]", "slots to finish"), strict=True):
         ax.set_xlabel(first)
         ax.set_ylabel(yl)
-        if not numeric:
+        if not any_num:
             ax.set_xticks(range(len(xs)), [str(x) for x in xs])
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
     fig.suptitle(f"sweep {sweep['name']}: {sweep['spec'].name}, target {sweep['target']}, {len(rows)} points")
     fig.tight_layout()
-    fig.savefig(os.fspath(path), dpi=110)
-    plt.close(fig)
+    return fig

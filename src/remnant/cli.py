@@ -583,18 +583,21 @@ def view_cmd(store, rrd, spawn, connect):
 @cli.command("identify")
 @click.argument("loops", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @click.option("--levels", type=click.IntRange(2, 512), default=64, show_default=True, help="Preisach levels n.")
-@click.option("--method", type=click.Choice(["smooth", "ridge", "lstsq", "nnls", "bounded"]), default="smooth",
+@click.option("--method", type=click.Choice(["auto", "smooth", "ridge", "lstsq", "nnls", "bounded"]), default="auto",
               show_default=True, help="Solver (see remnant.preisach.identify).")
-@click.option("--lam", default=None, help="Ridge (ridge: 0.1) or smoothness (smooth: 'cv', from the loops) weight, or 'cv'.")
+@click.option("--prior", type=click.Choice(["grad", "curv", "ridge"]), default=None,
+              help="auto only: fix the density prior  [default: chosen by cross-validation]")
+@click.option("--lam", default=None,
+              help="Prior weight (auto, smooth: 'cv', from the loops) or ridge weight (ridge: 0.1), or 'cv'.")
 @click.option("--design", type=click.Choice(["cell", "relay"]), default="cell", show_default=True,
               help="Engine cells, or relays at the cell centres (Groningen).")
-@click.option("--umin", type=float, default=None, help="Grid lower end in V  [default: -max|V|, rounded up]")
-@click.option("--umax", type=float, default=None, help="Grid upper end in V  [default: +max|V|, rounded up]")
+@click.option("--umin", type=float, default=None, help="Grid lower end in V  [default: min V of the loops]")
+@click.option("--umax", type=float, default=None, help="Grid upper end in V  [default: max V of the loops]")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), required=True, help="Material file (.npz).")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
               help="Write a PNG of measured vs fitted loops.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def identify_cmd(loops, levels, method, lam, design, umin, umax, out_path, plot_path, as_json):
+def identify_cmd(loops, levels, method, prior, lam, design, umin, umax, out_path, plot_path, as_json):
     """Identify Preisach weights from measured periodic loops and save the material.
 
     \b
@@ -602,15 +605,18 @@ def identify_cmd(loops, levels, method, lam, design, umin, umax, out_path, plot_
     'voltage_V,displacement_nm', one sample per line. Every loop gets its
     own output offset; the unknown initial state is handled by running the
     period twice and fitting the second (see remnant.preisach.identify).
+    Every setting of the default 'auto' method is chosen from the given
+    loops by cross-validation, and the held-out error of the whole
+    procedure (nested cross-validation; nm and % of span, per fold, mean,
+    spread) is printed as the fit's uncertainty.
     Example:
-      remnant identify pnzt-loop-1300V.csv pnzt-loop-1600V.csv \\
-          --levels 64 --method smooth --out pnzt.npz --plot fit.png --json
+      remnant identify pnzt-loop-1300V.csv pnzt-loop-1400V.csv pnzt-loop-1600V.csv \\
+          --out pnzt.npz --plot fit.png --json
     """
     import os
 
-    import numpy as np
-
     from .preisach.identify import identify
+    from .preisach.identify.report import plot, text
 
     for p in [out_path] + ([plot_path] if plot_path else []):
         folder = os.path.dirname(os.path.abspath(p))
@@ -620,27 +626,10 @@ def identify_cmd(loops, levels, method, lam, design, umin, umax, out_path, plot_
         raise UserError("give both --umin and --umax, or neither")
     grid = None if umin is None else (umin, umax)
     res = identify(list(loops), levels=levels, method=method, lam=_number_or(lam, "cv", "--lam"), grid=grid,
-                   design=design)
+                   design=design, prior=prior)
     res.material.save(out_path)
     if plot_path:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(7, 5))
-        for k, lf in enumerate(res.loops):
-            c = f"C{k}"
-            ax.plot(lf.u, lf.y, ".", ms=2.5, color=c, label=f"{os.path.basename(lf.name)} measured")
-            ax.plot(np.append(lf.u, lf.u[:1]), np.append(lf.fitted, lf.fitted[:1]), "-", lw=1, color=c,
-                    label=f"fit, RMS {lf.rms_pct:.2f}% of span")
-        ax.set_xlabel("input (V)")
-        ax.set_ylabel("output (nm)")
-        ax.set_title(f"{method}, {levels} levels: RMS {res.rms_pct:.2f}% of span")
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(plot_path, dpi=110)
-        plt.close(fig)
+        plot(res, plot_path)
     if as_json:
         out = res.to_dict()
         out["out"] = str(out_path)
@@ -648,13 +637,8 @@ def identify_cmd(loops, levels, method, lam, design, umin, umax, out_path, plot_
             out["plot"] = str(plot_path)
         _dump_json(out)
     else:
-        cond = f"{res.condition:.3g}" if np.isfinite(res.condition) else "inf"
-        click.echo(f"{method}, {levels} levels on [{res.material.u_min:g}, {res.material.u_max:g}]: "
-                   f"RMS {res.rms:.3g} = {res.rms_pct:.2f}% of span {res.span:.4g}; condition {cond} "
-                   f"(rank {res.rank} of {res.unknowns})")
-        for lf in res.loops:
-            click.echo(f"  {lf.name}: RMS {lf.rms_pct:.2f}% of {lf.span:.4g}, offset {lf.offset:.4g}")
-        click.echo(f"material written to {out_path}" + (f", figure to {plot_path}" if plot_path else ""))
+        for line in text(res, out_path, plot_path):
+            click.echo(line)
 
 
 # -- resume: continue a run store from its last checkpoint (issue 8) ---------------------------

@@ -30,8 +30,11 @@ def test_identify_json_and_plot(tmp_path):
                                  "--plot", str(png), "--json"])
     assert r.exit_code == 0, r.output
     d = json.loads(r.output)
-    for key in ("method", "levels", "rms_nm", "span_nm", "rms_pct", "condition", "offset_nm", "loops"):
+    for key in ("method", "levels", "rms_nm", "span_nm", "rms_pct", "condition", "offset_nm", "loops", "validation"):
         assert key in d
+    v = d["validation"]
+    assert v["n_folds"] == 4 and len(v["folds"]) == 4
+    assert v["min_pct"] <= v["mean_pct"] <= v["max_pct"] and v["mean_rms_nm"] > 0
     assert d["method"] == "ridge" and d["levels"] == 8 and len(d["loops"]) == 1
     assert d["rms_pct"] < 1.0
     assert out.is_file() and Material.load(out).n == 8
@@ -42,7 +45,11 @@ def test_identify_default_text(tmp_path):
     loop = _loop_file(tmp_path / "loop.csv")
     r = CliRunner().invoke(cli, ["identify", str(loop), "--levels", "8", "--out", str(tmp_path / "m.npz")])
     assert r.exit_code == 0, r.output
-    assert "smooth, 8 levels" in r.output
+    assert "auto (" in r.output and ", 8 levels on [" in r.output
+    # the uncertainty, with units: one loop -> leave-one-quarter-out, four folds
+    assert "held-out error (leave-one-quarter-out" in r.output and "4 fold(s)" in r.output
+    held = [ln for ln in r.output.splitlines() if ln.startswith("held-out error")][0]
+    assert " nm = " in held and "% of span" in held and "range" in held
 
 
 def test_identify_bad_file_exits_2(tmp_path):

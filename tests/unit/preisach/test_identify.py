@@ -170,14 +170,14 @@ PNZT = [Path("/work/shared/data") / f"pnzt-loop-{v}V.csv" for v in (1300, 1400, 
 
 @pytest.mark.skipif(not all(p.is_file() for p in PNZT), reason="PNZT loop data not available")
 def test_pnzt_held_out_1400_default_is_leak_free_and_within_target():
-    """Default method on 1300 + 1600 V predicts 1400 V within 1.2 % of its span.
+    """Default method on 1300 + 1600 V predicts 1400 V within 1.2 % of its span (the issue-7 target).
 
-    The default ``lam="cv"`` is chosen inside each fold from its training loops
-    only (leave-one-loop-out), so nothing is tuned on the held-out loop.
+    The default's prior and ``lam`` are chosen inside each fold from its
+    training loops only, so nothing is tuned on the held-out loop.
     """
     cv = cross_validate([str(p) for p in PNZT], levels=64)
     held = {Path(c["held_out"]).name: c for c in cv}["pnzt-loop-1400V.csv"]
-    assert held["rms_pct"] <= 1.2, held
-    # the lambda came from the training loops: the same as identify() on them alone picks
-    train = identify([str(PNZT[0]), str(PNZT[2])], levels=64, grid=(-1600, 1600))
-    assert train.cv_scores and train.lam == pytest.approx(held["lam"])
+    assert held["inside"] and held["rms_pct"] <= 1.2, held
+    # the setting came from the training loops: identify() on them alone picks the same
+    train = identify([str(PNZT[0]), str(PNZT[2])], levels=64, grid=(-1591.19, 1596.21), uncertainty=False)
+    assert train.cv_scores and train.lam == pytest.approx(held["lam"]) and train.prior == held["prior"]

@@ -1,0 +1,150 @@
+"""Preisach weights from measured periodic hysteresis loops (issues 7 and 16).
+
+The Preisach output is linear in the weights: ``y(t) = sum_ij mu[i, j] *
+phi_ij(t) + c_loop``, where ``phi_ij(t)`` in ``[-1, 1]`` is the state of cell
+``(i, j)`` after the input history up to sample ``t``. Stacking ``phi`` over
+the samples of every loop gives a design matrix ``X``; the weights solve a
+regularised (or constrained) linear least-squares problem.
+
+The package, by seam:
+
+* :mod:`.loops` -- loop files and checks (:class:`Loop`, :func:`load_loop`);
+* :mod:`.design` -- the grid and the design matrices (:func:`design_matrix`);
+* :mod:`.solvers` -- merged systems, offsets, density priors, constrained fits;
+* :mod:`.cv` -- the fold rule and cross-validated scores;
+* :mod:`.api` -- :func:`identify`, :func:`predict`, :func:`validate`,
+  :func:`cross_validate` and the result classes;
+* :mod:`.report` -- the text and figure of ``remnant identify``.
+
+Loop files
+----------
+CSV, ``#`` comment lines first, then a header ``voltage_V,displacement_nm``
+and one sample per line: exactly one period of a periodic input (the sample
+after the last one is the first one again). The displacement zero is
+arbitrary, so every loop gets its own, unpenalised output offset ``c_loop``
+(``offsets="shared"`` fits one offset for all loops instead).
+
+Initial state
+-------------
+The state before a measured period is unknown. Each loop's input is applied
+twice from negative saturation and the design is taken from the second
+period. For a periodic input this is the periodic steady state exactly: the
+first period wipes out every relay whose thresholds lie inside the loop's
+input range, and the relays it cannot reach stay constant over the second
+period; their contribution is a constant that the loop's offset absorbs.
+
+Design matrix (``design=``)
+---------------------------
+``"cell"`` (default): the engine's own measure (off-diagonal cells spread
+their weight uniformly, diagonal cells hold it on ``alpha = beta``), exact at
+every input, so the fitted output equals :meth:`ActuatorBank.apply` of the
+identified material. ``"relay"``: one relay per cell at the cell centres, as
+in the Groningen group's code; it equals the engine only at node inputs.
+
+Identical rows are merged (weights = multiplicities) and, for the ridge,
+least-squares and constrained fits, identical columns too (their weights can
+only be identified through their sum; the solution is spread equally over
+the group). A weight is *identifiable* when its column is alone in its group
+and outside the null space of the merged design.
+
+The default method ``"auto"`` and its rules (issue 16)
+------------------------------------------------------
+These rules were written down before any result of the method was looked
+at, and were kept fixed while it was evaluated (README, "Identification").
+Every setting comes from the training loops alone:
+
+1. **Grid** (``grid=None``): ``[min u, max u]`` over the training loops,
+   ``levels = 64`` cells per axis unless given. Nothing is assumed about the
+   sign, symmetry or size of the voltages. (``grid="symmetric"`` is the
+   earlier ``+-max|u|`` rounded up to two significant digits.)
+2. **Units**: the fit is made in dimensionless units: input
+   ``s = (u - centre) / half-width`` of the grid (so ``s`` in ``[-1, 1]``),
+   output divided by the largest training-loop span ``S``. Each loop has the
+   total weight 1 in the misfit (each of its ``T_k`` samples ``1 / T_k``), so
+   the objective is ``sum_k mean_t (r_kt / S)^2 + lam * P(mu / S)``: a
+   ``lam`` means the same at any voltage range, displacement scale, sampling
+   rate and number of levels (the priors are continuum integrals).
+3. **Candidates**: a density prior ``P`` from ``PRIORS``: ``grad`` (the
+   squared gradient of the density), ``curv`` (its squared second
+   derivatives) and ``ridge`` (the squared density), each with the same
+   order on the diagonal's line density (see :func:`.solvers.penalty`);
+   ``lam`` in ``AUTO_LAMS`` (quarter decades ``1e-12 .. 1``). All on the
+   engine's cells, with one free offset per loop.
+4. **Folds** (:func:`.cv.loop_folds`): with two or more loops, leave one loop
+   out, using only the loops whose input range lies inside the range of the
+   other loops (within 1 % of the whole range): the material is validated for
+   predicting loops inside the range it was identified on. If no loop lies
+   inside the others, every loop is held out in turn; with one loop, every
+   quarter period is held out in turn.
+5. **Score**: the held-out loop's offset is its least-squares one; the score
+   of a candidate is the mean over folds of ``(RMS / span)^2`` of the
+   held-out loop (or quarter).
+6. **Choice**: the (prior, lam) with the lowest score; then one fit of all
+   training loops with it. A ``lam`` at an end of ``AUTO_LAMS`` is reported
+   in ``result.notes``.
+7. **Uncertainty** (:func:`validate`): the same folds, *nested*: in each fold
+   the whole procedure (rules 1-6) runs on the fold's training loops only and
+   predicts the held-out loop; the result carries every fold's RMS (nm and
+   % of span), their mean, sample standard deviation and range.
+
+Other methods
+-------------
+``"smooth"``
+    The earlier default (issue 7), kept for reproducibility: the ``grad``
+    prior in dimensional units (nm, V) and ``lam`` by leave-one-loop-out over
+    *all* loops with the geometric mean of the per-fold optima over
+    ``SMOOTH_GRID`` (that rule was settled with a held-out loop in view).
+``"ridge"``
+    ``min |y - X mu - c|^2 + lam |mu|^2`` (``lam`` default 0.1): the
+    Groningen group's method (with ``design="relay"``).
+``"lstsq"``
+    Plain minimum-norm least squares.
+``"nnls"``
+    ``mu >= 0`` (``scipy.optimize.nnls``), for classical materials.
+``"bounded"``
+    ``lo <= mu <= hi`` by ``scipy.optimize.lsq_linear``; ``bounds=None`` uses
+    ``|mu| <= span / 2``.
+"""
+
+from .api import (
+    AUTO_LAMS,
+    METHODS,
+    RIDGE_GRID,
+    SMOOTH_GRID,
+    SMOOTH_LAM,
+    IdentificationResult,
+    LoopFit,
+    cross_validate,
+    identify,
+    predict,
+    validate,
+)
+from .cv import inside_folds, loop_folds
+from .design import DESIGNS, design_matrix
+from .loops import COLUMNS, MIN_SAMPLES, Loop, load_loop
+from .solvers import PRIORS, SMOOTH_RIDGE, penalty
+
+__all__ = [
+    "Loop",
+    "LoopFit",
+    "IdentificationResult",
+    "load_loop",
+    "design_matrix",
+    "identify",
+    "predict",
+    "validate",
+    "cross_validate",
+    "inside_folds",
+    "loop_folds",
+    "penalty",
+    "METHODS",
+    "DESIGNS",
+    "PRIORS",
+    "COLUMNS",
+    "MIN_SAMPLES",
+    "AUTO_LAMS",
+    "RIDGE_GRID",
+    "SMOOTH_LAM",
+    "SMOOTH_GRID",
+    "SMOOTH_RIDGE",
+]

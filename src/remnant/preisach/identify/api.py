@@ -1,0 +1,418 @@
+"""Public API: :func:`identify`, :func:`predict`, :func:`cross_validate` and their results (see the package doc)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..._blas import one_blas_thread
+from ..material import Material
+from .cv import loop_folds, prior_scores, quarter_folds, summarize
+from .design import DESIGNS, _grid, design_matrix
+from .loops import Loop, _as_loop
+from .solvers import PRIORS, _merge_columns, fit, penalty, structure
+
+METHODS = ("auto", "smooth", "ridge", "lstsq", "nnls", "bounded")
+#: Candidate prior weights of the ``auto`` method (dimensionless, see the package doc): quarter decades 1e-12 .. 1.
+AUTO_LAMS = tuple(float(v) for v in 10.0 ** np.arange(-12.0, 0.01, 0.25))
+#: Hand-picked gradient weight of the ``smooth`` method (nm^2 of misfit per unit of
+#: ``int |grad rho|^2``, rho in nm/V^2), chosen after looking at held-out loops. Kept for reference.
+SMOOTH_LAM = 1e10
+#: Candidates for ``lam="cv"`` with the ``smooth`` method: quarter decades 1e8 .. 1e12 (dimensional, nm and V).
+SMOOTH_GRID = tuple(float(v) for v in 10.0 ** np.arange(8.0, 12.01, 0.25))
+#: Candidates for ``lam="cv"`` with the ``ridge`` method.
+RIDGE_GRID = tuple(float(v) for v in 10.0 ** np.arange(-3, 4))
+
+LoopLike = str | Path | Loop | tuple
+
+
+# ---------------------------------------------------------------------------
+# Results
+# ---------------------------------------------------------------------------
+@dataclass
+class LoopFit:
+    """One loop's measured and fitted curves (``fitted`` includes the loop's offset)."""
+
+    name: str
+    u: np.ndarray
+    y: np.ndarray
+    fitted: np.ndarray
+    offset: float
+
+    @property
+    def rms(self) -> float:
+        return float(np.sqrt(np.mean((self.fitted - self.y) ** 2)))
+
+    @property
+    def span(self) -> float:
+        return float(np.ptp(self.y))
+
+    @property
+    def rms_pct(self) -> float:
+        return 100.0 * self.rms / self.span if self.span > 0 else float("nan")
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "samples": int(self.u.size), "rms_nm": self.rms, "span_nm": self.span,
+                "rms_pct": self.rms_pct, "offset_nm": self.offset}
+
+
+@dataclass
+class IdentificationResult:
+    """What :func:`identify` found.
+
+    Attributes
+    ----------
+    material : Material
+        The identified weights (output units of the loops, nm; input V).
+    offset : ndarray, shape (loops,)
+        The output offset of every loop: ``y = P(u) + offset``.
+    rms, span, rms_pct : float
+        RMS error of the fit over all samples (nm), the largest loop span
+        (nm), and their ratio in %: how well the *training* loops are fitted.
+    condition : float
+        ``sigma_max / sigma_r`` of the merged design (offsets projected out)
+        over its rank-``r`` part.
+    rank, unknowns : int
+        Numerical rank of the merged design, and its number of merged
+        columns (groups of cells the data cannot tell apart): the data fix
+        ``rank`` combinations of the ``unknowns``; the prior (or ridge) sets
+        the rest.
+    identifiable : ndarray of bool, shape (n, n)
+        Weights fixed by the data alone (a column of its own, outside the
+        null space of the merged design); False in the upper triangle. With
+        loops that do not cross, few or none are.
+    method, design, lam, levels, prior :
+        How the fit was made (``lam`` is the value used, after
+        cross-validation; ``prior`` the density prior of ``auto``/``smooth``).
+    loops : list of LoopFit
+        Per-loop curves and errors of the fit.
+    cv_scores : dict
+        ``lam -> CV RMS %`` of the chosen prior when ``lam="cv"``, else empty.
+    prior_scores : dict
+        ``auto``: ``prior -> (best lam, its CV RMS %)``.
+    validation : dict
+        The uncertainty of the fit: the held-out error of the whole procedure
+        (every setting chosen again inside each fold), see :func:`validate`;
+        empty when not asked for.
+    notes : list of str
+        Warnings, e.g. a lam at the edge of its candidate grid.
+    """
+
+    material: Material
+    offset: np.ndarray
+    rms: float
+    span: float
+    rms_pct: float
+    condition: float
+    rank: int
+    unknowns: int
+    identifiable: np.ndarray
+    method: str
+    design: str
+    lam: float | None
+    levels: int
+    loops: list
+    cv_scores: dict = field(default_factory=dict)
+    prior: str | None = None
+    prior_scores: dict = field(default_factory=dict)
+    validation: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (the ``--json`` output of ``remnant identify``)."""
+        return {
+            "method": self.method, "prior": self.prior, "design": self.design, "levels": self.levels,
+            "lam": self.lam, "u_min": self.material.u_min, "u_max": self.material.u_max,
+            "rms_nm": self.rms, "span_nm": self.span, "rms_pct": self.rms_pct,
+            "condition": self.condition if np.isfinite(self.condition) else None,
+            "rank": self.rank, "unknowns": self.unknowns,
+            "offset_nm": [float(c) for c in self.offset],
+            "loops": [lf.to_dict() for lf in self.loops],
+            **({"cv_scores": {f"{k:g}": v for k, v in self.cv_scores.items()}} if self.cv_scores else {}),
+            **({"prior_scores": {k: {"lam": v[0], "cv_rms_pct": v[1]} for k, v in self.prior_scores.items()}}
+               if self.prior_scores else {}),
+            **({"validation": self.validation} if self.validation else {}),
+            "notes": list(self.notes),
+        }
+
+
+# ---------------------------------------------------------------------------
+# identify
+# ---------------------------------------------------------------------------
+def _check_method(method, lam, design, prior):
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    if design not in DESIGNS:
+        raise ValueError(f"design must be one of {DESIGNS}, got {design!r}")
+    if method in ("smooth", "auto") and design != "cell":
+        raise ValueError(f"the {method} method works on the engine's cells: use design='cell'")
+    if prior is not None:
+        if method != "auto":
+            raise ValueError("prior applies to the auto method only")
+        if prior not in PRIORS:
+            raise ValueError(f"prior must be one of {', '.join(PRIORS)}, got {prior!r}")
+    if lam is None:
+        lam = "cv" if method in ("smooth", "auto") else 0.1
+    if isinstance(lam, str):
+        if lam != "cv":
+            raise ValueError(f"lam must be a number or 'cv', got {lam!r}")
+        if method not in ("auto", "smooth", "ridge"):
+            raise ValueError("lam='cv' applies to the auto, smooth and ridge methods only")
+    else:
+        try:
+            lam = float(lam)
+        except (TypeError, ValueError):
+            raise ValueError(f"lam must be a number or 'cv', got {lam!r}") from None
+        if not (np.isfinite(lam) and lam >= 0):
+            raise ValueError(f"lam must be finite and >= 0, got {lam}")
+        if method in ("smooth", "auto") and not lam > 0:
+            raise ValueError(f"the {method} method needs lam > 0, got {lam:g}")
+    return lam
+
+
+def _prepare(loops, levels, grid, design):
+    if isinstance(loops, (str, Path, Loop)):
+        loops = [loops]
+    loops = [_as_loop(lp, k) for k, lp in enumerate(loops)]
+    if not loops:
+        raise ValueError("give at least one loop")
+    if isinstance(levels, bool) or int(levels) != levels or levels < 2:
+        raise ValueError(f"levels must be an integer >= 2, got {levels!r}")
+    lo, hi = _grid(loops, grid)
+    Xs = [design_matrix(lp.u, (lo, hi), int(levels), design) for lp in loops]
+    return loops, lo, hi, Xs
+
+
+def _select_auto(loops, Xs, n, offsets, scale, priors):
+    """(prior, lam, cv_scores of that prior, {prior: (lam, score)}, notes) by the fold rule over ``AUTO_LAMS``."""
+    best = None
+    per_prior = {}
+    for pr in priors:
+        e = prior_scores(loops, Xs, penalty(n, 2.0 / n, pr), AUTO_LAMS, offsets, scale).mean(axis=0)
+        c = int(np.argmin(e))
+        per_prior[pr] = (AUTO_LAMS[c], float(100.0 * np.sqrt(e[c])))
+        if best is None or e[c] < best[0]:
+            best = (float(e[c]), pr, c, e)
+    _, pr, c, e = best
+    notes = []
+    if c in (0, len(AUTO_LAMS) - 1):
+        notes.append(f"the chosen lam {AUTO_LAMS[c]:g} is at the edge of the candidate grid")
+    scores = {v: float(100.0 * np.sqrt(e[i])) for i, v in enumerate(AUTO_LAMS)}
+    return pr, AUTO_LAMS[c], scores, per_prior, notes
+
+
+@one_blas_thread
+def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str = "auto",
+             lam=None, grid=None, design: str = "cell", bounds=None, offsets: str = "loop",
+             name: str = "", prior: str | None = None, uncertainty: bool = True) -> IdentificationResult:
+    """Identify Preisach weights from measured periodic loops (see the package doc).
+
+    Parameters
+    ----------
+    loops : path, Loop, (u, y) pair, or a sequence of them
+        One period each.
+    levels : int
+        Cells per axis, ``n``.
+    method : {"auto", "smooth", "ridge", "lstsq", "nnls", "bounded"}
+    lam : float or "cv", optional
+        The prior's weight (``auto``: dimensionless, default ``"cv"``;
+        ``smooth``: dimensional, default ``"cv"``) or the ridge weight
+        (``ridge``, default 0.1). ``"cv"`` chooses it from these loops only.
+    grid : None, "symmetric" or (u_min, u_max)
+        Input range of the material; default the data range.
+    design : {"cell", "relay"}
+    bounds : (lo, hi), optional
+        Weight bounds of ``bounded`` (default ``+-span/2``).
+    offsets : {"loop", "shared"}
+        One free output offset per loop, or one for all.
+    name : str
+        Name of the material.
+    prior : {"grad", "curv", "ridge"}, optional
+        ``auto`` only: fix the density prior instead of choosing it.
+    uncertainty : bool
+        Also estimate the held-out error of the whole procedure (see
+        :func:`validate`); stored in ``result.validation``.
+
+    Raises
+    ------
+    ValueError
+        On a bad loop (file, line, column named), a loop outside ``grid`` or
+        bad options.
+    """
+    lam_arg, bounds_arg = lam, bounds
+    lam = _check_method(method, lam, design, prior)
+    if offsets not in ("loop", "shared"):
+        raise ValueError(f"offsets must be 'loop' or 'shared', got {offsets!r}")
+    loops, lo, hi, Xs = _prepare(loops, levels, grid, design)
+    n = int(levels)
+    span = max(lp.span for lp in loops)
+    if method == "bounded":
+        if bounds is None:
+            bounds = (-span / 2, span / 2)
+        try:
+            bl, bh = (float(v) for v in bounds)
+        except (TypeError, ValueError):
+            raise ValueError(f"bounds must be a pair (lo, hi), got {bounds!r}") from None
+        if not bl < bh:
+            raise ValueError(f"bounds need lo < hi, got ({bl:g}, {bh:g})")
+        bounds = (bl, bh)
+    cv_scores, per_prior, notes = {}, {}, []
+    used_prior = None
+    if method == "auto":
+        scale = span if span > 0 else 1.0
+        du, lw = 2.0 / n, True
+        if lam == "cv":
+            used_prior, lam, cv_scores, per_prior, notes = _select_auto(
+                loops, Xs, n, offsets, scale, (prior,) if prior else PRIORS)
+        else:
+            used_prior = prior or "grad"
+    else:
+        scale, du, lw = 1.0, (hi - lo) / n, False
+        if method == "smooth":
+            used_prior = "grad"
+        if lam == "cv" and method == "smooth":
+            ks = list(range(len(loops))) if len(loops) >= 2 else []
+            e = prior_scores(loops, Xs, penalty(n, du, "grad"), SMOOTH_GRID, offsets, 1.0, False, ks)
+            cv_scores = {v: float(100.0 * np.sqrt(e[:, c].mean())) for c, v in enumerate(SMOOTH_GRID)}
+            if ks:  # the geometric mean of the per-fold optima (the rule of the first identification work)
+                lam = float(10.0 ** np.mean(np.log10([SMOOTH_GRID[int(np.argmin(r))] for r in e])))
+            else:
+                lam = min(cv_scores, key=cv_scores.get)
+        elif lam == "cv":  # ridge: leave-one-quarter-out
+            for v in RIDGE_GRID:
+                errs = []
+                for k, lp, held, keep in quarter_folds(loops):
+                    w, off, _ = fit(loops, Xs, n, du, method, v, bounds, offsets, keep)
+                    errs.append(np.mean((Xs[k][held] @ w + off[k] - lp.y[held]) ** 2) / lp.span**2)
+                cv_scores[v] = float(100.0 * np.sqrt(np.mean(errs)))
+            lam = min(cv_scores, key=cv_scores.get)
+    w, off, (Xc, rw, labels, first) = fit(loops, Xs, n, du, method, lam, bounds, offsets,
+                                          prior=used_prior or "grad", loop_weights=lw, scale=scale)
+    if labels is None:
+        first, labels = _merge_columns(Xc)
+    cond, rank, ident = structure(Xc, rw, labels, first)
+    mu = np.zeros((n, n))
+    ii, jj = np.tril_indices(n)
+    mu[ii, jj] = w
+    idm = np.zeros((n, n), dtype=bool)
+    idm[ii, jj] = ident
+    fits = [LoopFit(name=lp.name, u=lp.u, y=lp.y, fitted=X @ w + off[k], offset=float(off[k]))
+            for k, (lp, X) in enumerate(zip(loops, Xs, strict=True))]
+    r2 = np.concatenate([(f.fitted - f.y) ** 2 for f in fits])
+    rms = float(np.sqrt(r2.mean()))
+    res = IdentificationResult(
+        material=Material.from_weights(mu, lo, hi, name=name), offset=off, rms=rms, span=span,
+        rms_pct=100.0 * rms / span if span > 0 else float("nan"), condition=cond, rank=rank,
+        unknowns=int(first.size), identifiable=idm, method=method, design=design,
+        lam=None if method in ("lstsq", "nnls", "bounded") else float(lam), levels=n, loops=fits,
+        cv_scores=cv_scores, prior=used_prior, prior_scores=per_prior, notes=notes)
+    if uncertainty:
+        res.validation = validate(loops, levels=n, method=method, lam=lam_arg, grid=(lo, hi), design=design,
+                                  bounds=bounds_arg, offsets=offsets, prior=prior, _fitted=res)
+    return res
+
+
+@one_blas_thread
+def predict(result: IdentificationResult, loop: LoopLike) -> LoopFit:
+    """Periodic steady-state prediction of ``loop`` by an identified material.
+
+    The loop's own zero is arbitrary, so its offset is the least-squares one
+    (the mean residual): one number taken from the held-out data, the same for
+    every method. The prediction uses the fit's design (``cell`` is the
+    engine); inputs beyond the material's range saturate, as in the engine.
+    """
+    lp = _as_loop(loop, 0)
+    m = result.material
+    X = design_matrix(lp.u, (m.u_min, m.u_max), m.n, result.design)
+    ii, jj = np.tril_indices(m.n)
+    pr = X @ m.mu[ii, jj]
+    off = float(np.mean(lp.y - pr))
+    return LoopFit(name=lp.name, u=lp.u, y=lp.y, fitted=pr + off, offset=off)
+
+
+def validate(loops, levels=64, method="auto", lam=None, grid=None, design="cell", bounds=None, offsets="loop",
+             prior=None, _fitted=None) -> dict:
+    """Held-out error of the whole identification procedure on ``loops``: the uncertainty of a fit.
+
+    Two or more loops: the fold rule (:func:`remnant.preisach.identify.cv.loop_folds`);
+    every fold runs :func:`identify` on its training loops with the same
+    options, so ``lam="cv"`` and the prior are chosen again inside the fold
+    (nested cross-validation), and predicts the held-out loop. One loop: each
+    quarter period is predicted from the rest by the setting chosen on the
+    whole loop (the same folds chose it: optimistic, said so in ``kind``).
+
+    Returns
+    -------
+    dict
+        ``kind``, ``folds`` (``held_out``, ``rms_nm``, ``span_nm``,
+        ``rms_pct``), ``n_folds``, ``mean_rms_nm``, ``mean_pct``, ``sd_pct``
+        (sample standard deviation over folds), ``min_pct``, ``max_pct``.
+    """
+    loops = [_as_loop(lp, k) for k, lp in enumerate(loops)]
+    lo, hi = _grid(loops, grid)
+    ks, kind = loop_folds(loops)
+    folds = []
+    if ks:
+        for k in ks:
+            train = [lp for j, lp in enumerate(loops) if j != k]
+            res = identify(train, levels=levels, method=method, lam=lam, grid=(lo, hi), design=design,
+                           bounds=bounds, offsets=offsets, prior=prior, uncertainty=False)
+            pf = predict(res, loops[k])
+            folds.append({"held_out": loops[k].name, "rms_nm": pf.rms, "span_nm": pf.span, "rms_pct": pf.rms_pct})
+        return summarize(folds, kind + " (nested: every setting chosen again inside each fold)")
+    res = _fitted or identify(loops, levels=levels, method=method, lam=lam, grid=(lo, hi), design=design,
+                              bounds=bounds, offsets=offsets, prior=prior, uncertainty=False)
+    n = res.levels
+    Xs = [design_matrix(lp.u, (lo, hi), n, design) for lp in loops]
+    auto = method == "auto"
+    scale = res.span if auto and res.span > 0 else 1.0
+    du = 2.0 / n if auto else (hi - lo) / n
+    b = None
+    if method == "bounded":
+        b = bounds if bounds is not None else (-res.span / 2, res.span / 2)
+    for q, (k, lp, held, keep) in enumerate(quarter_folds(loops)):
+        w, off, _ = fit(loops, Xs, n, du, method, res.lam if res.lam is not None else 0.0, b, offsets, keep,
+                        prior=res.prior or "grad", loop_weights=auto, scale=scale)
+        r = Xs[k][held] @ w + off[k] - lp.y[held]
+        rms = float(np.sqrt(np.mean(r**2)))
+        folds.append({"held_out": f"{lp.name} quarter {q % 4 + 1}", "rms_nm": rms, "span_nm": lp.span,
+                      "rms_pct": 100.0 * rms / lp.span})
+    return summarize(folds, kind + ("; the setting was chosen on these folds, so this is optimistic"
+                                    if lam in (None, "cv") and method in ("auto", "smooth", "ridge") else ""))
+
+
+@one_blas_thread
+def cross_validate(loops: Sequence[LoopLike], levels: int = 64, method: str = "auto", lam=None,
+                   grid=None, design: str = "cell", bounds=None, offsets: str = "loop", prior=None) -> list:
+    """Fit on all loops but one and predict the held-out one, for every choice of held-out loop.
+
+    The grid is fixed over all folds (``grid=None``: the range of all loops,
+    so a held-out loop always lies inside it). ``lam="cv"`` (and the prior of
+    ``auto``) is chosen inside each fold from the training loops only.
+
+    Returns
+    -------
+    list of dict
+        ``held_out`` (name), ``inside`` (whether the loop lies inside the
+        range of the others), ``rms_nm``, ``span_nm``, ``rms_pct``,
+        ``fit_rms_pct`` (training fit), ``lam`` and ``prior`` (the values used).
+    """
+    from .cv import inside_folds
+
+    loops = [_as_loop(lp, k) for k, lp in enumerate(loops)]
+    if len(loops) < 2:
+        raise ValueError("cross-validation needs at least two loops")
+    lo, hi = _grid(loops, grid)
+    inside = set(inside_folds(loops))
+    out = []
+    for k, held in enumerate(loops):
+        train = [lp for j, lp in enumerate(loops) if j != k]
+        res = identify(train, levels=levels, method=method, lam=lam, grid=(lo, hi), design=design,
+                       bounds=bounds, offsets=offsets, prior=prior, uncertainty=False)
+        pf = predict(res, held)
+        out.append({"held_out": held.name, "inside": k in inside, "rms_nm": pf.rms, "span_nm": pf.span,
+                    "rms_pct": pf.rms_pct, "fit_rms_pct": res.rms_pct, "lam": res.lam, "prior": res.prior})
+    return out

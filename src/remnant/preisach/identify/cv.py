@@ -1,0 +1,103 @@
+"""Cross-validation folds and scores: how every setting of a fit is chosen from its training loops alone.
+
+Fold rule (fixed, see the package doc): with two or more loops, leave one
+loop out, keeping only the folds whose held-out loop lies inside the input
+range of the others (``inside_folds``): that is the use the material is
+checked for, predicting loops inside the range it was identified on. If no
+loop lies inside the others, every loop is held out in turn. With one loop,
+every quarter period is held out in turn (``quarter_folds``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .solvers import offsets_of, penalty_path, system
+
+#: A held-out loop is "inside" the others when its range exceeds theirs by at most this fraction of the whole range.
+INSIDE_TOL = 0.01
+
+
+def inside_folds(loops) -> list:
+    """Indices of the loops whose input range lies inside the range of the other loops (``INSIDE_TOL``)."""
+    if len(loops) < 2:
+        return []
+    lo_all = min(float(lp.u.min()) for lp in loops)
+    hi_all = max(float(lp.u.max()) for lp in loops)
+    tol = INSIDE_TOL * (hi_all - lo_all)
+    out = []
+    for k, lp in enumerate(loops):
+        lo = min(float(o.u.min()) for j, o in enumerate(loops) if j != k)
+        hi = max(float(o.u.max()) for j, o in enumerate(loops) if j != k)
+        if float(lp.u.min()) >= lo - tol and float(lp.u.max()) <= hi + tol:
+            out.append(k)
+    return out
+
+
+def loop_folds(loops) -> tuple[list, str]:
+    """The held-out loops of the fold rule and a description (``[]`` for one loop: use quarter folds)."""
+    if len(loops) < 2:
+        return [], "leave-one-quarter-out (one loop)"
+    ks = inside_folds(loops)
+    if ks:
+        return ks, "leave-one-loop-out, loops inside the others' range"
+    return list(range(len(loops))), "leave-one-loop-out (no loop lies inside the others' range)"
+
+
+def quarter_folds(loops):
+    """``(k, loop, held, keep)`` for every quarter period of every loop held out."""
+    for k, lp in enumerate(loops):
+        q = (np.arange(lp.u.size) * 4) // lp.u.size
+        for b in range(4):
+            held = q == b
+            keep = [np.ones(other.u.size, bool) for other in loops]
+            keep[k] = ~held
+            yield k, lp, held, keep
+
+
+def prior_scores(loops, Xs, P, lams, offsets, scale, loop_weights=True, ks=None) -> np.ndarray:
+    """Relative squared CV errors, shape (folds, len(lams)), of the prior ``P`` by the fold rule.
+
+    Each entry is ``mean((r - mean r)^2) / span^2`` of the held-out loop
+    (its offset the least-squares one) for loop folds, and
+    ``mean(r^2) / span^2`` of the held-out quarter (offset from the kept
+    samples) for quarter folds. Targets are divided by ``scale``. ``ks``
+    overrides the held-out loops of the rule (``[]``: quarter folds).
+    """
+    if ks is None:
+        ks, _ = loop_folds(loops)
+    errs = []
+    if ks:
+        for k in ks:
+            tr = [j for j in range(len(loops)) if j != k]
+            groups, Xm, ym, om, rw, Xc, yc = system([loops[j] for j in tr], [Xs[j] for j in tr], offsets,
+                                                     loop_weights=loop_weights, scale=scale)
+            y = loops[k].y / scale
+            span2 = np.ptp(y) ** 2
+            row = []
+            for w in penalty_path(Xc, yc, rw, P, lams):
+                r = y - Xs[k] @ w
+                row.append(np.mean((r - r.mean()) ** 2) / span2)
+            errs.append(row)
+    else:
+        for k, lp, held, keep in quarter_folds(loops):
+            groups, Xm, ym, om, rw, Xc, yc = system(loops, Xs, offsets, keep, loop_weights=loop_weights,
+                                                     scale=scale)
+            y = lp.y / scale
+            span2 = np.ptp(y) ** 2
+            row = []
+            for w in penalty_path(Xc, yc, rw, P, lams):
+                off = offsets_of(w, groups, Xm, ym, om, rw, len(loops))
+                row.append(np.mean((Xs[k][held] @ w + off[k] - y[held]) ** 2) / span2)
+            errs.append(row)
+    return np.asarray(errs)
+
+
+def summarize(folds: list, kind: str) -> dict:
+    """Mean, spread and per-fold records of a held-out validation (``rms_nm``, ``span_nm``, ``rms_pct``)."""
+    pct = np.array([f["rms_pct"] for f in folds])
+    nm = np.array([f["rms_nm"] for f in folds])
+    return {"kind": kind, "folds": folds, "n_folds": len(folds),
+            "mean_rms_nm": float(nm.mean()), "mean_pct": float(pct.mean()),
+            "sd_pct": float(pct.std(ddof=1)) if pct.size > 1 else float("nan"),
+            "min_pct": float(pct.min()), "max_pct": float(pct.max())}

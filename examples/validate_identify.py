@@ -1,0 +1,155 @@
+"""Honest validation of `remnant identify` (issue 16): the default against the Groningen ridge baseline.
+
+Run:  python examples/validate_identify.py [--seeds 5] [--json out.json]
+      python examples/validate_identify.py --noise      (re-estimate the shared loops' noise model)
+
+Cases (all fixed before the default was evaluated on them; see
+remnant.preisach.identify.synthetic):
+
+* the shared PNZT loops, leave-one-loop-out (every loop held out in turn;
+  the 1300 and 1400 V folds are the ones inside the others' range);
+* library materials with a known mu -- classical(), butterfly(), paper() --
+  on +-1000, +-2000 and +-1400 V: train on 0.6, 0.8, 1.0 U, hold out 0.7
+  and 0.9 U, noise like the shared loops', several seeds;
+* sample B, unlike the first: a made-up density on [-1000, 3000] V, loops
+  over [-A/3, A] from 0 V, train A = 1800, 2400, 3000 V, hold out 2100 and
+  2700 V, the same noise.
+
+Methods: ``default`` = identify() as shipped (auto); ``baseline`` = ridge,
+lam 0.1, relays at the cell centres, 64 levels, the symmetric grid, one
+offset per loop; ``smooth`` = the earlier default (issue 7) on its
+symmetric grid. Held-out RMS as % of the held-out loop's span (its offset the
+least-squares one); Everett error = RMS of E_fit - E_true over the training
+range, as % of max |E_true|.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from remnant.preisach.identify import identify, predict
+from remnant.preisach.identify import synthetic as syn
+from remnant.preisach.materials import butterfly, classical, paper
+
+DATA = Path("/work/shared/data")
+SHARED = [DATA / f"pnzt-loop-{v}V.csv" for v in (1300, 1400, 1600)]
+
+METHODS = {
+    "default": dict(),
+    "baseline": dict(method="ridge", lam=0.1, design="relay", levels=64, grid="symmetric"),
+    "smooth": dict(method="smooth", grid="symmetric"),
+}
+
+
+def fit(name, train, grid=None):
+    kw = dict(METHODS[name])
+    if grid is not None and kw.get("grid") is None:
+        kw["grid"] = grid
+    return identify(train, uncertainty=False, **kw)
+
+
+def synthetic_case(label, make, seeds, methods):
+    rows = []
+    for seed in range(seeds):
+        m, train, held = make(seed)
+        lo = min(float(lp.u.min()) for lp in train)
+        hi = max(float(lp.u.max()) for lp in train)
+        for meth in methods:
+            t0 = time.perf_counter()
+            res = fit(meth, train)
+            dt = time.perf_counter() - t0
+            e = 100.0 * syn.everett_error(m, res.material, lo, hi)
+            for lp in held:
+                pf = predict(res, lp)
+                rows.append({"case": label, "seed": seed, "method": meth, "held_out": lp.name,
+                             "rms_pct": pf.rms_pct, "rms_nm": pf.rms, "everett_pct": e, "prior": res.prior,
+                             "lam": res.lam, "seconds": dt})
+            print(f"  {label} seed {seed} {meth}: " + ", ".join(f"{r['rms_pct']:.2f}" for r in rows[-len(held):])
+                  + f" % held out; E error {e:.2f} %; {res.prior} {res.lam}", flush=True)
+    return rows
+
+
+def shared_case(methods):
+    from remnant.preisach.identify import load_loop
+
+    loops = [load_loop(p) for p in SHARED]
+    lo, hi = min(lp.u.min() for lp in loops), max(lp.u.max() for lp in loops)
+    rows = []
+    for k, lp in enumerate(loops):
+        train = [o for j, o in enumerate(loops) if j != k]
+        for meth in methods:
+            res = fit(meth, train, grid=(lo, hi))
+            pf = predict(res, lp)
+            rows.append({"case": "shared PNZT", "method": meth, "held_out": Path(lp.name).name,
+                         "rms_pct": pf.rms_pct, "rms_nm": pf.rms, "prior": res.prior, "lam": res.lam})
+            print(f"  shared, held out {Path(lp.name).name}, {meth}: {pf.rms_pct:.2f} % ({pf.rms:.1f} nm)", flush=True)
+    return rows
+
+
+def estimate_noise():
+    res = identify([str(p) for p in SHARED], uncertainty=False)
+    for lf in res.loops:
+        r = lf.y - lf.fitted
+        d2 = np.diff(np.r_[r, r[:2]], 2)
+        white = np.median(np.abs(d2)) / 0.6745 / np.sqrt(6)
+        ac = np.array([np.mean(r * np.roll(r, k)) for k in range(40)]) / np.mean(r**2)
+        print(f"{Path(lf.name).name}: residual RMS {lf.rms:.2f} nm = {lf.rms_pct:.3f} % of span; white part "
+              f"{white:.2f} nm = {100 * white / lf.span:.3f} %; autocorrelation 1/e at lag {int(np.argmax(ac < np.e**-1))}"
+              f" of {lf.u.size} samples")
+
+
+def table(rows, key="rms_pct"):
+    out = {}
+    for r in rows:
+        out.setdefault((r["case"], r["method"]), []).append(r[key])
+    return {k: {"mean": float(np.mean(v)), "sd": float(np.std(v, ddof=1)) if len(v) > 1 else float("nan"),
+                "min": float(np.min(v)), "max": float(np.max(v)), "n": len(v)} for k, v in out.items()}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--noise", action="store_true")
+    ap.add_argument("--skip-shared", action="store_true")
+    ap.add_argument("--only", default=None, help="comma-separated case labels")
+    args = ap.parse_args(argv)
+    if args.noise:
+        estimate_noise()
+        return 0
+    methods = list(METHODS)
+    cases = {
+        "classical +-1000 V": lambda s: syn.family_case(classical(1000.0, 64), s),
+        "butterfly +-2000 V": lambda s: syn.family_case(butterfly(2000.0, 64), s),
+        "paper +-1400 V": lambda s: syn.family_case(paper(), s),
+        "sample B [-1000, 3000] V": lambda s: syn.sample_b(s),
+    }
+    only = set(args.only.split(",")) if args.only else None
+    rows = []
+    if not args.skip_shared and all(p.is_file() for p in SHARED):
+        rows += shared_case(methods)
+    for label, make in cases.items():
+        if only and label not in only:
+            continue
+        rows += synthetic_case(label, make, args.seeds, methods)
+    print("\n| case | method | held-out RMS % of span: mean | sd | min .. max | n | Everett error %: mean |")
+    print("|---|---|---|---|---|---|---|")
+    t = table(rows)
+    te = table([r for r in rows if "everett_pct" in r], "everett_pct")
+    for (case, meth), s in t.items():
+        e = te.get((case, meth))
+        print(f"| {case} | {meth} | {s['mean']:.2f} | {s['sd']:.2f} | {s['min']:.2f} .. {s['max']:.2f} | {s['n']} | "
+              + (f"{e['mean']:.2f} |" if e else "- |"))
+    if args.json:
+        Path(args.json).write_text(json.dumps({"rows": rows}, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,138 @@
+"""Synthetic loops of a known material, with noise like the shared PNZT loops', for honest validation.
+
+The noise model was estimated once from the residuals of the default fit of
+the three shared loops (``examples/validate_identify.py --noise`` repeats
+the estimate): per loop, RMS 0.78, 0.70 and 0.41 % of the span, of which a
+white part (from second differences) of about 0.1 % of the span; the rest is
+correlated over about 4 of the 400 samples of a period (autocorrelation 1/e
+at lag 4, i.e. 1 % of the period). It is drawn here as white noise of
+``NOISE_WHITE`` plus Gaussian-filtered white noise of ``NOISE_CORR`` (RMS,
+fractions of the loop's span) with a kernel of ``CORR_SIGMA`` periods.
+It stands for what a rate-independent Preisach model cannot explain; it is
+independent between loops, which the real model error may not be.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..bank import ActuatorBank
+from ..material import Material
+from .loops import Loop
+
+#: White noise, RMS as a fraction of the loop's span.
+NOISE_WHITE = 0.001
+#: Correlated noise, RMS as a fraction of the loop's span.
+NOISE_CORR = 0.0062
+#: Standard deviation of the Gaussian kernel of the correlated noise, in periods (autocorrelation 1/e at 1 %).
+CORR_SIGMA = 0.005
+#: Samples per period of the shared loops.
+SAMPLES = 400
+
+
+def triangle(lo: float, hi: float, samples: int = SAMPLES, start: float | None = None) -> np.ndarray:
+    """One period of a triangular sweep ``start -> hi -> lo -> start`` (default start: the midpoint).
+
+    As in the shared loops: the first sample is just after ``start``, the
+    turning points are sampled, ``samples`` equal time steps.
+    """
+    s = 0.5 * (lo + hi) if start is None else float(start)
+    # piecewise-linear in time through (0, s), (t1, hi), (t2, lo), (1, s) with constant |du/dt|
+    legs = np.array([hi - s, hi - lo, s - lo])
+    t = np.concatenate([[0.0], np.cumsum(legs) / legs.sum()])
+    tt = (np.arange(samples) + 0.5) / samples
+    return np.interp(tt, t, [s, hi, lo, s])
+
+
+def noise(y: np.ndarray, rng: np.random.Generator, white: float = NOISE_WHITE, corr: float = NOISE_CORR,
+          sigma: float = CORR_SIGMA) -> np.ndarray:
+    """Noise for one periodic loop ``y``: white plus circularly Gaussian-filtered noise, RMS as fractions of the span."""
+    T = y.size
+    span = float(np.ptp(y))
+    k = np.fft.rfftfreq(T) * T  # cycles per period
+    g = np.exp(-0.5 * (2 * np.pi * k * sigma) ** 2)
+    c = np.fft.irfft(np.fft.rfft(rng.standard_normal(T)) * g, n=T)
+    c *= corr * span / np.sqrt(np.mean(c**2))
+    return c + white * span * rng.standard_normal(T)
+
+
+def loop(material: Material, u: np.ndarray, rng: np.random.Generator | None = None, offset: float = 0.0,
+         name: str = "synthetic", **noise_kw) -> Loop:
+    """The periodic steady-state output of ``material`` for ``u`` (one period; run twice), plus noise if ``rng``."""
+    bank = ActuatorBank(material, 1)
+    bank.apply(u[None, :])
+    y = bank.apply(u[None, :])[0] + offset
+    if rng is not None:
+        y = y + noise(y, rng, **noise_kw)
+    return Loop(u=np.asarray(u, dtype=np.float64), y=y, name=name)
+
+
+def everett_error(true: Material, fitted: Material, lo: float, hi: float, points: int = 60) -> float:
+    """RMS of ``E_fitted - E_true`` over ``lo <= b <= a <= hi``, as a fraction of ``max |E_true|`` there."""
+    x = np.linspace(lo, hi, points)
+    a, b = np.meshgrid(x, x, indexing="ij")
+    m = b <= a
+    et = true.everett_at(a[m], b[m])
+    ef = fitted.everett_at(a[m], b[m])
+    return float(np.sqrt(np.mean((ef - et) ** 2)) / np.abs(et).max())
+
+
+# ---------------------------------------------------------------------------
+# The validation cases (fixed before the method was evaluated on them)
+# ---------------------------------------------------------------------------
+#: Largest training-loop span every synthetic material is scaled to (nm), like the shared loops'.
+SPAN_NM = 2000.0
+
+
+def _scaled(m: Material, u_big: np.ndarray, name: str) -> Material:
+    y = loop(m, u_big).y
+    return Material.from_weights(m.mu * (SPAN_NM / np.ptp(y)), m.u_min, m.u_max, name=name)
+
+
+def sample_b_material() -> Material:
+    """The second synthetic sample: a made-up density on [-1000, 3000] V unlike PNZT's.
+
+    A broad positive lobe at (alpha, beta) = (1400, -100) V, a negative lobe
+    at (300, -700) V and a reversible band along the diagonal, 80 levels.
+    """
+    def f(a, b):
+        return (np.exp(-((a - 1400) ** 2 / (2 * 500.0**2) + (b + 100) ** 2 / (2 * 600.0**2)))
+                - 0.6 * np.exp(-((a - 300) ** 2 + (b + 700) ** 2) / (2 * 350.0**2))
+                + 0.3 * np.exp(-((a - b) ** 2) / (2 * 150.0**2)))
+
+    m = Material.from_function(f, -1000.0, 3000.0, 80)
+    return _scaled(m, triangle(-1000.0, 3000.0, start=0.0), "sample-b")
+
+
+def sample_b(seed: int, samples: int = SAMPLES):
+    """``(material, train, held)``: loops of sample B over ``[-A/3, A]``, starting at 0 V.
+
+    Training: A = 1800, 2400, 3000 V; held out (inside their range): A = 2100
+    and 2700 V. Noise like the shared loops' (:func:`noise`), seeded; random
+    offsets of +-500 nm (the zero of a measured loop is arbitrary).
+    """
+    m = sample_b_material()
+    rng = np.random.default_rng(seed)
+
+    def mk(A):
+        return loop(m, triangle(-A / 3.0, A, samples, start=0.0), rng, offset=float(rng.uniform(-500, 500)),
+                    name=f"sample-b {A:g} V")
+
+    return m, [mk(A) for A in (1800.0, 2400.0, 3000.0)], [mk(A) for A in (2100.0, 2700.0)]
+
+
+def family_case(material: Material, seed: int, samples: int = SAMPLES):
+    """``(material, train, held)`` for a library material on ``[-U, U]``: symmetric triangles from 0 V.
+
+    Training amplitudes 0.6, 0.8, 1.0 U; held out 0.7 and 0.9 U. The material
+    is scaled so that the 1.0 U loop spans ``SPAN_NM``; noise as in :func:`sample_b`.
+    """
+    U = min(-material.u_min, material.u_max)
+    m = _scaled(material, triangle(-U, U, samples, start=0.0), material.name)
+    rng = np.random.default_rng(seed)
+
+    def mk(f):
+        return loop(m, triangle(-f * U, f * U, samples, start=0.0), rng, offset=float(rng.uniform(-500, 500)),
+                    name=f"{material.name} {f:g} U")
+
+    return m, [mk(f) for f in (0.6, 0.8, 1.0)], [mk(f) for f in (0.7, 0.9)]

@@ -47,10 +47,16 @@ METHODS = {
 }
 
 
-def fit(name, train, grid=None):
+def fit(name, train, loops=None):
+    """Fit ``train`` by method ``name``; with ``loops`` (all loops of a leave-one-out), the grid rule applies to them.
+
+    So the held-out loop lies inside the grid of every method, as in ``cross_validate``.
+    """
+    from remnant.preisach.identify.design import _grid
+
     kw = dict(METHODS[name])
-    if grid is not None and kw.get("grid") is None:
-        kw["grid"] = grid
+    if loops is not None:
+        kw["grid"] = _grid(loops, kw.get("grid"))
     return identify(train, uncertainty=False, **kw)
 
 
@@ -79,12 +85,11 @@ def shared_case(methods):
     from remnant.preisach.identify import load_loop
 
     loops = [load_loop(p) for p in SHARED]
-    lo, hi = min(lp.u.min() for lp in loops), max(lp.u.max() for lp in loops)
     rows = []
     for k, lp in enumerate(loops):
         train = [o for j, o in enumerate(loops) if j != k]
         for meth in methods:
-            res = fit(meth, train, grid=(lo, hi))
+            res = fit(meth, train, loops)
             pf = predict(res, lp)
             rows.append({"case": "shared PNZT", "method": meth, "held_out": Path(lp.name).name,
                          "rms_pct": pf.rms_pct, "rms_nm": pf.rms, "prior": res.prior, "lam": res.lam})
@@ -125,7 +130,7 @@ def main(argv=None) -> int:
         return 0
     methods = list(METHODS)
     cases = {
-        "classical +-1000 V": lambda s: syn.family_case(classical(1000.0, 64), s),
+        "classical +-1000 V": lambda s: syn.family_case(classical(1000.0, 64, coercive=400.0, spread=250.0, interaction=200.0), s),
         "butterfly +-2000 V": lambda s: syn.family_case(butterfly(2000.0, 64), s),
         "paper +-1400 V": lambda s: syn.family_case(paper(), s),
         "sample B [-1000, 3000] V": lambda s: syn.sample_b(s),

@@ -181,3 +181,22 @@ def test_pnzt_held_out_1400_default_is_leak_free_and_within_target():
     # the setting came from the training loops: identify() on them alone picks the same
     train = identify([str(PNZT[0]), str(PNZT[2])], levels=64, grid=(-1591.19, 1596.21), uncertainty=False)
     assert train.cv_scores and train.lam == pytest.approx(held["lam"]) and train.prior == held["prior"]
+
+
+# -- the second synthetic sample (issue 16): thresholds fixed before the test was first run -----------------
+def test_sample_b_default_beats_the_ridge_baseline_held_out():
+    """Sample B (a made-up density on [-1000, 3000] V, noise like the shared loops'): train on three
+    loops, predict two loops inside their range. The default must stay within the owner's 3.5 % of span
+    on each, beat the Groningen ridge baseline on their mean, and recover the Everett function better."""
+    from remnant.preisach.identify import predict
+    from remnant.preisach.identify import synthetic as syn
+
+    m, train, held = syn.sample_b(seed=0)
+    lo, hi = min(lp.u.min() for lp in train), max(lp.u.max() for lp in train)
+    default = identify(train, uncertainty=False)
+    base = identify(train, method="ridge", lam=0.1, design="relay", levels=64, grid="symmetric", uncertainty=False)
+    d = [predict(default, lp).rms_pct for lp in held]
+    b = [predict(base, lp).rms_pct for lp in held]
+    assert max(d) <= 3.5, (d, b)
+    assert np.mean(d) < np.mean(b), (d, b)
+    assert syn.everett_error(m, default.material, lo, hi) < syn.everett_error(m, base.material, lo, hi)

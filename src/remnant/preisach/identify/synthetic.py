@@ -122,17 +122,20 @@ def sample_b(seed: int, samples: int = SAMPLES):
 
 
 def family_case(material: Material, seed: int, samples: int = SAMPLES):
-    """``(material, train, held)`` for a library material on ``[-U, U]``: symmetric triangles from 0 V.
+    """``(material, train, held)`` for a library material on ``[-U, U]``: symmetric triangles from their minimum.
+
+    (From the minimum, not from 0 V: paper()'s output is too steep at 0 V for
+    the loop-closure check of :func:`load_loop`.)
 
     Training amplitudes 0.6, 0.8, 1.0 U; held out 0.7 and 0.9 U. The material
     is scaled so that the 1.0 U loop spans ``SPAN_NM``; noise as in :func:`sample_b`.
     """
     U = min(-material.u_min, material.u_max)
-    m = _scaled(material, triangle(-U, U, samples, start=0.0), material.name)
+    m = _scaled(material, triangle(-U, U, samples, start=-U), material.name)
     rng = np.random.default_rng(seed)
 
     def mk(f):
-        return loop(m, triangle(-f * U, f * U, samples, start=0.0), rng, offset=float(rng.uniform(-500, 500)),
+        return loop(m, triangle(-f * U, f * U, samples, start=-f * U), rng, offset=float(rng.uniform(-500, 500)),
                     name=f"{material.name} {f:g} U")
 
     return m, [mk(f) for f in (0.6, 0.8, 1.0)], [mk(f) for f in (0.7, 0.9)]

@@ -13,7 +13,14 @@ remnant.preisach.identify.synthetic):
   and 0.9 U, noise like the shared loops', several seeds;
 * sample B, unlike the first: a made-up density on [-1000, 3000] V, loops
   over [-A/3, A] from 0 V, train A = 1800, 2400, 3000 V, hold out 2100 and
-  2700 V, the same noise.
+  2700 V, the same noise;
+* sample C, made after the one revision of the fold rule: unipolar, a
+  classical density on [0, 150] V, train A = 90, 120, 150 V, hold out 105 and
+  135 V, the same noise.
+
+Round 1 (the first rules) used seeds 0-4; round 2 (the revised fold rule)
+seeds 5-9 (``--first-seed``), so no synthetic loop it is scored on was seen
+while the rules were changed.
 
 Methods: ``default`` = identify() as shipped (auto); ``baseline`` = ridge,
 lam 0.1, relays at the cell centres, 64 levels, the symmetric grid, one
@@ -62,7 +69,7 @@ def fit(name, train, loops=None):
 
 def synthetic_case(label, make, seeds, methods):
     rows = []
-    for seed in range(seeds):
+    for seed in seeds:
         m, train, held = make(seed)
         lo = min(float(lp.u.min()) for lp in train)
         hi = max(float(lp.u.max()) for lp in train)
@@ -120,6 +127,7 @@ def table(rows, key="rms_pct"):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--first-seed", type=int, default=5, help="round 1 used seeds 0-4; round 2 uses 5-9")
     ap.add_argument("--json", default=None)
     ap.add_argument("--noise", action="store_true")
     ap.add_argument("--skip-shared", action="store_true")
@@ -134,6 +142,7 @@ def main(argv=None) -> int:
         "butterfly +-2000 V": lambda s: syn.family_case(butterfly(2000.0, 64), s),
         "paper +-1400 V": lambda s: syn.family_case(paper(), s),
         "sample B [-1000, 3000] V": lambda s: syn.sample_b(s),
+        "sample C [0, 150] V": lambda s: syn.sample_c(s),
     }
     only = set(args.only.split(",")) if args.only else None
     rows = []
@@ -142,7 +151,7 @@ def main(argv=None) -> int:
     for label, make in cases.items():
         if only and label not in only:
             continue
-        rows += synthetic_case(label, make, args.seeds, methods)
+        rows += synthetic_case(label, make, range(args.first_seed, args.first_seed + args.seeds), methods)
     print("\n| case | method | held-out RMS % of span: mean | sd | min .. max | n | Everett error %: mean |")
     print("|---|---|---|---|---|---|---|")
     t = table(rows)

@@ -200,3 +200,24 @@ def test_sample_b_default_beats_the_ridge_baseline_held_out():
     assert max(d) <= 3.5, (d, b)
     assert np.mean(d) < np.mean(b), (d, b)
     assert syn.everett_error(m, default.material, lo, hi) < syn.everett_error(m, base.material, lo, hi)
+
+
+def test_fold_rules_nested_and_unipolar_loops():
+    """Selection folds: loops between two others; uncertainty folds: loops inside the others' range."""
+    from remnant.preisach.identify import Loop, loop_folds
+    from remnant.preisach.identify.synthetic import triangle
+
+    def lp(lo, hi):
+        u = triangle(lo, hi, 40, start=lo)
+        return Loop(u=u, y=np.sin(u), name=f"{lo:g}..{hi:g}")
+
+    nested = [lp(-0.6, 0.6), lp(-1.0, 1.0), lp(-0.8, 0.8)]
+    assert loop_folds(nested, "select")[0] == [2]
+    assert loop_folds(nested, "validate")[0] == [0, 2]
+    two = [lp(-1.0, 1.0), lp(-0.5, 0.5)]
+    assert loop_folds(two, "select")[0] == [1] and loop_folds(two, "validate")[0] == [1]
+    unipolar = [lp(0.0, 90.0), lp(0.0, 150.0), lp(0.0, 120.0)]  # a common end: still nested
+    assert loop_folds(unipolar, "select")[0] == [2]
+    apart = [lp(-1.0, 0.0), lp(0.0, 1.0)]
+    assert loop_folds(apart, "select")[0] == [0, 1]
+    assert loop_folds(nested[:1])[0] == []  # one loop: quarter folds

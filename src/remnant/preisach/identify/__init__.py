@@ -71,21 +71,35 @@ Every setting comes from the training loops alone:
    ``lam`` in ``AUTO_LAMS`` (quarter decades ``1e-12 .. 1``). All on the
    engine's cells, with one free offset per loop.
 4. **Folds** (:func:`.cv.loop_folds`): with two or more loops, leave one loop
-   out, using only the loops whose input range lies inside the range of the
-   other loops (within 1 % of the whole range): the material is validated for
-   predicting loops inside the range it was identified on. If no loop lies
-   inside the others, every loop is held out in turn; with one loop, every
-   quarter period is held out in turn.
+   out, using only the loops that lie *between* two others (the held-out
+   loop's input range contains another training loop's range and lies inside
+   a third's, within 1 % of the whole range): predicting a loop inside the
+   training range from loops on both sides of it, the use the material is
+   validated for. If there is none (e.g. two loops), the loops whose range
+   lies inside the range of the others; if none either, every loop in turn;
+   with one loop, every quarter period in turn.
 5. **Score**: the held-out loop's offset is its least-squares one; the score
    of a candidate is the mean over folds of ``(RMS / span)^2`` of the
    held-out loop (or quarter).
 6. **Choice**: the (prior, lam) with the lowest score; then one fit of all
    training loops with it. A ``lam`` at an end of ``AUTO_LAMS`` is reported
    in ``result.notes``.
-7. **Uncertainty** (:func:`validate`): the same folds, *nested*: in each fold
-   the whole procedure (rules 1-6) runs on the fold's training loops only and
-   predicts the held-out loop; the result carries every fold's RMS (nm and
-   % of span), their mean, sample standard deviation and range.
+7. **Uncertainty** (:func:`validate`): leave one loop out over the loops
+   inside the range of the others (every loop if there is none; quarter
+   periods for one loop), *nested*: in each fold the whole procedure (rules
+   1-6) runs on the fold's training loops only and predicts the held-out
+   loop; the result carries every fold's RMS (nm and % of span), their mean,
+   sample standard deviation and range.
+
+Revision (one, recorded in the README): the first version of rule 4 (commit
+4909df7) used the loops inside the others' range for the choice as well.
+Its evaluation showed why that is wrong for nested loops: the smallest loop
+lies inside the others' range, but predicting it asks for reversal curves
+*beyond* the measured ones (towards the diagonal), not between them, and
+that fold favoured the ``ridge`` prior and weak weights that then
+interpolated worse. Rule 4 now mirrors the interpolation task; it was
+re-evaluated on new seeds and on a third synthetic sample made after the
+change (README).
 
 Other methods
 -------------

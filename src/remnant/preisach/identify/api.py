@@ -10,7 +10,7 @@ import numpy as np
 
 from ..._blas import one_blas_thread
 from ..material import Material
-from .cv import loop_folds, prior_scores, quarter_folds, summarize
+from .cv import between_folds, loop_folds, prior_scores, quarter_folds, summarize
 from .design import DESIGNS, _grid, design_matrix
 from .loops import Loop, _as_loop
 from .solvers import PRIORS, _merge_columns, fit, penalty, structure
@@ -353,7 +353,8 @@ def validate(loops, levels=64, method="auto", lam=None, grid=None, design="cell"
     """
     loops = [_as_loop(lp, k) for k, lp in enumerate(loops)]
     lo, hi = _grid(loops, grid)
-    ks, kind = loop_folds(loops)
+    ks, kind = loop_folds(loops, "validate")
+    between = set(between_folds(loops))
     folds = []
     if ks:
         for k in ks:
@@ -361,7 +362,8 @@ def validate(loops, levels=64, method="auto", lam=None, grid=None, design="cell"
             res = identify(train, levels=levels, method=method, lam=lam, grid=(lo, hi), design=design,
                            bounds=bounds, offsets=offsets, prior=prior, uncertainty=False)
             pf = predict(res, loops[k])
-            folds.append({"held_out": loops[k].name, "rms_nm": pf.rms, "span_nm": pf.span, "rms_pct": pf.rms_pct})
+            folds.append({"held_out": loops[k].name, "between": k in between, "rms_nm": pf.rms, "span_nm": pf.span,
+                          "rms_pct": pf.rms_pct})
         return summarize(folds, kind + " (nested: every setting chosen again inside each fold)")
     res = _fitted or identify(loops, levels=levels, method=method, lam=lam, grid=(lo, hi), design=design,
                               bounds=bounds, offsets=offsets, prior=prior, uncertainty=False)

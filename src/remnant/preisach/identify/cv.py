@@ -1,11 +1,18 @@
 """Cross-validation folds and scores: how every setting of a fit is chosen from its training loops alone.
 
-Fold rule (fixed, see the package doc): with two or more loops, leave one
-loop out, keeping only the folds whose held-out loop lies inside the input
-range of the others (``inside_folds``): that is the use the material is
-checked for, predicting loops inside the range it was identified on. If no
-loop lies inside the others, every loop is held out in turn. With one loop,
-every quarter period is held out in turn (``quarter_folds``).
+Fold rules (see the package doc, rules 4 and 7). With two or more loops,
+leave one loop out:
+
+* to *choose* a setting (``loop_folds(loops, "select")``): the folds whose
+  held-out loop lies *between* two others (``between_folds``: its input range
+  contains another loop's range and is contained in a third's), the case of
+  predicting a loop inside the training range from loops on both sides of it;
+  if there is none, the folds whose held-out loop lies inside the range of
+  the others (``inside_folds``); if none either, every loop in turn;
+* to *report the uncertainty* (``loop_folds(loops, "validate")``): the
+  ``inside_folds``, or every loop if there is none.
+
+With one loop, every quarter period is held out in turn (``quarter_folds``).
 """
 
 from __future__ import annotations
@@ -34,10 +41,36 @@ def inside_folds(loops) -> list:
     return out
 
 
-def loop_folds(loops) -> tuple[list, str]:
-    """The held-out loops of the fold rule and a description (``[]`` for one loop: use quarter folds)."""
+def _contains(outer, inner, tol) -> bool:
+    return float(inner.u.min()) >= float(outer.u.min()) - tol and float(inner.u.max()) <= float(outer.u.max()) + tol
+
+
+def between_folds(loops) -> list:
+    """Indices of the loops whose range contains another loop's and lies inside a third's (``INSIDE_TOL``)."""
+    if len(loops) < 3:
+        return []
+    lo_all = min(float(lp.u.min()) for lp in loops)
+    hi_all = max(float(lp.u.max()) for lp in loops)
+    tol = INSIDE_TOL * (hi_all - lo_all)
+    out = []
+    for k, lp in enumerate(loops):
+        others = [o for j, o in enumerate(loops) if j != k]
+        if any(_contains(o, lp, tol) for o in others) and any(_contains(lp, o, tol) for o in others):
+            out.append(k)
+    return out
+
+
+def loop_folds(loops, purpose: str = "select") -> tuple[list, str]:
+    """The held-out loops of the fold rule for ``purpose`` ("select" or "validate") and a description.
+
+    ``[]`` for one loop: use quarter folds.
+    """
     if len(loops) < 2:
         return [], "leave-one-quarter-out (one loop)"
+    if purpose == "select":
+        ks = between_folds(loops)
+        if ks:
+            return ks, "leave-one-loop-out, loops between two others"
     ks = inside_folds(loops)
     if ks:
         return ks, "leave-one-loop-out, loops inside the others' range"

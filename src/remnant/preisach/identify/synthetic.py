@@ -139,3 +139,34 @@ def family_case(material: Material, seed: int, samples: int = SAMPLES):
                     name=f"{material.name} {f:g} U")
 
     return m, [mk(f) for f in (0.6, 0.8, 1.0)], [mk(f) for f in (0.7, 0.9)]
+
+
+def sample_c_material() -> Material:
+    """The third synthetic sample (made after the one revision of the fold rule): unipolar, 0 .. 150 V.
+
+    A positive density along the coercive band ``alpha - beta ~ 60 V`` centred
+    at ``alpha + beta ~ 150 V`` and a narrow reversible band on the diagonal,
+    60 levels: a classical (non-butterfly) stack driven one-sided.
+    """
+    def f(a, b):
+        return (np.exp(-((a - b - 60.0) ** 2) / (2 * 30.0**2) - ((a + b - 150.0) ** 2) / (2 * 60.0**2))
+                + 0.5 * np.exp(-((a - b) ** 2) / (2 * 8.0**2)))
+
+    m = Material.from_function(f, 0.0, 150.0, 60)
+    return _scaled(m, triangle(0.0, 150.0, start=0.0), "sample-c")
+
+
+def sample_c(seed: int, samples: int = SAMPLES):
+    """``(material, train, held)``: unipolar loops of sample C over ``[0, A]`` from 0 V.
+
+    Training: A = 90, 120, 150 V; held out: A = 105 and 135 V; noise and
+    offsets as in :func:`sample_b`.
+    """
+    m = sample_c_material()
+    rng = np.random.default_rng(seed)
+
+    def mk(A):
+        return loop(m, triangle(0.0, A, samples, start=0.0), rng, offset=float(rng.uniform(-500, 500)),
+                    name=f"sample-c {A:g} V")
+
+    return m, [mk(A) for A in (90.0, 120.0, 150.0)], [mk(A) for A in (105.0, 135.0)]

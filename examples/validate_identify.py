@@ -112,8 +112,8 @@ def estimate_noise():
         white = np.median(np.abs(d2)) / 0.6745 / np.sqrt(6)
         ac = np.array([np.mean(r * np.roll(r, k)) for k in range(40)]) / np.mean(r**2)
         print(f"{Path(lf.name).name}: residual RMS {lf.rms:.2f} nm = {lf.rms_pct:.3f} % of span; white part "
-              f"{white:.2f} nm = {100 * white / lf.span:.3f} %; autocorrelation 1/e at lag {int(np.argmax(ac < np.e**-1))}"
-              f" of {lf.u.size} samples")
+              f"{white:.2f} nm = {100 * white / lf.span:.3f} %; autocorrelation 1/e at lag "
+              f"{int(np.argmax(ac < np.e**-1))} of {lf.u.size} samples")
 
 
 def table(rows, key="rms_pct"):
@@ -138,7 +138,8 @@ def main(argv=None) -> int:
         return 0
     methods = list(METHODS)
     cases = {
-        "classical +-1000 V": lambda s: syn.family_case(classical(1000.0, 64, coercive=400.0, spread=250.0, interaction=200.0), s),
+        "classical +-1000 V": lambda s: syn.family_case(
+            classical(1000.0, 64, coercive=400.0, spread=250.0, interaction=200.0), s),
         "butterfly +-2000 V": lambda s: syn.family_case(butterfly(2000.0, 64), s),
         "paper +-1400 V": lambda s: syn.family_case(paper(), s),
         "sample B [-1000, 3000] V": lambda s: syn.sample_b(s),

@@ -46,7 +46,7 @@ def triangle(lo: float, hi: float, samples: int = SAMPLES, start: float | None =
 
 def noise(y: np.ndarray, rng: np.random.Generator, white: float = NOISE_WHITE, corr: float = NOISE_CORR,
           sigma: float = CORR_SIGMA) -> np.ndarray:
-    """Noise for one periodic loop ``y``: white plus circularly Gaussian-filtered noise, RMS as fractions of the span."""
+    """Noise for one periodic loop ``y``: white plus circularly Gaussian-filtered noise (RMS: fractions of the span)."""
     T = y.size
     span = float(np.ptp(y))
     k = np.fft.rfftfreq(T) * T  # cycles per period

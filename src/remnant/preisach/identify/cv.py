@@ -25,37 +25,41 @@ from .solvers import offsets_of, penalty_path, system
 INSIDE_TOL = 0.01
 
 
+def _tol(loops) -> float:
+    lo_all = min(float(lp.u.min()) for lp in loops)
+    hi_all = max(float(lp.u.max()) for lp in loops)
+    return INSIDE_TOL * (hi_all - lo_all)
+
+
+def _contains(outer_lo, outer_hi, inner, tol) -> bool:
+    return float(inner.u.min()) >= outer_lo - tol and float(inner.u.max()) <= outer_hi + tol
+
+
 def inside_folds(loops) -> list:
     """Indices of the loops whose input range lies inside the range of the other loops (``INSIDE_TOL``)."""
     if len(loops) < 2:
         return []
-    lo_all = min(float(lp.u.min()) for lp in loops)
-    hi_all = max(float(lp.u.max()) for lp in loops)
-    tol = INSIDE_TOL * (hi_all - lo_all)
+    tol = _tol(loops)
     out = []
     for k, lp in enumerate(loops):
         lo = min(float(o.u.min()) for j, o in enumerate(loops) if j != k)
         hi = max(float(o.u.max()) for j, o in enumerate(loops) if j != k)
-        if float(lp.u.min()) >= lo - tol and float(lp.u.max()) <= hi + tol:
+        if _contains(lo, hi, lp, tol):
             out.append(k)
     return out
-
-
-def _contains(outer, inner, tol) -> bool:
-    return float(inner.u.min()) >= float(outer.u.min()) - tol and float(inner.u.max()) <= float(outer.u.max()) + tol
 
 
 def between_folds(loops) -> list:
     """Indices of the loops whose range contains another loop's and lies inside a third's (``INSIDE_TOL``)."""
     if len(loops) < 3:
         return []
-    lo_all = min(float(lp.u.min()) for lp in loops)
-    hi_all = max(float(lp.u.max()) for lp in loops)
-    tol = INSIDE_TOL * (hi_all - lo_all)
+    tol = _tol(loops)
     out = []
     for k, lp in enumerate(loops):
         others = [o for j, o in enumerate(loops) if j != k]
-        if any(_contains(o, lp, tol) for o in others) and any(_contains(lp, o, tol) for o in others):
+        lo, hi = float(lp.u.min()), float(lp.u.max())
+        if (any(_contains(float(o.u.min()), float(o.u.max()), lp, tol) for o in others)
+                and any(_contains(lo, hi, o, tol) for o in others)):
             out.append(k)
     return out
 

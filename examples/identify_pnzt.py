@@ -6,8 +6,8 @@ Run:  python examples/identify_pnzt.py            (fit, write src/remnant/preisa
 What it does
 ------------
 1. Fit all three loops /work/shared/data/pnzt-loop-{1300,1400,1600}V.csv (one period
-   each of a 0.5 Hz triangular sweep, V -> nm) with the default method of
-   remnant.preisach.identify ("smooth": engine cells, gradient prior on the density,
+   each of a 0.5 Hz triangular sweep, V -> nm) with the earlier default method of
+   remnant.preisach.identify (issue 7: "smooth", engine cells, gradient prior on the density,
    lam="cv": chosen from the three loops by leave-one-loop-out cross-validation, the
    geometric mean of the per-fold optima), 128 levels on [-1600, 1600] V, one free
    offset per loop.
@@ -132,6 +132,9 @@ def main(argv=None) -> int:
         for lp in summary["loops"]:
             print(f"  {Path(lp['name']).name}: {lp['rms_pct']:.2f}% of {lp['span_nm']:.0f} nm, "
                   f"offset {lp['offset_nm']:.1f} nm")
+        v = res.validation
+        print(f"held-out error ({v['kind']}): mean {v['mean_rms_nm']:.1f} nm = {v['mean_pct']:.2f} % of span, "
+              f"range {v['min_pct']:.2f} .. {v['max_pct']:.2f} %")
         print(f"wrote {OUT}")
     m = Material.load(OUT)
     rep = report(m)

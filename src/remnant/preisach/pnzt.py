@@ -19,7 +19,7 @@ def _load() -> Material:
 def pnzt() -> Material:
     """PNZT butterfly material identified from three measured loops (input V, output nm).
 
-    Made by ``examples/identify_pnzt.py``: the default ``smooth`` method of
+    Made by ``examples/identify_pnzt.py``: the ``smooth`` method (the issue-7 default) of
     :func:`remnant.preisach.identify.identify` fitted to one period each of
     the 0.5 Hz triangular sweeps at 1300, 1400 and 1600 V
     (``pnzt-loop-*.csv``), 128 levels on ``[-1600, 1600]`` V; RMS error of

@@ -1,0 +1,49 @@
+"""The stores written by the current code equal, node by node, those written by b60b5c0.
+
+``digests.json`` holds one digest per array and group of each case's store (see ``stores.py``;
+wall times, timestamps, versions and absolute paths are left out). A refactoring must not change a
+single one. A change of behaviour that is meant (a recalibrated material, a fixed bug) regenerates
+them with ``python tests/golden/stores.py regen`` and says so in its commit.
+"""
+
+import json
+import os
+import sys
+
+import pytest
+
+sys.path.insert(0, os.path.dirname(__file__))
+import stores  # noqa: E402
+
+with open(stores.DIGESTS) as _f:
+    GOLDEN = json.load(_f)
+
+
+def _marks(name):
+    _, args, _, slow = stores.CASES[name]
+    marks = [pytest.mark.slow] if slow else []
+    if "--dask" in args:
+        marks.append(pytest.mark.dask)
+    return marks
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=_marks(n)) for n in sorted(GOLDEN)])
+def test_store_equals_golden(name, tmp_path):
+    path = stores.run_case(name, str(tmp_path / f"{name}.zarr"), os.path.join(stores.REPO, "src"))
+    diff = stores.differences(GOLDEN[name], stores.digest(path))
+    assert not diff, f"{name}: the store changed (regenerate only if meant):\n" + "\n".join(diff)
+
+
+def test_digest_sees_a_changed_array(tmp_path):
+    """The comparison can fail: one flipped value in a store changes its digest."""
+    import numpy as np
+    import zarr
+
+    path = stores.run_case("paper-single", str(tmp_path / "p.zarr"), os.path.join(stores.REPO, "src"))
+    before = stores.digest(path)
+    a = zarr.open_array(os.path.join(path, "final_remnant"), mode="r+")
+    v = np.asarray(a[...])
+    v.flat[0] += 1e-9
+    a[...] = v
+    diff = stores.differences(before, stores.digest(path))
+    assert diff == [f"differs: final_remnant: {before['final_remnant']} != {stores.digest(path)['final_remnant']}"]

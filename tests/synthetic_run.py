@@ -63,7 +63,7 @@ def synthetic_run(n: int = 30, d: int = 3, slots: int = 300, block: int = 37, sn
     target_surface = surface_of(target)
     info = RunInfo(array_name="synthetic-30", array_toml=ARRAY_TOML,
                    scenario={"target": {"kind": "zernike", "noll": [4], "rms_nm": 80.0}, "rule": "fixed",
-                             "policy": "round-robin", "lambda": 0.28, "tol": 1.0, "max_pulses": 50},
+                             "policy": "round-robin", "lambda": 0.28, "tol_nm": 1.0, "max_pulses": 50},
                    seed=seed, channels=n, drivers=d, tau_s=1e-3, positions_mm=pos, driver_of=driver_of,
                    segment_of=segment_of, target_remnant=target, reachable=reachable, pixel_x_mm=px,
                    pixel_y_mm=py, aperture_mask=mask, target_surface=target_surface,

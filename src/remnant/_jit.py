@@ -24,6 +24,7 @@ from __future__ import annotations
 import os
 
 import numba
+from .errors import InputError
 
 FASTMATH = frozenset({"nsz", "arcp", "contract", "afn"})
 CACHE = os.environ.get("REMNANT_NUMBA_CACHE", "1") not in ("0", "false", "no", "off")
@@ -55,6 +56,6 @@ def set_threads(n: int | None) -> int:
     if n is not None:
         top = numba.config.NUMBA_NUM_THREADS
         if not 1 <= int(n) <= top:
-            raise ValueError(f"threads must be between 1 and {top} (NUMBA_NUM_THREADS), got {n}")
+            raise InputError(f"threads must be between 1 and {top} (NUMBA_NUM_THREADS), got {n}")
         numba.set_num_threads(int(n))
     return numba.get_num_threads()

@@ -1,7 +1,7 @@
 """The ``remnant`` command line. Commands stay thin; only here do errors become exit codes.
 
 Exit codes: 0 success, 1 a run that ended without converging, 2 bad usage or
-input (one line on stderr, no traceback).
+input (one line on stderr, no traceback), 3 a bug in remnant (its traceback, and a request to report it).
 """
 
 from __future__ import annotations
@@ -10,6 +10,8 @@ import json
 import sys
 
 import click
+
+from .errors import RemnantError
 
 
 class UserError(click.ClickException):
@@ -26,12 +28,15 @@ def _dump_json(obj) -> None:
 
 
 class _Group(click.Group):
-    """Turns the library's ``ValueError`` (bad input) into a one-line usage error."""
+    """Turns the library's own errors (:mod:`remnant.errors`) and ``OSError`` into a one-line usage error.
+
+    Any other exception is a bug and propagates with its traceback (see :func:`main`).
+    """
 
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
-        except (ValueError, FileNotFoundError, FileExistsError, IsADirectoryError, PermissionError) as exc:
+        except (RemnantError, OSError) as exc:
             raise UserError(str(exc)) from None
 
 
@@ -417,12 +422,19 @@ def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, conne
             rrd_path = "run.rrd"
         result = _run_local(spec, target, seed, clamp, traced, out_path, no_store, overwrite, rrd_path, spawn,
                             connect, quiet, as_json)
+    _print_result(result, spec.name, as_json, store=None if no_store else out_path, rrd=rrd_path)
+
+
+def _print_result(result, title: str, as_json: bool, store=None, rrd=None, store_in_json: bool = False) -> None:
+    """The one printer of a run's (or a resumed run's) result: JSON or text; exit 1 unless it converged."""
     out = result.as_json()
     if as_json:
+        if store_in_json:
+            out["store"] = store
         _dump_json(out)
     else:
         state = "converged" if result.converged else "did NOT converge"
-        click.echo(f"{spec.name}: {result.channels} channels, {result.drivers} drivers: {state} in {result.slots} "
+        click.echo(f"{title}: {result.channels} channels, {result.drivers} drivers: {state} in {result.slots} "
                    f"slots ({result.mirror_time_s:.3g} s of mirror time), {result.pulses} pulses, "
                    f"{result.reentries} crosstalk re-entries")
         click.echo(f"target RMS {result.target_rms_nm:.3f} nm; residual RMS {result.residual_rms_nm:.3f} nm "
@@ -435,28 +447,12 @@ def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, conne
         f = result.faults
         if f.get("dead") or f.get("orphaned"):
             click.echo(f"faulty channels: dead {f['dead']}, unpulsed {f['orphaned']}")
-        if out_path and not no_store:
-            click.echo(f"store: {out_path}  (remnant inspect {out_path})")
-        if rrd_path:
-            click.echo(f"recording: {rrd_path}  (rerun {rrd_path})")
+        if store:
+            click.echo(f"store: {store}  (remnant inspect {store})")
+        if rrd:
+            click.echo(f"recording: {rrd}  (rerun {rrd})")
     if not result.converged:
         _not_converged(result)
-
-
-@cli.command("arrays")
-def arrays_cmd():
-    """List the shipped actuator arrays and what they are.
-
-    \b
-    Example:
-      remnant arrays
-    """
-    from .mirror.arrayfile import shipped_arrays
-
-    rows = shipped_arrays()
-    width = max(len(n) for n, _ in rows)
-    for name, desc in rows:
-        click.echo(f"{name:<{width}}  {desc}")
 
 
 def _not_converged(result) -> None:
@@ -577,7 +573,7 @@ def view_cmd(store, rrd, spawn, connect):
         click.echo(f"recording saved to {rrd}; open it with `rerun {rrd}`")
 
 
-# -- identify: Preisach weights from measured loops (issue 7) ----------------------------------
+# -- identify: Preisach weights from measured loops --------------------------------------------
 
 
 @cli.command("identify")
@@ -619,8 +615,11 @@ def identify_cmd(loops, levels, method, lam, design, umin, umax, out_path, plot_
     if (umin is None) != (umax is None):
         raise UserError("give both --umin and --umax, or neither")
     grid = None if umin is None else (umin, umax)
-    res = identify(list(loops), levels=levels, method=method, lam=_number_or(lam, "cv", "--lam"), grid=grid,
-                   design=design)
+    try:
+        res = identify(list(loops), levels=levels, method=method, lam=_number_or(lam, "cv", "--lam"), grid=grid,
+                       design=design)
+    except ValueError as exc:  # identify.py still raises plain ValueError for a bad loop file
+        raise UserError(str(exc)) from None
     res.material.save(out_path)
     if plot_path:
         import matplotlib
@@ -657,7 +656,7 @@ def identify_cmd(loops, levels, method, lam, design, umin, umax, out_path, plot_
         click.echo(f"material written to {out_path}" + (f", figure to {plot_path}" if plot_path else ""))
 
 
-# -- resume: continue a run store from its last checkpoint (issue 8) ---------------------------
+# -- resume: continue a run store from its last checkpoint -------------------------------------
 
 
 @cli.command("resume")
@@ -698,21 +697,18 @@ def resume_cmd(store, as_json, quiet):
         else:
             click.echo(f"{store}: the run had ended; its store is now marked {status}")
         return
-    out = result.as_json()
-    if as_json:
-        out["store"] = store
-        _dump_json(out)
-    else:
-        state = "converged" if result.converged else "did NOT converge"
-        click.echo(f"resumed {store}: {result.channels} channels, {result.drivers} drivers: {state} in "
-                   f"{result.slots} slots, {result.pulses} pulses; residual RMS {result.residual_rms_nm:.3f} nm, "
-                   f"max |e| {result.max_abs_error_nm:.3f} nm  (remnant inspect {store})")
-    if not result.converged:
-        _not_converged(result)
+    _print_result(result, f"resumed {store}", as_json, store=store, store_in_json=True)
+
+
+BUG_REPORT = ("This is a bug in remnant, not a problem with your input: please report it with the command "
+              "line and the traceback above.")
 
 
 def main(argv=None):
-    """Console entry point: user errors (``ValueError``) become one line and exit 2."""
+    """Console entry point: user errors (:mod:`remnant.errors`, ``OSError``) become one line and exit 2.
+
+    Anything else is a bug: its traceback, a line asking to report it, exit 3.
+    """
     try:
         cli.main(args=argv, prog_name="remnant", standalone_mode=False)
     except click.exceptions.Abort:
@@ -723,6 +719,12 @@ def main(argv=None):
         sys.exit(exc.exit_code)
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
+    except Exception:
+        import traceback
+
+        traceback.print_exc()
+        click.echo(BUG_REPORT, err=True)
+        sys.exit(3)
     sys.exit(0)
 
 

@@ -15,6 +15,7 @@ from .preisach import ActuatorBank, Interface, Material
 from .preisach.signals import triangle_phase, triangle_train
 from .preisach import materials as _materials
 from .preisach.theory import check_conditions, lambda_bound, remnant_range, sector_bounds
+from .errors import InputError
 
 
 @dataclass(frozen=True)
@@ -150,7 +151,7 @@ SETUPS = {
 def paper_setup(name: str):
     """Material, I0, alpha2 and beta2 of a named scenario material (``"paper"`` or ``"pnzt"``)."""
     if name not in SETUPS:
-        raise ValueError(f"unknown material {name!r} for the paper scenario; choose one of {', '.join(SETUPS)}")
+        raise InputError(f"unknown material {name!r} for the paper scenario; choose one of {', '.join(SETUPS)}")
     st = SETUPS[name]
     material = getattr(_materials, name)()
     return material, Interface(list(st["I0"])), st["alpha2"], st["beta2"]
@@ -159,7 +160,7 @@ def paper_setup(name: str):
 def scenario_for(material: str, **overrides) -> "PaperScenario":
     """The scenario for a material: its defaults (the paper's for ``"paper"``), then ``overrides``."""
     if material not in SETUPS:
-        raise ValueError(f"unknown material {material!r} for the paper scenario; choose one of {', '.join(SETUPS)}")
+        raise InputError(f"unknown material {material!r} for the paper scenario; choose one of {', '.join(SETUPS)}")
     st = SETUPS[material]
     base = PaperScenario(material=material, lam=st["lam"], target=st["target"], w0=st["w0"], pulses=st["pulses"])
     return with_overrides(base, **overrides)
@@ -180,12 +181,12 @@ def run_paper(scenario: PaperScenario = PaperScenario()) -> PaperResult:
     """Run the paper's recursive remnant control scenario; see :class:`PaperScenario`."""
     sc = scenario
     if int(sc.pulses) != sc.pulses or sc.pulses < 1:
-        raise ValueError(f"pulses must be a positive integer, got {sc.pulses}")
+        raise InputError(f"pulses must be a positive integer, got {sc.pulses}")
     for name in ("target", "w0", "tau"):
         if not np.isfinite(getattr(sc, name)):
-            raise ValueError(f"{name} must be finite, got {getattr(sc, name)}")
+            raise InputError(f"{name} must be finite, got {getattr(sc, name)}")
     if not sc.tau > 0:
-        raise ValueError(f"tau must be positive, got {sc.tau}")
+        raise InputError(f"tau must be positive, got {sc.tau}")
     material, I0, alpha2, beta2 = paper_setup(sc.material)
     warnings = []
     report = check_conditions(material, I0, alpha2, beta2)
@@ -207,7 +208,7 @@ def run_paper(scenario: PaperScenario = PaperScenario()) -> PaperResult:
     else:
         lam = float(sc.lam)
         if not (np.isfinite(lam) and lam > 0):
-            raise ValueError(f"lambda must be a positive number or 'auto', got {sc.lam!r}")
+            raise InputError(f"lambda must be a positive number or 'auto', got {sc.lam!r}")
     # the fixed gain is the paper's law as written; the secant (ours) may overshoot, and then
     # comes back across the dead zone of Prop. 3.1 from its edge
     reversal = "paper" if sc.rule == "fixed" else "edge"

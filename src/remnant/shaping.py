@@ -14,8 +14,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .control.laws import REVERSALS, RULES
-from .control.scheduler import (ACTIVE, CHANNEL_FIELDS, CONVERGED, EXCLUDED, POLICIES, SchedulerState, _run_slots,
-                                 _sense_many)
+from .control.scheduler import (ACTIVE, CHANNEL_FIELDS, CONVERGED, EXCLUDED, POLICIES, Law, SchedulerState, SlotRecord,
+                                 Wiring, Work, _run_slots, _sense_many)
+from .declare import pack
 from .io.observers import ENGINE_STATE_FIELDS, Broadcast, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
 from .mirror.arrayfile import ArraySpec
 from .mirror.model import Mirror, build_mirror
@@ -23,6 +24,7 @@ from .mirror.targets import RemnantSolution, Target, parse_target, rms, solve_re
 from .preisach import ActuatorBank, Interface
 from .preisach.signals import triangle_phase, triangle_train
 from .preisach.theory import check_conditions, sector_bounds
+from .errors import InputError
 
 DEFAULT_CHUNK = 256
 REACH_MARGIN = 0.02  # targets stay this fraction of the remnant range inside [gamma_min, gamma_max]
@@ -163,12 +165,10 @@ class Run:
         self.seed, self.rule, self.policy, self.reversal = int(seed), rule, policy, reversal
         self.tol, self.max_pulses, self.sensor = float(tol), int(max_pulses), sensor
         N = mirror.channels
-        self._inp = np.zeros(N)
-        self._touched = np.zeros(N, dtype=np.int64)
-        self._stack = np.zeros(N, dtype=np.int64)
         self.traced = default_traced(mirror) if traced is None else _traced(traced, N)
-        self._trace_of = np.full(N, -1, dtype=np.int64)
-        self._trace_of[self.traced] = np.arange(self.traced.size)
+        trace_of = np.full(N, -1, dtype=np.int64)
+        trace_of[self.traced] = np.arange(self.traced.size)
+        self._work = Work(np.zeros(N), np.zeros(N, dtype=np.int64), np.zeros(N, dtype=np.int64), trace_of)
         self.trace_bank = bank.subset(self.traced)
 
     @property
@@ -202,19 +202,16 @@ class Run:
         conv = np.empty((nslots, G), dtype=np.int64)
         maxe = np.empty((nslots, G))
         amp = np.zeros((nslots, self.traced.size))
-        T, u_min, u_max, inv, n = b._grid()
-        s = b.state
         lo, hi = m.clamp
         cap_f = float(m.spec.pulse["capacitance_nF"]) * 1e-9
-        _run_slots(st.slot, nslots, self.seed, POLICIES[self.policy], RULES[self.rule],
-                   REVERSALS[self.reversal], self.plan.lam,
-                   float(self.plan.sign), self.plan.slope_max, lo, hi, self.tol, self.max_pulses, self.sensor,
-                   cap_f, m.c_all, m.seg_ch_ptr, m.seg_ch, m.seg_drv_ptr, m.drv_ch_ptr, m.drv_ch, m.driver_of,
-                   m.xt_ptr, m.xt_idx, m.xt_val, self.plan.remnant_target, st.w_next, st.w_last, st.w_prev,
-                   st.g_prev, st.boost, st.kicks, st.e_meas, st.pulses, st.status, st.rr_ptr, st.drv_active, st.sum_e2, st.conv, st.max_e, st.arg_e,
-                   st.energy_j, st.reentries, self._inp, self._touched, self._stack, self._trace_of,
-                   T, u_min, u_max, inv, n, s.stack, s.psum, s.depth, s.last, b.gain, b.offset, s.drops,
-                   rec_ch, *rec, sum_e2, conv, maxe, amp)
+        law = Law(self.seed, POLICIES[self.policy], RULES[self.rule], REVERSALS[self.reversal], self.plan.lam,
+                  float(self.plan.sign), self.plan.slope_max, lo, hi, self.tol, self.max_pulses, self.sensor, cap_f,
+                  m.c_all)
+        wiring = Wiring(m.seg_ch_ptr, m.seg_ch, m.seg_drv_ptr, m.drv_ch_ptr, m.drv_ch, m.driver_of, m.xt_ptr,
+                        m.xt_idx, m.xt_val)
+        rec_ = SlotRecord(rec_ch, *rec, sum_e2, conv, maxe, amp)
+        _run_slots(st.slot, nslots, law, wiring, self.plan.remnant_target, pack(st), self._work, b.kernel_grid(),
+                   pack(b.state), b.gain, b.offset, rec_)
         # slots after every segment finished did nothing: drop them
         busy = np.flatnonzero((rec_ch >= 0).any(axis=1))
         used = int(busy[-1]) + 1 if busy.size else 0
@@ -336,7 +333,7 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True) -> tup
         unreachable = ((gd < reachable[:, 0]) | (gd > reachable[:, 1])) & ~excluded
         if unreachable.any() and not clamp_target:
             c = int(np.flatnonzero(unreachable)[0])
-            raise ValueError(f"target remnant of channel {c} ({gd[c]:.2f} nm) is outside its reachable range "
+            raise InputError(f"target remnant of channel {c} ({gd[c]:.2f} nm) is outside its reachable range "
                              f"[{reachable[c, 0]:.2f}, {reachable[c, 1]:.2f}] nm; pass --clamp to clamp "
                              f"({int(unreachable.sum())} channels out of reach)")
         gd = np.clip(gd, reachable[:, 0], reachable[:, 1])
@@ -356,7 +353,7 @@ def _traced(channels, N: int) -> np.ndarray:
     idx = np.unique(np.asarray(channels, dtype=np.int64).ravel())
     if idx.size and (idx[0] < 0 or idx[-1] >= N):
         bad = idx[(idx < 0) | (idx >= N)][0]
-        raise ValueError(f"traced channel {bad} is out of range 0..{N - 1}")
+        raise InputError(f"traced channel {bad} is out of range 0..{N - 1}")
     return idx
 
 
@@ -428,17 +425,10 @@ def run_info(run: Run, scenario: dict) -> RunInfo:
 
 
 def run_summary(run: Run, result: ShapingResult) -> RunSummary:
+    """The run's summary with its final engine and controller state (see :meth:`RunSummary.of`)."""
     s = run.bank.state
-    return RunSummary(status="complete", reason="", converged=result.converged, slots=result.slots,
-                      pulses=result.pulses, mirror_time_s=result.mirror_time_s, target_rms_nm=result.target_rms_nm,
-                      residual_rms_nm=result.residual_rms_nm, residual_pv_nm=result.residual_pv_nm,
-                      max_abs_error_nm=result.max_abs_error_nm, energy_j=result.energy_j, wall_s=result.wall_s,
-                      reentries=result.reentries, unreachable=result.unreachable, final_remnant=result.remnant,
-                      error=result.error, pulse_count=result.pulse_count,
-                      converged_flag=result.status == CONVERGED,
-                      engine_state={"stack": s.stack, "psum": s.psum, "depth": s.depth, "last": s.last,
-                                    "drops": s.drops},
-                      controller_state={k: getattr(run.state, k) for k in CHANNEL_FIELDS})
+    return RunSummary.of(result, engine_state={k: getattr(s, k) for k in ENGINE_STATE_FIELDS},
+                         controller_state={k: getattr(run.state, k) for k in CHANNEL_FIELDS})
 
 
 def scenario_of(spec: ArraySpec, target: str, seed: int) -> dict:
@@ -558,7 +548,7 @@ def spec_from_store(store) -> ArraySpec:
     sc = store.scenario
     text = store.array_toml
     if not text:
-        raise ValueError(f"run store {store.path} keeps no array file text (array_toml); it cannot be resumed")
+        raise InputError(f"run store {store.path} keeps no array file text (array_toml); it cannot be resumed")
     src = sc.get("array_file")
     spec = validate(tomllib.loads(text), source=Path(src) if src else None, text=text)
     controller = {k: sc[k] for k in ("rule", "policy", "lambda", "tol_nm", "max_pulses", "reversal") if k in sc}
@@ -592,7 +582,7 @@ def resume_run(path, observers=(), progress=None) -> ShapingResult | None:
     mirror = build_mirror(spec)
     plan, bank = plan_run(mirror, sc["target"], clamp_target=True)
     if not np.array_equal(plan.remnant_target, store.array("target_remnant")):
-        raise ValueError(f"cannot resume {store.path}: re-planning target {sc['target']!r} gives other remnant "
+        raise InputError(f"cannot resume {store.path}: re-planning target {sc['target']!r} gives other remnant "
                          f"targets than the store's (a target file changed, or is read from another folder)")
     run = start_run(mirror, plan, bank, int(sc.get("seed", store.seed)), ck["traced"])
     for name, src_dict, dst in (("engine", ck["engine"], run.bank.state),
@@ -601,7 +591,7 @@ def resume_run(path, observers=(), progress=None) -> ShapingResult | None:
             _restore(dst, f, src_dict[f], f"{name}.{f}", store.path)
     for f in run.state.arrays():
         if f not in ck["scheduler"]:
-            raise ValueError(f"cannot resume {store.path}: its checkpoint lacks scheduler.{f}")
+            raise InputError(f"cannot resume {store.path}: its checkpoint lacks scheduler.{f}")
         _restore(run.state, f, ck["scheduler"][f], f"scheduler.{f}", store.path)
     run.state.slot = int(meta["slot"])
     obs = Broadcast([rec, *observers])
@@ -616,6 +606,6 @@ def _restore(obj, name: str, value, label: str, path) -> None:
     dst = getattr(obj, name)
     src = np.asarray(value)
     if src.shape != dst.shape:
-        raise ValueError(f"cannot resume {path}: checkpoint {label} has shape {src.shape}, the rebuilt run "
+        raise InputError(f"cannot resume {path}: checkpoint {label} has shape {src.shape}, the rebuilt run "
                          f"{dst.shape}")
     dst[...] = src.astype(dst.dtype, copy=False)

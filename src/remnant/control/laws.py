@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InputError
 from .._jit import inline_kernel, parallel_kernel, prange
 from ..preisach import ActuatorBank
 from ..preisach.kernels import _clip, _everett, _move
@@ -236,33 +237,33 @@ def run_control(bank: ActuatorBank, gamma_d, w0, *, lam: float, clamp: tuple[flo
         Distinct channels to control (default: all).
     """
     if reversal not in REVERSALS:
-        raise ValueError(f"reversal must be one of {sorted(REVERSALS)}, got {reversal!r}")
+        raise InputError(f"reversal must be one of {sorted(REVERSALS)}, got {reversal!r}")
     if rule not in RULES:
-        raise ValueError(f"rule must be one of {sorted(RULES)}, got {rule!r}")
+        raise InputError(f"rule must be one of {sorted(RULES)}, got {rule!r}")
     if not (np.isfinite(lam) and lam > 0):
-        raise ValueError(f"lambda must be a positive number, got {lam}")
+        raise InputError(f"lambda must be a positive number, got {lam}")
     if sign not in (1, -1):
-        raise ValueError(f"sign must be +1 or -1, got {sign}")
+        raise InputError(f"sign must be +1 or -1, got {sign}")
     lo, hi = (float(clamp[0]), float(clamp[1]))
     if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
-        raise ValueError(f"clamp must be a finite interval (beta2, alpha2) with beta2 < alpha2, got {clamp}")
+        raise InputError(f"clamp must be a finite interval (beta2, alpha2) with beta2 < alpha2, got {clamp}")
     if int(max_pulses) != max_pulses or max_pulses < 1:
-        raise ValueError(f"max_pulses must be a positive integer, got {max_pulses}")
+        raise InputError(f"max_pulses must be a positive integer, got {max_pulses}")
     if not (tol >= 0 or tol == -np.inf):
-        raise ValueError(f"tol must be >= 0 (or -inf to run every pulse), got {tol}")
+        raise InputError(f"tol must be >= 0 (or -inf to run every pulse), got {tol}")
     idx = bank._channels(channels)
     rows = idx.shape[0]
     gd = np.ascontiguousarray(np.broadcast_to(np.asarray(gamma_d, dtype=np.float64), (rows,)))
     w_start = np.ascontiguousarray(np.broadcast_to(np.asarray(w0, dtype=np.float64), (rows,)))
     for name, arr in (("gamma_d", gd), ("w0", w_start)):
         if not np.all(np.isfinite(arr)):
-            raise ValueError(f"{name} must be finite, got {arr[~np.isfinite(arr)][0]}")
+            raise InputError(f"{name} must be finite, got {arr[~np.isfinite(arr)][0]}")
     w_start = np.clip(w_start, lo, hi)
     g0 = bank.output[idx]
     w_out = np.full((rows, int(max_pulses)), np.nan)
     g_out = np.full((rows, int(max_pulses)), np.nan)
     used = np.zeros(rows, dtype=np.int64)
-    T, u_min, u_max, inv, n = bank._grid()
+    T, u_min, u_max, inv, n = bank.kernel_grid()
     s = bank.state
     _control(idx, w_start, gd, RULES[rule], float(lam), float(sign), float(slope_max), lo, hi, float(tol),
              int(max_pulses), REVERSALS[reversal], T, u_min, u_max, inv, n, s.stack, s.psum, s.depth, s.last, bank.gain,

@@ -39,11 +39,13 @@ with no rewiring) are measured but never pulsed.
 
 from __future__ import annotations
 
+from collections import namedtuple
 from dataclasses import dataclass, fields
 
 import numpy as np
 
 from .._jit import inline_kernel, parallel_kernel, prange
+from ..declare import array_field, array_fields, pack_type
 from ..preisach.kernels import _clip, _everett, _move
 from .laws import _dead_zone, _next_amplitude, _weak
 
@@ -169,23 +171,56 @@ def _measure(c, g, slot, seed, sensor, target, tol, max_pulses, e_meas, status, 
     return e, reentered, True
 
 
+#: The control law and sensor, as ``_run_slots`` takes them: seed, ``POLICIES`` / ``RULES`` /
+#: ``REVERSALS`` codes, gain ``lambda``, sign of mu on Q, the largest sector bound, the clamp
+#: ``[lo, hi]`` (V), tolerance (nm), pulse limit, the sensor array (see ``_sense``), the capacitance
+#: (F) and the all-to-all crosstalk.
+Law = namedtuple("Law", "seed policy rule aware lam sign slope_max lo hi tol max_pulses sensor cap_f c_all")
+#: The mirror's wiring (``remnant.mirror.model.Mirror`` attributes of the same names): channels of each
+#: segment, drivers of each segment, channels of each driver, the driver of each channel, and the
+#: crosstalk rows (CSR).
+Wiring = namedtuple("Wiring", "seg_ch_ptr seg_ch seg_drv_ptr drv_ch_ptr drv_ch driver_of xt_ptr xt_idx xt_val")
+#: Scratch of the slot loop, per channel: input sum, touched flag, stack of touched channels, and the
+#: trace column of each channel (-1: not traced).
+Work = namedtuple("Work", "inp touched stack trace_of")
+#: What ``_run_slots`` writes per slot: per (slot, driver) ``channel, w, measured, true, error``; per
+#: (slot, segment) ``sum_e2, conv, max_e``; per (slot, traced channel) ``trace``.
+SlotRecord = namedtuple("SlotRecord", "channel w measured true error sum_e2 conv max_e trace")
+
+
 @parallel_kernel
-def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, lo, hi, tol, max_pulses, sensor,
-               cap_f, c_all,
-               seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, drv_ch, driver_of, xt_ptr, xt_idx, xt_val,
-               target, w_next, w_last, w_prev, g_prev, boost, kicks, e_meas, pulses, status, rr_ptr, drv_active,
-               seg_sum_e2, seg_conv, seg_maxe, seg_arg, seg_energy, seg_reentries, inp, touched, stack, trace_of,
-               T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops,
-               rec_ch, rec_w, rec_meas, rec_true, rec_err, rec_sum_e2, rec_conv_seg, rec_maxe_seg, rec_trace):
+def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain, offset, rec):
     """Run ``nslots`` slots from ``slot0`` on every segment (parallel over segments).
+
+    The arguments come in packs (namedtuples, unpacked here at no cost): ``law`` (:class:`Law`),
+    ``wiring`` (:class:`Wiring`), ``target`` (the remnant targets ``gamma_d``, (N,)), ``ctrl``
+    (:data:`SchedulerPack`, the arrays of a :class:`SchedulerState`), ``work`` (:class:`Work`),
+    ``grid`` (``ActuatorBank.kernel_grid()``), ``bank`` (:data:`~remnant.preisach.bank.BankPack`),
+    ``gain``, ``offset`` (per actuator) and ``rec`` (:class:`SlotRecord`).
 
     Writes per slot and driver the pulsed channel (-1 when idle), ``w``, the
     measured and true remnant and the error; per slot and segment the sum of
     squared errors, the converged count and max ``|e|``; for traced channels
     (``trace_of[c] >= 0``) the amplitude they felt in each slot into
-    ``rec_trace`` (which must come in zeroed). All state arrays are updated in
+    ``rec.trace`` (which must come in zeroed). All state arrays are updated in
     place.
     """
+    seed, policy, rule, aware = law.seed, law.policy, law.rule, law.aware
+    lam, sign, slope_max, lo, hi = law.lam, law.sign, law.slope_max, law.lo, law.hi
+    tol, max_pulses, sensor, cap_f, c_all = law.tol, law.max_pulses, law.sensor, law.cap_f, law.c_all
+    seg_ch_ptr, seg_ch, seg_drv_ptr = wiring.seg_ch_ptr, wiring.seg_ch, wiring.seg_drv_ptr
+    drv_ch_ptr, drv_ch, driver_of = wiring.drv_ch_ptr, wiring.drv_ch, wiring.driver_of
+    xt_ptr, xt_idx, xt_val = wiring.xt_ptr, wiring.xt_idx, wiring.xt_val
+    w_next, w_last, w_prev, g_prev, boost = ctrl.w_next, ctrl.w_last, ctrl.w_prev, ctrl.g_prev, ctrl.boost
+    kicks, e_meas, pulses, status = ctrl.kicks, ctrl.e_meas, ctrl.pulses, ctrl.status
+    rr_ptr, drv_active = ctrl.rr_ptr, ctrl.drv_active
+    seg_sum_e2, seg_conv, seg_maxe, seg_arg = ctrl.sum_e2, ctrl.conv, ctrl.max_e, ctrl.arg_e
+    seg_energy, seg_reentries = ctrl.energy_j, ctrl.reentries
+    inp, touched, stack, trace_of = work.inp, work.touched, work.stack, work.trace_of
+    T, u_min, u_max, inv_du, n = grid
+    S, P, depth, last, drops = bank.stack, bank.psum, bank.depth, bank.last, bank.drops
+    rec_ch, rec_w, rec_meas, rec_true, rec_err = rec.channel, rec.w, rec.measured, rec.true, rec.error
+    rec_sum_e2, rec_conv_seg, rec_maxe_seg, rec_trace = rec.sum_e2, rec.conv, rec.max_e, rec.trace
     nseg = seg_ch_ptr.shape[0] - 1
     for g_idx in prange(nseg):
         c0, c1 = seg_ch_ptr[g_idx], seg_ch_ptr[g_idx + 1]
@@ -343,15 +378,13 @@ def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, l
             rec_maxe_seg[s, g_idx] = seg_maxe[g_idx]
 
 
-#: the per-channel fields of SchedulerState (the others are per driver or per segment)
-CHANNEL_FIELDS = ("w_next", "w_last", "w_prev", "g_prev", "boost", "kicks", "e_meas", "pulses", "status")
-
-
 @dataclass
 class SchedulerState:
     """Struct-of-arrays state of the controller and scheduler (everything a resume needs).
 
-    Per channel (N,): ``w_next`` (next amplitude), ``w_last`` (last driver pulse),
+    Each array field declares its dtype, dims and units (:func:`remnant.declare.array_field`); the
+    store layout, the checkpoints and the kernel's argument pack (:data:`SchedulerPack`) derive from
+    these declarations. Per channel (N,): ``w_next`` (next amplitude), ``w_last`` (last driver pulse),
     ``w_prev``/``g_prev`` (the last pair, NaN when unusable; ``g_prev`` stays
     the remnant after the last own pulse), ``boost`` (step multiplier through
     a weak stretch), ``kicks`` (own pulses in a row whose overshoot crosstalk
@@ -360,26 +393,26 @@ class SchedulerState:
     1 converged, 2 out of pulses). Per driver (D,): ``rr_ptr`` (round-robin
     position), ``drv_active`` (active channels). Per segment (G,): ``sum_e2``, ``conv``, ``max_e``/``arg_e``
     (max ``|e|`` and who holds it),
-    ``energy_j``, ``reentries``. ``slot`` is the next slot to run.
+    ``energy_j``, ``reentries``. ``slot`` is the next slot to run (not an array: it advances).
     """
 
-    w_next: np.ndarray
-    w_last: np.ndarray
-    w_prev: np.ndarray
-    g_prev: np.ndarray
-    boost: np.ndarray
-    kicks: np.ndarray
-    e_meas: np.ndarray
-    pulses: np.ndarray
-    status: np.ndarray
-    rr_ptr: np.ndarray
-    drv_active: np.ndarray
-    sum_e2: np.ndarray
-    conv: np.ndarray
-    max_e: np.ndarray
-    arg_e: np.ndarray
-    energy_j: np.ndarray
-    reentries: np.ndarray
+    w_next: np.ndarray = array_field("float64", ("channel",), "V", "amplitude of the next pulse")
+    w_last: np.ndarray = array_field("float64", ("channel",), "V", "amplitude of the last driver pulse")
+    w_prev: np.ndarray = array_field("float64", ("channel",), "V", "amplitude of the last usable pair (NaN: none)")
+    g_prev: np.ndarray = array_field("float64", ("channel",), "nm", "remnant after the last own pulse")
+    boost: np.ndarray = array_field("float64", ("channel",), "1", "step multiplier through a weak stretch")
+    kicks: np.ndarray = array_field("int64", ("channel",), "1", "own pulses in a row knocked back past the target")
+    e_meas: np.ndarray = array_field("float64", ("channel",), "nm", "last measured error")
+    pulses: np.ndarray = array_field("int64", ("channel",), "1", "driver pulses used")
+    status: np.ndarray = array_field("int64", ("channel",), "1", "0 active, 1 converged, 2 out of pulses, 3 excluded")
+    rr_ptr: np.ndarray = array_field("int64", ("driver",), "1", "round-robin position")
+    drv_active: np.ndarray = array_field("int64", ("driver",), "1", "active channels of the driver")
+    sum_e2: np.ndarray = array_field("float64", ("segment",), "nm2", "sum of squared errors")
+    conv: np.ndarray = array_field("int64", ("segment",), "1", "channels within tolerance")
+    max_e: np.ndarray = array_field("float64", ("segment",), "nm", "max |e|")
+    arg_e: np.ndarray = array_field("int64", ("segment",), "1", "the channel holding max |e|")
+    energy_j: np.ndarray = array_field("float64", ("segment",), "J", "sum of C w^2 over the driver pulses")
+    reentries: np.ndarray = array_field("int64", ("segment",), "1", "converged channels pushed out again")
     slot: int = 0
 
     def copy(self) -> "SchedulerState":
@@ -387,4 +420,10 @@ class SchedulerState:
                                  for f in fields(self)})
 
     def arrays(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "slot"}
+        return {k: getattr(self, k) for k in array_fields(self)}
+
+
+#: the per-channel fields of SchedulerState (the others are per driver or per segment), as declared
+CHANNEL_FIELDS = tuple(array_fields(SchedulerState, ("channel",)))
+#: the kernel's argument pack of a SchedulerState, derived from its declaration
+SchedulerPack = pack_type(SchedulerState, "SchedulerPack", module=__name__)

@@ -25,11 +25,15 @@ from typing import Iterable, Protocol, runtime_checkable
 
 import numpy as np
 
+from ..declare import array_fields
+from ..errors import InputError
+from ..preisach.bank import BankState
+
 __all__ = ["RunInfo", "SlotBlock", "Snapshot", "Traces", "RunSummary", "Observer", "NullObserver",
            "CollectingObserver", "Broadcast", "ENGINE_STATE_FIELDS", "SLOT_FIELDS_2D", "SLOT_FIELDS_1D"]
 
-#: The arrays of an engine state (``remnant.preisach.bank.BankState`` field names).
-ENGINE_STATE_FIELDS = ("stack", "psum", "depth", "last", "drops")
+#: The arrays of an engine state, as ``remnant.preisach.bank.BankState`` declares them.
+ENGINE_STATE_FIELDS = tuple(array_fields(BankState))
 #: Per-slot arrays of shape (S, D), and of shape (S,), in a :class:`SlotBlock`.
 SLOT_FIELDS_2D = ("channel", "w", "measured", "true", "error")
 SLOT_FIELDS_1D = ("rms_error", "max_abs_error", "converged")
@@ -81,16 +85,16 @@ class RunInfo:
         """Raise ``ValueError`` naming the first field whose shape does not fit N, D, H, W."""
         n, d = int(self.channels), int(self.drivers)
         if n < 1 or d < 1:
-            raise ValueError(f"RunInfo needs channels >= 1 and drivers >= 1, got {n} and {d}")
+            raise InputError(f"RunInfo needs channels >= 1 and drivers >= 1, got {n} and {d}")
         h, w = len(self.pixel_y_mm), len(self.pixel_x_mm)
         want = {"positions_mm": (n, 2), "driver_of": (n,), "segment_of": (n,), "target_remnant": (n,),
                 "reachable": (n, 2), "aperture_mask": (h, w), "target_surface": (h, w)}
         for name, shape in want.items():
             got = np.shape(getattr(self, name))
             if got != shape:
-                raise ValueError(f"RunInfo.{name} has shape {got}, expected {shape}")
+                raise InputError(f"RunInfo.{name} has shape {got}, expected {shape}")
         if np.ndim(self.traced_channels) != 1:
-            raise ValueError("RunInfo.traced_channels must be 1-D")
+            raise InputError("RunInfo.traced_channels must be 1-D")
 
 
 @dataclass(frozen=True)
@@ -120,13 +124,13 @@ class SlotBlock:
         s = len(self)
         for name in SLOT_FIELDS_2D:
             if np.shape(getattr(self, name)) != (s, drivers):
-                raise ValueError(f"SlotBlock.{name} has shape {np.shape(getattr(self, name))}, "
+                raise InputError(f"SlotBlock.{name} has shape {np.shape(getattr(self, name))}, "
                                  f"expected {(s, drivers)}")
         for name in SLOT_FIELDS_1D:
             if np.shape(getattr(self, name)) != (s,):
-                raise ValueError(f"SlotBlock.{name} has shape {np.shape(getattr(self, name))}, expected {(s,)}")
+                raise InputError(f"SlotBlock.{name} has shape {np.shape(getattr(self, name))}, expected {(s,)}")
         if s > 1 and np.any(np.diff(self.slot) != 1):
-            raise ValueError("SlotBlock.slot must be consecutive slot indices")
+            raise InputError("SlotBlock.slot must be consecutive slot indices")
 
 
 @dataclass(frozen=True)
@@ -151,7 +155,7 @@ class Traces:
         c, t = len(self.channels), len(self.t_s)
         for name in ("u", "y"):
             if np.shape(getattr(self, name)) != (c, t):
-                raise ValueError(f"Traces.{name} has shape {np.shape(getattr(self, name))}, expected {(c, t)}")
+                raise InputError(f"Traces.{name} has shape {np.shape(getattr(self, name))}, expected {(c, t)}")
 
 
 @dataclass(frozen=True)
@@ -182,6 +186,22 @@ class RunSummary:
     SCALARS = ("status", "reason", "converged", "slots", "pulses", "mirror_time_s", "target_rms_nm",
                "residual_rms_nm", "residual_pv_nm", "max_abs_error_nm", "energy_j", "wall_s",
                "reentries", "unreachable")
+
+    @classmethod
+    def of(cls, result, engine_state: dict | None = None, controller_state: dict | None = None) -> "RunSummary":
+        """The summary of a complete run from its result (a :class:`remnant.shaping.ShapingResult`).
+
+        The one builder, for threaded and segmented runs alike; ``engine_state`` and
+        ``controller_state`` are the final state arrays when the recorder is to write them (a
+        segmented run's parts write their own).
+        """
+        return cls(status="complete", reason="", converged=result.converged, slots=result.slots,
+                   pulses=result.pulses, mirror_time_s=result.mirror_time_s, target_rms_nm=result.target_rms_nm,
+                   residual_rms_nm=result.residual_rms_nm, residual_pv_nm=result.residual_pv_nm,
+                   max_abs_error_nm=result.max_abs_error_nm, energy_j=result.energy_j, wall_s=result.wall_s,
+                   reentries=result.reentries, unreachable=result.unreachable, final_remnant=result.remnant,
+                   error=result.error, pulse_count=result.pulse_count, converged_flag=result.status == 1,
+                   engine_state=dict(engine_state or {}), controller_state=dict(controller_state or {}))
 
     def scalars(self) -> dict:
         """The JSON-able scalar part (no arrays)."""

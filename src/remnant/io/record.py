@@ -68,6 +68,7 @@ import numpy as np
 
 from .observers import (ENGINE_STATE_FIELDS, SLOT_FIELDS_2D, NullObserver, RunInfo, RunSummary, SlotBlock,
                         Snapshot, Traces)
+from ..errors import InputError, InputTypeError
 
 __all__ = ["ZarrRecorder", "RunStore", "open_run", "read_engine_state", "read_controller_state",
            "read_checkpoint_pointer", "FORMAT", "FORMAT_VERSION"]
@@ -128,14 +129,14 @@ def _check_target(path: str, overwrite: bool) -> None:
         if not overwrite:
             raise FileExistsError(f"run store {path} already exists; pass --overwrite to replace it")
         if not os.path.isdir(path):
-            raise ValueError(f"refusing to overwrite {path}: it is a file, not a Zarr run store")
+            raise InputError(f"refusing to overwrite {path}: it is a file, not a Zarr run store")
         if os.listdir(path) and not os.path.exists(os.path.join(path, "zarr.json")):
-            raise ValueError(f"refusing to overwrite {path}: it is a non-empty folder that is not a Zarr store")
+            raise InputError(f"refusing to overwrite {path}: it is a non-empty folder that is not a Zarr store")
         if not os.access(path, os.W_OK):
             raise PermissionError(f"cannot overwrite run store {path}: it is not writable")
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
-        raise ValueError(f"cannot create run store {path}: folder {folder} does not exist")
+        raise InputError(f"cannot create run store {path}: folder {folder} does not exist")
     if not os.access(folder, os.W_OK | os.X_OK):
         raise PermissionError(f"cannot create run store {path}: folder {folder} is not writable")
 
@@ -174,7 +175,7 @@ class ZarrRecorder(NullObserver):
         self.overwrite = bool(overwrite)
         if checkpoint_every is not None and (not isinstance(checkpoint_every, (int, np.integer))
                                              or checkpoint_every < 0):
-            raise ValueError(f"ZarrRecorder checkpoint_every must be a non-negative integer, got "
+            raise InputError(f"ZarrRecorder checkpoint_every must be a non-negative integer, got "
                              f"{checkpoint_every!r}")
         self.checkpoint_every = None if checkpoint_every is None else int(checkpoint_every)
         self._resume = None  # the checkpoint being resumed from (resume_from)
@@ -184,9 +185,9 @@ class ZarrRecorder(NullObserver):
         for name, v in (("shard_slots", shard_slots), ("chunk_slots", chunk_slots),
                         ("channel_chunk", channel_chunk)):
             if v is not None and (not isinstance(v, (int, np.integer)) or v < 1):
-                raise ValueError(f"ZarrRecorder {name} must be a positive integer, got {v!r}")
+                raise InputError(f"ZarrRecorder {name} must be a positive integer, got {v!r}")
         if shard_slots is not None and chunk_slots is not None and shard_slots % chunk_slots:
-            raise ValueError(f"ZarrRecorder shard_slots ({shard_slots}) must be a multiple of "
+            raise InputError(f"ZarrRecorder shard_slots ({shard_slots}) must be a multiple of "
                              f"chunk_slots ({chunk_slots})")
         self._shard_arg, self._chunk_arg, self._cc_arg = shard_slots, chunk_slots, channel_chunk
         _check_target(self.path, self.overwrite)
@@ -307,7 +308,7 @@ class ZarrRecorder(NullObserver):
             return
         first = int(block.slot[0])
         if self._next_slot is not None and first != self._next_slot:
-            raise ValueError(f"SlotBlock starts at slot {first}, expected {self._next_slot} (slots must be "
+            raise InputError(f"SlotBlock starts at slot {first}, expected {self._next_slot} (slots must be "
                              f"consecutive across blocks)")
         self._next_slot = first + s
         self._buf.append(block)
@@ -347,10 +348,10 @@ class ZarrRecorder(NullObserver):
         rem = np.asarray(snap.remnant, dtype=np.float64)
         surf = np.asarray(snap.surface, dtype=np.float64)
         if rem.shape != (info.channels,):
-            raise ValueError(f"Snapshot.remnant has shape {rem.shape}, expected {(info.channels,)}")
+            raise InputError(f"Snapshot.remnant has shape {rem.shape}, expected {(info.channels,)}")
         want = (len(info.pixel_y_mm), len(info.pixel_x_mm))
         if surf.shape != want:
-            raise ValueError(f"Snapshot.surface has shape {surf.shape}, expected {want}")
+            raise InputError(f"Snapshot.surface has shape {surf.shape}, expected {want}")
         g = self._group
         g["remnant"].append(rem[None], axis=0)
         g["surface"].append(surf[None], axis=0)
@@ -373,7 +374,7 @@ class ZarrRecorder(NullObserver):
                         fill=np.nan, units="nm")
             self._traced = ch
         elif not np.array_equal(ch, self._traced):
-            raise ValueError(f"Traces.channels changed from {self._traced.tolist()} to {ch.tolist()}")
+            raise InputError(f"Traces.channels changed from {self._traced.tolist()} to {ch.tolist()}")
         g["time"].append(np.asarray(tr.t_s, dtype=np.float64), axis=0)
         g["trace_u"].append(np.asarray(tr.u, dtype=np.float64), axis=1)
         g["trace_y"].append(np.asarray(tr.y, dtype=np.float64), axis=1)
@@ -381,14 +382,14 @@ class ZarrRecorder(NullObserver):
     def finish(self, summary: RunSummary) -> None:
         self._require_started("finish")
         if summary.status not in ("complete", "failed"):
-            raise ValueError(f"RunSummary.status must be 'complete' or 'failed', got {summary.status!r}")
+            raise InputError(f"RunSummary.status must be 'complete' or 'failed', got {summary.status!r}")
         info, g = self._info, self._group
         n, cc = int(info.channels), self.channel_chunk
         self._flush_slots(whole_shards_only=False)
         for name, (field, dt, _, _) in _FINAL.items():
             values = np.asarray(getattr(summary, field))
             if values.shape != (n,):
-                raise ValueError(f"RunSummary.{field} has shape {values.shape}, expected {(n,)}")
+                raise InputError(f"RunSummary.{field} has shape {values.shape}, expected {(n,)}")
             g[name][...] = values.astype(dt, copy=False)
         if summary.engine_state:
             es = g.create_group("engine_state", attributes={"fields": list(summary.engine_state)})
@@ -408,7 +409,7 @@ class ZarrRecorder(NullObserver):
 
     def _state_array(self, group, key, a, n, cc, second_dim):
         if a.ndim == 0 or a.shape[0] != n:
-            raise ValueError(f"state array {key!r} has shape {a.shape}; its first axis must be the {n} channels")
+            raise InputError(f"state array {key!r} has shape {a.shape}; its first axis must be the {n} channels")
         dims = ("channel",) + tuple(second_dim if (second_dim and i == 1) else f"{key}_dim{i}"
                                     for i in range(1, a.ndim))
         self._array(key, a.shape, a.dtype.str if a.dtype.kind != "b" else "bool", dims,
@@ -464,7 +465,7 @@ class ZarrRecorder(NullObserver):
             return False
         slot = int(ck["slot"])
         if self._next_slot is not None and self._next_slot != slot:
-            raise ValueError(f"checkpoint at slot {slot}, but the recorder has slots up to {self._next_slot - 1}")
+            raise InputError(f"checkpoint at slot {slot}, but the recorder has slots up to {self._next_slot - 1}")
         if self.checkpoint_every is None:
             due = self._written != self._ck_written
         else:
@@ -543,7 +544,7 @@ class ZarrRecorder(NullObserver):
 
         store = open_run(path)
         if store.status == "complete":
-            raise ValueError(f"run store {store.path} is complete: there is nothing to resume")
+            raise InputError(f"run store {store.path} is complete: there is nothing to resume")
         ch = store.attrs.get("chunking", {})
         every = store.attrs.get("checkpointing", {}).get("every")
         rec = cls(path, overwrite=True, shard_slots=ch.get("shard_slots"), chunk_slots=ch.get("chunk_slots"),
@@ -556,7 +557,7 @@ class ZarrRecorder(NullObserver):
                 rec.finalize_only = True
                 rec.resume_state = None
                 return rec
-            raise ValueError(f"run store {store.path} has no checkpoint to resume from (status {store.status}; "
+            raise InputError(f"run store {store.path} has no checkpoint to resume from (status {store.status}; "
                              f"the run stopped before its first one): start it again with `remnant run`")
         rec._resume = rec.resume_state = ck
         return rec
@@ -571,7 +572,7 @@ class ZarrRecorder(NullObserver):
         attrs = g.attrs.asdict()
         for key in ("channels", "drivers"):
             if int(attrs.get(key, -1)) != int(getattr(info, key)):
-                raise ValueError(f"cannot resume {self.path}: the store has {key} = {attrs.get(key)}, "
+                raise InputError(f"cannot resume {self.path}: the store has {key} = {attrs.get(key)}, "
                                  f"the rebuilt run {getattr(info, key)}")
         ch = attrs.get("chunking", {})
         self.chunk_slots, self.shard_slots = int(ch["chunk_slots"]), int(ch["shard_slots"])
@@ -675,7 +676,7 @@ def read_checkpoint_pointer(path) -> dict | None:
     except FileNotFoundError:
         return None
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"run store {path}: unreadable checkpoint pointer ({exc})") from None
+        raise InputError(f"run store {path}: unreadable checkpoint pointer ({exc})") from None
 
 
 def _load_checkpoint(path: str, group) -> dict | None:
@@ -684,11 +685,11 @@ def _load_checkpoint(path: str, group) -> dict | None:
         return None
     name = ptr.get("group")
     if name not in _CK_GROUPS or name not in group:
-        raise ValueError(f"run store {path}: the checkpoint pointer names {name!r}, which is missing")
+        raise InputError(f"run store {path}: the checkpoint pointer names {name!r}, which is missing")
     grp = group[name]
     meta = grp.attrs.asdict()
     if meta.get("seq") != ptr.get("seq") or meta.get("slot") != ptr.get("slot"):
-        raise ValueError(f"run store {path}: checkpoint {name} does not match its pointer (seq "
+        raise InputError(f"run store {path}: checkpoint {name} does not match its pointer (seq "
                          f"{meta.get('seq')} != {ptr.get('seq')})")
     out = {"meta": meta, "traced": np.asarray(grp["traced"][...])}
     for section in _CK_SECTIONS:
@@ -737,10 +738,10 @@ class RunStore:
         try:
             self.group = zarr.open_group(self.path, mode="r")
         except Exception as exc:
-            raise ValueError(f"{self.path} is not a Zarr store ({type(exc).__name__}: {exc})") from None
+            raise InputTypeError(f"{self.path} is not a Zarr store ({type(exc).__name__}: {exc})") from None
         self.attrs = self.group.attrs.asdict()
         if self.attrs.get("format") != FORMAT:
-            raise ValueError(f"{self.path} is a Zarr store but not a remnant run store")
+            raise InputError(f"{self.path} is a Zarr store but not a remnant run store")
 
     # attributes
     @property
@@ -835,11 +836,11 @@ class RunStore:
         """The final engine state {stack, psum, depth, last, drops}; ValueError if there is none."""
         state = self._group_arrays("engine_state")
         if not state:
-            raise ValueError(f"run store {self.path} has no final engine state (status {self.status}); "
+            raise InputError(f"run store {self.path} has no final engine state (status {self.status}); "
                              f"only a run that reached finish() can be continued")
         missing = [k for k in ENGINE_STATE_FIELDS if k not in state]
         if missing:
-            raise ValueError(f"run store {self.path}: engine state lacks {', '.join(missing)}")
+            raise InputError(f"run store {self.path}: engine state lacks {', '.join(missing)}")
         return state
 
     def controller_state(self) -> dict:

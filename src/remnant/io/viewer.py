@@ -32,6 +32,7 @@ from urllib.parse import urlparse
 import numpy as np
 
 from .observers import NullObserver, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
+from ..errors import InputError
 
 __all__ = ["RerunViewer", "replay", "default_blueprint", "diverging_rgba", "display_available",
            "DEFAULT_URL"]
@@ -43,6 +44,12 @@ DEFAULT_URL = f"rerun+http://127.0.0.1:{DEFAULT_PORT}/proxy"
 _RDBU = np.array([[5, 48, 97], [33, 102, 172], [67, 147, 195], [146, 197, 222], [209, 229, 240],
                   [247, 247, 247], [253, 219, 199], [244, 165, 130], [214, 96, 77], [178, 24, 43],
                   [103, 0, 31]], dtype=np.float64)
+
+
+def colour_tolerance(scenario) -> float:
+    """The tolerance ``tol_nm`` of a run's scenario (1.0 when it has none): the knee of the error colours."""
+    tol = scenario.get("tol_nm") if isinstance(scenario, dict) else None
+    return float(tol) if isinstance(tol, (int, float)) and not isinstance(tol, bool) and tol > 0 else 1.0
 
 
 def diverging_rgba(values, scale: float, log_tol: float | None = None) -> np.ndarray:
@@ -153,7 +160,7 @@ class RerunViewer(NullObserver):
         self.flush_timeout_s = float(flush_timeout_s)
         self.decimate = int(decimate)
         if self.decimate < 1:
-            raise ValueError(f"RerunViewer decimate must be >= 1, got {decimate}")
+            raise InputError(f"RerunViewer decimate must be >= 1, got {decimate}")
         self.url = None
         self.messages: list[str] = []
         self._info: RunInfo | None = None
@@ -162,7 +169,7 @@ class RerunViewer(NullObserver):
         if self.rrd is not None:
             folder = os.path.dirname(os.path.abspath(self.rrd))
             if not os.path.isdir(folder):
-                raise ValueError(f"cannot write {self.rrd}: folder {folder} does not exist")
+                raise InputError(f"cannot write {self.rrd}: folder {folder} does not exist")
             if not os.access(folder, os.W_OK):
                 raise PermissionError(f"cannot write {self.rrd}: folder {folder} is not writable")
         rerun_off = os.environ.get("RERUN", "").strip().lower() in ("off", "0", "false", "no")
@@ -219,8 +226,7 @@ class RerunViewer(NullObserver):
         self._surface_scale = float(np.abs(finite).max()) if finite.size and np.abs(finite).max() > 0 else 1.0
         tr = np.asarray(info.target_remnant, dtype=np.float64)
         self._error_scale = float(np.abs(tr).max()) if tr.size and np.abs(tr).max() > 0 else 1.0
-        tol = info.scenario.get("tol") if isinstance(info.scenario, dict) else None
-        self._tol = float(tol) if isinstance(tol, (int, float)) and tol > 0 else 1.0
+        self._tol = colour_tolerance(info.scenario)
         # actuator positions in image pixel coordinates, so that they overlay the height map
         px = np.interp(info.positions_mm[:, 0], info.pixel_x_mm, np.arange(w, dtype=np.float64))
         py = np.interp(info.positions_mm[:, 1], info.pixel_y_mm, np.arange(h, dtype=np.float64))

@@ -12,6 +12,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
+from ..errors import InputError
 
 def _arrays_dir() -> Path:
     """The shipped arrays: inside the installed package, or ``arrays/`` of a source checkout."""
@@ -218,12 +219,12 @@ def validate(data: dict, source: Path | None = None, text: str = "") -> ArraySpe
     for key, value in data.items():
         if isinstance(value, dict):
             if key not in sections:
-                raise ValueError(f"{where}unknown section [{key}]{_suggest(key, sections)}; "
+                raise InputError(f"{where}unknown section [{key}]{_suggest(key, sections)}; "
                                  f"allowed: {', '.join(sorted(sections))}")
         elif key in sections:
-            raise ValueError(f"{where}{key} must be a table ([{key}] section), got {value!r}")
+            raise InputError(f"{where}{key} must be a table ([{key}] section), got {value!r}")
         elif key not in SCHEMA[""]:
-            raise ValueError(f"{where}unknown top-level key {key!r}{_suggest(key, list(SCHEMA['']) + list(sections))}")
+            raise InputError(f"{where}unknown top-level key {key!r}{_suggest(key, list(SCHEMA['']) + list(sections))}")
     for sec, keys in SCHEMA.items():
         given = data if sec == "" else data.get(sec, {})
         res = {}
@@ -231,36 +232,36 @@ def validate(data: dict, source: Path | None = None, text: str = "") -> ArraySpe
             if sec == "" and isinstance(value, dict):
                 continue
             if key not in keys:
-                raise ValueError(f"{where}unknown key {sec + '.' if sec else ''}{key}{_suggest(key, keys)}; "
+                raise InputError(f"{where}unknown key {sec + '.' if sec else ''}{key}{_suggest(key, keys)}; "
                                  f"allowed: {', '.join(keys)}")
         for key, (check, default) in keys.items():
             label = f"{sec}.{key}" if sec else key
             if key in given and not (given[key] is None and default is None):
                 err = check(label, given[key])
                 if err:
-                    raise ValueError(f"{where}{err}")
+                    raise InputError(f"{where}{err}")
                 res[key] = given[key]
             elif default is ...:
-                raise ValueError(f"{where}missing required key {label}")
+                raise InputError(f"{where}missing required key {label}")
             else:
                 res[key] = default
         out[sec] = res
     mat = out["material"]
     if (mat["name"] is None) == (mat["file"] is None):
-        raise ValueError(f"{where}[material] needs exactly one of name (one of {', '.join(_MATERIALS)}) or file "
+        raise InputError(f"{where}[material] needs exactly one of name (one of {', '.join(_MATERIALS)}) or file "
                          "(a .npz written by Material.save)")
     inf = out["influence"]
     if inf["kind"] == "matrix" and not inf["matrix"]:
-        raise ValueError(f"{where}influence.kind = 'matrix' needs influence.matrix = 'FILE.npz'")
+        raise InputError(f"{where}influence.kind = 'matrix' needs influence.matrix = 'FILE.npz'")
     lo, hi = out["pulse"]["clamp_V"]
     if not lo < 0 < hi:
-        raise ValueError(f"{where}pulse.clamp_V must straddle 0 ([beta2 < 0, alpha2 > 0]), got {[lo, hi]}")
+        raise InputError(f"{where}pulse.clamp_V must straddle 0 ([beta2 < 0, alpha2 > 0]), got {[lo, hi]}")
     spec = ArraySpec(name=out[""]["name"], description=out[""]["description"], source=source, text=text,
                      **{sec: out[sec] for sec in sections})
     for sec, key in (("material", "file"), ("crosstalk", "matrix"), ("influence", "matrix")):
         name = getattr(spec, sec)[key]
         if name and not spec.resolve(name).is_file():
-            raise ValueError(f"{where}{sec}.{key}: file {spec.resolve(name)} does not exist")
+            raise InputError(f"{where}{sec}.{key}: file {spec.resolve(name)} does not exist")
     return spec
 
 
@@ -273,12 +274,12 @@ def load_array(path) -> ArraySpec:
             p = shipped
     if not p.is_file():
         names = ", ".join(sorted(x.stem for x in ARRAYS_DIR.glob("*.toml")))
-        raise ValueError(f"array file {path} does not exist (shipped arrays: {names})")
+        raise InputError(f"array file {path} does not exist (shipped arrays: {names})")
     text = p.read_text()
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{p}: malformed TOML: {exc}") from None
+        raise InputError(f"{p}: malformed TOML: {exc}") from None
     return validate(data, source=p, text=text)
 
 

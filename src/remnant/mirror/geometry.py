@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
+from ..errors import InputError
 
 
 @dataclass(frozen=True)
@@ -74,7 +75,7 @@ def _grid_points(kind: str, nx: int, ny: int, pitch: float):
         x = (c - (nx - 1) / 2 + 0.5 * (r % 2) - 0.25) * pitch
         y = (r - (ny - 1) / 2) * dy
     else:
-        raise ValueError(f"geometry.layout must be 'square' or 'hex', got {kind!r}")
+        raise InputError(f"geometry.layout must be 'square' or 'hex', got {kind!r}")
     return np.stack([x, y], axis=1), np.stack([r, c], axis=1)
 
 
@@ -101,16 +102,16 @@ def make_layout(kind: str, nx: int, ny: int, pitch_mm: float, aperture_radius_mm
     """
     for name, v in (("nx", nx), ("ny", ny), ("segments[0]", segments[0]), ("segments[1]", segments[1])):
         if int(v) != v or v < 1:
-            raise ValueError(f"geometry.{name} must be a positive integer, got {v!r}")
+            raise InputError(f"geometry.{name} must be a positive integer, got {v!r}")
     if not (np.isfinite(pitch_mm) and pitch_mm > 0):
-        raise ValueError(f"geometry.pitch_mm must be a positive number, got {pitch_mm!r}")
+        raise InputError(f"geometry.pitch_mm must be a positive number, got {pitch_mm!r}")
     pts, grid = _grid_points(kind, int(nx), int(ny), float(pitch_mm))
     if aperture_radius_mm is not None:
         if not (np.isfinite(aperture_radius_mm) and aperture_radius_mm > 0):
-            raise ValueError(f"geometry.aperture_radius_mm must be a positive number, got {aperture_radius_mm!r}")
+            raise InputError(f"geometry.aperture_radius_mm must be a positive number, got {aperture_radius_mm!r}")
         keep = np.hypot(pts[:, 0], pts[:, 1]) <= aperture_radius_mm * (1 + 1e-12)
         if not keep.any():
-            raise ValueError(f"geometry: the aperture of radius {aperture_radius_mm} mm holds no actuator "
+            raise InputError(f"geometry: the aperture of radius {aperture_radius_mm} mm holds no actuator "
                              f"(pitch {pitch_mm} mm); enlarge aperture_radius_mm")
         pts, grid = pts[keep], grid[keep]
         radius = float(aperture_radius_mm)

@@ -6,12 +6,13 @@ from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
+from ..errors import InputError
 
 
 def gaussian_sigma(pitch_mm: float, coupling: float) -> float:
     """Width of a Gaussian influence with ``coupling`` at one pitch: ``pitch / sqrt(-2 ln c)``."""
     if not 0 < coupling < 1:
-        raise ValueError(f"influence.coupling must lie in (0, 1), got {coupling}")
+        raise InputError(f"influence.coupling must lie in (0, 1), got {coupling}")
     return pitch_mm / np.sqrt(-2.0 * np.log(coupling))
 
 
@@ -38,7 +39,7 @@ def gaussian_influence(positions_mm: np.ndarray, px_mm: np.ndarray, py_mm: np.nd
     """
     sigma = gaussian_sigma(pitch_mm, coupling)
     if not cutoff_pitches > 0:
-        raise ValueError(f"influence.cutoff_pitches must be positive, got {cutoff_pitches}")
+        raise InputError(f"influence.cutoff_pitches must be positive, got {cutoff_pitches}")
     dx = px_mm[1] - px_mm[0] if px_mm.size > 1 else pitch_mm
     dy = py_mm[1] - py_mm[0] if py_mm.size > 1 else pitch_mm
     rad = cutoff_pitches * pitch_mm
@@ -68,14 +69,14 @@ def load_influence(path, pixels: int, channels: int) -> sp.csr_matrix:
     """
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"influence matrix file {path} does not exist")
+        raise InputError(f"influence matrix file {path} does not exist")
     try:
         A = sp.load_npz(path) if path.suffix == ".npz" else sp.csr_matrix(np.load(path, allow_pickle=False))
     except Exception as exc:
-        raise ValueError(f"cannot read influence matrix {path}: {exc}") from None
+        raise InputError(f"cannot read influence matrix {path}: {exc}") from None
     if A.shape != (pixels, channels):
-        raise ValueError(f"influence matrix {path} has shape {A.shape}, expected (pixels={pixels}, "
+        raise InputError(f"influence matrix {path} has shape {A.shape}, expected (pixels={pixels}, "
                          f"channels={channels}) for this array's pixel grid")
     if not np.all(np.isfinite(A.data)):
-        raise ValueError(f"influence matrix {path} holds NaN or inf")
+        raise InputError(f"influence matrix {path} holds NaN or inf")
     return A.tocsr()

@@ -13,6 +13,7 @@ from .arrayfile import ArraySpec
 from .geometry import Layout, make_layout
 from .influence import gaussian_influence, load_influence
 from .targets import PixelGrid, pixel_grid
+from ..errors import InputError
 
 
 @dataclass(frozen=True)
@@ -109,7 +110,7 @@ def material_and_gain(spec: ArraySpec, count: int):
     material = material_of(spec)
     lo, hi = spec.pulse["clamp_V"]
     if lo < material.u_min or hi > material.u_max:
-        raise ValueError(f"pulse.clamp_V = {[lo, hi]} leaves the material's input range "
+        raise InputError(f"pulse.clamp_V = {[lo, hi]} leaves the material's input range "
                          f"[{material.u_min:g}, {material.u_max:g}] V")
     rng = np.random.default_rng(int(spec.material["seed"]))
     spread = float(spec.material["gain_spread"])
@@ -124,7 +125,7 @@ def _wiring(layout: Layout, drivers: int, wiring: str):
     for g in range(layout.segments):
         ch = np.flatnonzero(layout.segment_of == g)
         if ch.size < drivers:
-            raise ValueError(f"drivers.count = {drivers} exceeds the {ch.size} channels of a segment; "
+            raise InputError(f"drivers.count = {drivers} exceeds the {ch.size} channels of a segment; "
                              "use fewer drivers")
         if wiring == "interleaved":
             local = np.arange(ch.size) % drivers
@@ -147,7 +148,7 @@ def _faults(spec: ArraySpec, layout: Layout, driver_of: np.ndarray, drivers: int
     dead = np.zeros(N, dtype=bool)
     listed = np.asarray(f["dead_channels"], dtype=np.int64)
     if listed.size and listed.max() >= N:
-        raise ValueError(f"faults.dead_channels: channel {int(listed.max())} is out of range 0..{N - 1}")
+        raise InputError(f"faults.dead_channels: channel {int(listed.max())} is out of range 0..{N - 1}")
     dead[listed] = True
     if f["dead_fraction"]:
         rng = np.random.default_rng(int(f["seed"]))
@@ -156,7 +157,7 @@ def _faults(spec: ArraySpec, layout: Layout, driver_of: np.ndarray, drivers: int
     total = layout.segments * drivers
     failed = sorted(set(int(d) for d in f["failed_drivers"]))
     if failed and failed[-1] >= total:
-        raise ValueError(f"faults.failed_drivers: driver {failed[-1]} is out of range 0..{total - 1}")
+        raise InputError(f"faults.failed_drivers: driver {failed[-1]} is out of range 0..{total - 1}")
     orphaned = np.zeros(N, dtype=bool)
     driver_of = driver_of.copy()
     rewired = 0
@@ -181,20 +182,20 @@ def _crosstalk(spec: ArraySpec, layout: Layout):
         try:
             C = sp.load_npz(path) if path.suffix == ".npz" else sp.csr_matrix(np.load(path, allow_pickle=False))
         except Exception as exc:
-            raise ValueError(f"crosstalk.matrix: cannot read {path}: {exc}") from None
+            raise InputError(f"crosstalk.matrix: cannot read {path}: {exc}") from None
         if C.shape != (N, N):
-            raise ValueError(f"crosstalk.matrix {path} has shape {C.shape}, expected ({N}, {N})")
+            raise InputError(f"crosstalk.matrix {path} has shape {C.shape}, expected ({N}, {N})")
         C = C.tocsr()
         C.setdiag(0.0)
         C.eliminate_zeros()
         if C.nnz and (not np.all(np.isfinite(C.data)) or np.abs(C.data).max() >= 1):
-            raise ValueError(f"crosstalk.matrix {path}: coefficients must be finite with |c| < 1")
+            raise InputError(f"crosstalk.matrix {path}: coefficients must be finite with |c| < 1")
         C = C.tocoo()
         # segments run in parallel and share nothing: a coupling across them would race
         across = layout.segment_of[C.row] != layout.segment_of[C.col]
         if across.any():
             k = int(np.flatnonzero(across)[0])
-            raise ValueError(f"crosstalk.matrix {path}: c[{C.row[k]}, {C.col[k]}] couples channels of segments "
+            raise InputError(f"crosstalk.matrix {path}: c[{C.row[k]}, {C.col[k]}] couples channels of segments "
                              f"{layout.segment_of[C.row[k]]} and {layout.segment_of[C.col[k]]}; crosstalk must "
                              f"stay inside a segment ({int(across.sum())} such entries)")
     else:

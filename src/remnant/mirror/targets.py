@@ -13,6 +13,7 @@ from scipy.optimize import lsq_linear
 from .._blas import one_blas_thread
 from . import zernike
 from .geometry import Layout
+from ..errors import InputError
 
 
 @dataclass(frozen=True)
@@ -54,7 +55,7 @@ class PixelGrid:
 def pixel_grid(layout: Layout, pixels_per_pitch: float = 2.0) -> PixelGrid:
     """Pixels at ``pitch / pixels_per_pitch`` over every segment's aperture."""
     if not pixels_per_pitch > 0:
-        raise ValueError(f"surface.pixels_per_pitch must be positive, got {pixels_per_pitch}")
+        raise InputError(f"surface.pixels_per_pitch must be positive, got {pixels_per_pitch}")
     step = layout.pitch_mm / pixels_per_pitch
     pos = layout.positions_mm
     lo = pos.min(axis=0) - layout.pitch_mm / 2
@@ -124,9 +125,9 @@ def parse_target(spec: str, grid: PixelGrid, channels: int) -> Target:
         try:
             value = float(spec.split("=", 1)[1])
         except ValueError:
-            raise ValueError(f"cannot read target {spec!r}; write remnant=NM, e.g. remnant=250") from None
+            raise InputError(f"cannot read target {spec!r}; write remnant=NM, e.g. remnant=250") from None
         if not np.isfinite(value):
-            raise ValueError(f"target remnant must be finite, got {value}")
+            raise InputError(f"target remnant must be finite, got {value}")
         return Target(spec=spec, remnant=np.full(channels, value))
     path_part = spec.split("@")[0]
     if low.startswith("z") and not Path(path_part).suffix:
@@ -136,7 +137,7 @@ def parse_target(spec: str, grid: PixelGrid, channels: int) -> Target:
         return Target(spec=spec, surface=surf)
     path = Path(path_part)
     if not path.is_file():
-        raise ValueError(f"target {spec!r} is neither Zernike terms (like Z4=120) nor an existing file")
+        raise InputError(f"target {spec!r} is neither Zernike terms (like Z4=120) nor an existing file")
     if path.suffix == ".csv" and _is_channel_csv(path):
         return Target(spec=spec, remnant=_read_channel_csv(path, channels))
     img = _read_height_map(path, spec)
@@ -159,15 +160,15 @@ def _read_channel_csv(path: Path, channels: int) -> np.ndarray:
         try:
             c, v = int(row[0]), float(row[1])
         except (ValueError, IndexError):
-            raise ValueError(f"{path}:{ln}: expected 'channel,remnant_nm', got {','.join(row)!r}") from None
+            raise InputError(f"{path}:{ln}: expected 'channel,remnant_nm', got {','.join(row)!r}") from None
         if not 0 <= c < channels:
-            raise ValueError(f"{path}:{ln}: channel {c} is out of range 0..{channels - 1}")
+            raise InputError(f"{path}:{ln}: channel {c} is out of range 0..{channels - 1}")
         if not np.isfinite(v):
-            raise ValueError(f"{path}:{ln}: remnant of channel {c} is {v}; give a finite value in nm")
+            raise InputError(f"{path}:{ln}: remnant of channel {c} is {v}; give a finite value in nm")
         out[c] = v
     missing = np.flatnonzero(np.isnan(out))
     if missing.size:
-        raise ValueError(f"{path}: no remnant for channel {missing[0]} ({missing.size} channels missing)")
+        raise InputError(f"{path}: no remnant for channel {missing[0]} ({missing.size} channels missing)")
     return out
 
 
@@ -185,16 +186,16 @@ def _read_height_map(path: Path, spec: str) -> np.ndarray:
             pv = float(spec.split("@")[1]) if "@" in spec else 200.0
             img = (gray - 0.5 * (gray.max() + gray.min())) * (pv / max(np.ptp(gray), 1e-12))
         else:
-            raise ValueError(f"height map {path} must be .npy, .csv or .png")
+            raise InputError(f"height map {path} must be .npy, .csv or .png")
     except ValueError:
         raise
     except Exception as exc:
-        raise ValueError(f"cannot read height map {path}: {exc}") from None
+        raise InputError(f"cannot read height map {path}: {exc}") from None
     img = np.asarray(img, dtype=float)
     if img.ndim != 2 or min(img.shape) < 2:
-        raise ValueError(f"height map {path} must be a 2-D array of at least 2x2, got shape {img.shape}")
+        raise InputError(f"height map {path} must be a 2-D array of at least 2x2, got shape {img.shape}")
     if not np.all(np.isfinite(img)):
-        raise ValueError(f"height map {path} holds NaN or inf")
+        raise InputError(f"height map {path} holds NaN or inf")
     return img
 
 
@@ -247,7 +248,7 @@ def solve_remnants(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np
     """
     P, N = A.shape
     if surface.shape != (P,):
-        raise ValueError(f"target surface has {surface.shape} pixels, expected ({P},)")
+        raise InputError(f"target surface has {surface.shape} pixels, expected ({P},)")
     ones = sp.csr_matrix(np.ones((P, 1)))
     Aug = sp.hstack([A, ones]).tocsr()
     free = lsq_linear(Aug, surface, method="trf", lsq_solver="lsmr", tol=tol, max_iter=2000)

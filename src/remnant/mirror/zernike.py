@@ -5,6 +5,7 @@ from __future__ import annotations
 from math import factorial
 
 import numpy as np
+from ..errors import InputError
 
 MAX_NOLL = 1000
 
@@ -15,7 +16,7 @@ def noll_to_nm(j: int) -> tuple[int, int]:
     ``m > 0`` is a cosine mode, ``m < 0`` a sine mode (even ``j`` cosine, odd ``j`` sine).
     """
     if isinstance(j, bool) or int(j) != j or not 1 <= j <= MAX_NOLL:
-        raise ValueError(f"unknown Zernike index Z{j}: Noll indices run from Z1 (piston) to Z{MAX_NOLL}")
+        raise InputError(f"unknown Zernike index Z{j}: Noll indices run from Z1 (piston) to Z{MAX_NOLL}")
     j = int(j)
     n, j1 = 0, j - 1
     while j1 > n:
@@ -53,20 +54,20 @@ def parse_modes(spec: str) -> dict[int, float]:
     modes: dict[int, float] = {}
     terms = [t.strip() for t in spec.split(",") if t.strip()]
     if not terms:
-        raise ValueError(f"empty Zernike target {spec!r}; write it like Z4=120,Z7=-30 (nm RMS)")
+        raise InputError(f"empty Zernike target {spec!r}; write it like Z4=120,Z7=-30 (nm RMS)")
     for term in terms:
         key, sep, val = term.partition("=")
         key = key.strip()
         if not sep or not key[:1] in ("Z", "z") or not key[1:].isdigit():
-            raise ValueError(f"cannot read Zernike term {term!r}; write it like Z4=120 (Noll index = nm RMS)")
+            raise InputError(f"cannot read Zernike term {term!r}; write it like Z4=120 (Noll index = nm RMS)")
         j = int(key[1:])
         noll_to_nm(j)
         try:
             amp = float(val)
         except ValueError:
-            raise ValueError(f"amplitude of {key} must be a number in nm, got {val.strip()!r}") from None
+            raise InputError(f"amplitude of {key} must be a number in nm, got {val.strip()!r}") from None
         if not np.isfinite(amp):
-            raise ValueError(f"amplitude of {key} must be finite, got {amp}")
+            raise InputError(f"amplitude of {key} must be finite, got {amp}")
         modes[j] = modes.get(j, 0.0) + amp
     return modes
 

@@ -7,8 +7,10 @@ from typing import Sequence, Union
 
 import numpy as np
 
+from ..declare import array_field, pack_type
 from . import kernels as K
 from .material import Material
+from ..errors import InputError, InputTypeError
 
 DEFAULT_CAPACITY = 32
 
@@ -39,11 +41,11 @@ class Interface:
         try:
             x = np.atleast_1d(np.asarray(extrema, dtype=np.float64))
         except (TypeError, ValueError):
-            raise ValueError(f"Interface extrema must be real numbers, got {extrema!r}") from None
+            raise InputError(f"Interface extrema must be real numbers, got {extrema!r}") from None
         if x.ndim != 1:
-            raise ValueError(f"Interface extrema must be a 1-D sequence, got shape {x.shape}")
+            raise InputError(f"Interface extrema must be a 1-D sequence, got shape {x.shape}")
         if start not in ("negative", "positive"):
-            raise ValueError(f"Interface start must be 'negative' or 'positive', got {start!r}")
+            raise InputError(f"Interface start must be 'negative' or 'positive', got {start!r}")
         object.__setattr__(self, "extrema", tuple(float(v) for v in x))
         object.__setattr__(self, "start", start)
 
@@ -52,9 +54,9 @@ class Interface:
         x = self.extrema
         for k, v in enumerate(x):
             if not np.isfinite(v):
-                raise ValueError(f"Interface extrema[{k}] is {v}: turning points must be finite")
+                raise InputError(f"Interface extrema[{k}] is {v}: turning points must be finite")
             if not u_min <= v <= u_max:
-                raise ValueError(f"Interface extrema[{k}] = {v:g} is outside the input range "
+                raise InputError(f"Interface extrema[{k}] = {v:g} is outside the input range "
                                  f"[{u_min:g}, {u_max:g}]")
         prev = u_min if self.start == "negative" else u_max
         lo, hi = u_min, u_max  # the previous minimum and maximum
@@ -62,18 +64,18 @@ class Interface:
         for k, v in enumerate(x):
             if rising:
                 if not v > prev:
-                    raise ValueError(f"Interface extrema[{k}] = {v:g} must rise above the previous "
+                    raise InputError(f"Interface extrema[{k}] = {v:g} must rise above the previous "
                                      f"turning point {prev:g} (turning points alternate)")
                 if v > hi:
-                    raise ValueError(f"Interface extrema[{k}] = {v:g} exceeds the earlier maximum {hi:g}: "
+                    raise InputError(f"Interface extrema[{k}] = {v:g} exceeds the earlier maximum {hi:g}: "
                                      "maxima of a staircase must not increase")
                 hi = v
             else:
                 if not v < prev:
-                    raise ValueError(f"Interface extrema[{k}] = {v:g} must fall below the previous "
+                    raise InputError(f"Interface extrema[{k}] = {v:g} must fall below the previous "
                                      f"turning point {prev:g} (turning points alternate)")
                 if v < lo:
-                    raise ValueError(f"Interface extrema[{k}] = {v:g} is below the earlier minimum {lo:g}: "
+                    raise InputError(f"Interface extrema[{k}] = {v:g} is below the earlier minimum {lo:g}: "
                                      "minima of a staircase must not decrease")
                 lo = v
             prev = v
@@ -81,6 +83,18 @@ class Interface:
 
 
 InitialState = Union[str, Interface, Sequence[Interface]]
+
+
+
+def checked_interface(name: str, value, u_min: float, u_max: float) -> "Interface":
+    """``value`` if it is an :class:`Interface` valid on ``[u_min, u_max]``; a one-line input error otherwise."""
+    if not isinstance(value, Interface):
+        raise InputTypeError(f"{name} must be a remnant.Interface, got {type(value).__name__}")
+    try:
+        value.validate(u_min, u_max)
+    except ValueError as exc:
+        raise InputError(f"{name} is not a valid interface: {exc}") from None
+    return value
 
 
 @dataclass
@@ -100,13 +114,16 @@ class BankState:
         The current (last applied, clipped) input of each actuator.
     drops : ndarray, int64, shape (count,)
         How many inner loops were dropped because the stack was full.
+
+    Each field declares its dtype, dims and units (:func:`remnant.declare.array_field`); store
+    layouts, checkpoints and kernel argument packs derive from them.
     """
 
-    stack: np.ndarray
-    psum: np.ndarray
-    depth: np.ndarray
-    last: np.ndarray
-    drops: np.ndarray
+    stack: np.ndarray = array_field("float64", ("channel", "stack_slot"), "V", "alternating dominant extrema")
+    psum: np.ndarray = array_field("float64", ("channel", "stack_slot"), "nm", "cached partial sums of the output")
+    depth: np.ndarray = array_field("int64", ("channel",), "1", "top of each stack")
+    last: np.ndarray = array_field("float64", ("channel",), "V", "last applied (clipped) input")
+    drops: np.ndarray = array_field("int64", ("channel",), "1", "inner loops dropped on a full stack")
 
     def copy(self) -> "BankState":
         return BankState(*(getattr(self, f.name).copy() for f in fields(self)))
@@ -118,14 +135,18 @@ class BankState:
         return sum(getattr(self, f.name).nbytes for f in fields(self)) / max(count, 1)
 
 
+#: the kernels' argument pack of a BankState, derived from its declaration
+BankPack = pack_type(BankState, "BankPack", module=__name__)
+
+
 def _real_array(name: str, value, shape: tuple) -> np.ndarray:
     arr = np.asarray(value)
     if arr.dtype != np.float64:  # the common case skips the dtype tests
         if arr.dtype == object or arr.dtype == np.bool_ or not (
                 np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
-            raise ValueError(f"{name} must hold real numbers, got dtype {arr.dtype}")
+            raise InputError(f"{name} must hold real numbers, got dtype {arr.dtype}")
     if arr.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+        raise InputError(f"{name} must have shape {shape}, got {arr.shape}")
     return np.ascontiguousarray(arr, dtype=np.float64)
 
 
@@ -148,7 +169,7 @@ def _check_finite(name: str, arr: np.ndarray) -> None:
         i = int(rows[0])
         t = int(first[i])
         where = f"actuator {i}, sample {t}" if arr.ndim == 2 else f"actuator {i}"
-        raise ValueError(f"{name} holds {a2[i, t]} at {where}: inputs must be finite")
+        raise InputError(f"{name} holds {a2[i, t]} at {where}: inputs must be finite")
 
 
 class ActuatorBank:
@@ -180,11 +201,11 @@ class ActuatorBank:
     def __init__(self, material: Material, count: int, initial: InitialState = "negative",
                  gain=None, offset=None, capacity: int = DEFAULT_CAPACITY):
         if not isinstance(material, Material):
-            raise ValueError(f"material must be a remnant.Material, got {type(material).__name__}")
+            raise InputTypeError(f"material must be a remnant.Material, got {type(material).__name__}")
         if isinstance(count, bool) or int(count) != count or count < 1:
-            raise ValueError(f"count must be a positive integer, got {count!r}")
+            raise InputError(f"count must be a positive integer, got {count!r}")
         if isinstance(capacity, bool) or int(capacity) != capacity or capacity < 4:
-            raise ValueError(f"capacity must be an integer >= 4, got {capacity!r}")
+            raise InputError(f"capacity must be an integer >= 4, got {capacity!r}")
         self.material = material
         self.count = int(count)
         self.capacity = int(capacity)
@@ -217,21 +238,16 @@ class ActuatorBank:
         m = self.material
         if isinstance(initial, str):
             if initial not in ("negative", "positive"):
-                raise ValueError(f"initial must be 'negative', 'positive' or an Interface, got {initial!r}")
+                raise InputError(f"initial must be 'negative', 'positive' or an Interface, got {initial!r}")
             return self._saturated(np.full(self.count, initial == "positive"))
         if isinstance(initial, Interface):
             interfaces = [initial]
         else:
             interfaces = list(initial)
             if len(interfaces) != self.count:
-                raise ValueError(f"initial holds {len(interfaces)} interfaces for {self.count} actuators")
+                raise InputError(f"initial holds {len(interfaces)} interfaces for {self.count} actuators")
         for k, itf in enumerate(interfaces):
-            if not isinstance(itf, Interface):
-                raise ValueError(f"initial[{k}] must be an Interface, got {type(itf).__name__}")
-            try:
-                itf.validate(m.u_min, m.u_max)
-            except ValueError as exc:
-                raise ValueError(f"initial interface {k}: {exc}") from None
+            checked_interface(f"initial[{k}]", itf, m.u_min, m.u_max)
         width = max(len(itf.extrema) for itf in interfaces)
         rows = np.empty((len(interfaces), max(width, 1)))
         for k, itf in enumerate(interfaces):
@@ -259,14 +275,17 @@ class ActuatorBank:
             drops=np.array(state.drops, dtype=np.int64).reshape(count),
         )
         if st.depth.min() < 0 or st.depth.max() >= capacity:
-            raise ValueError(f"state.depth must lie in [0, {capacity - 1}]")
+            raise InputError(f"state.depth must lie in [0, {capacity - 1}]")
         bank.state = st
         return bank
 
     # -- stepping -----------------------------------------------------------
-    def _grid(self):
+    def kernel_grid(self) -> tuple:
+        """``(T, u_min, u_max, inv_du, n)``: the material's Everett table and grid as the kernels take them."""
         m = self.material
         return m.everett, m.u_min, m.u_max, m.n / (m.u_max - m.u_min), m.n
+
+    _grid = kernel_grid
 
     def _run_apply(self, U, out):
         T, lo, hi, inv, n = self._grid()
@@ -297,14 +316,14 @@ class ActuatorBank:
         """
         arr = np.asarray(U)
         if arr.ndim != 2 or arr.shape[0] != self.count:
-            raise ValueError(f"U must have shape (count={self.count}, T), got {arr.shape}")
+            raise InputError(f"U must have shape (count={self.count}, T), got {arr.shape}")
         arr = _real_array("U", arr, arr.shape)
         _check_finite("U", arr)
         if out is None:
             out = np.empty(arr.shape)
         elif not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.shape == arr.shape
                   and out.flags.c_contiguous and out.flags.writeable):
-            raise ValueError(f"out must be a writeable C-contiguous float64 array of shape {arr.shape}")
+            raise InputError(f"out must be a writeable C-contiguous float64 array of shape {arr.shape}")
         if arr.shape[1]:
             self._run_apply(arr, out)
         return out
@@ -350,7 +369,7 @@ class ActuatorBank:
         idx = self._channels(channels)
         arr = np.asarray(W)
         if arr.ndim != 2 or arr.shape[0] != idx.shape[0]:
-            raise ValueError(f"pulse amplitudes must have shape ({idx.shape[0]}, P), got {arr.shape}")
+            raise InputError(f"pulse amplitudes must have shape ({idx.shape[0]}, P), got {arr.shape}")
         arr = _real_array("pulse amplitudes", arr, arr.shape)
         _check_finite("pulse amplitudes", arr)
         out = np.empty(arr.shape)
@@ -370,13 +389,13 @@ class ActuatorBank:
             return every
         idx = np.asarray(channels)
         if idx.ndim != 1 or not np.issubdtype(idx.dtype, np.integer):
-            raise ValueError(f"channels must be a 1-D array of integers, got {idx.dtype} shape {idx.shape}")
+            raise InputError(f"channels must be a 1-D array of integers, got {idx.dtype} shape {idx.shape}")
         idx = idx.astype(np.int64)
         if idx.size and (idx.min() < 0 or idx.max() >= self.count):
             bad = idx[(idx < 0) | (idx >= self.count)][0]
-            raise ValueError(f"channel {bad} is out of range 0..{self.count - 1}")
+            raise InputError(f"channel {bad} is out of range 0..{self.count - 1}")
         if np.unique(idx).size != idx.size:
-            raise ValueError("channels must be distinct (one pulse per actuator per call)")
+            raise InputError("channels must be distinct (one pulse per actuator per call)")
         return np.ascontiguousarray(idx)
 
     # -- inspection ---------------------------------------------------------

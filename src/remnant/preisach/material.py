@@ -8,17 +8,11 @@ from typing import Callable
 
 import numpy as np
 
+from ..errors import InputError
+from ..validate import real
+from .sectors import sector_bounds as _sector_bounds
+
 NPZ_FORMAT = "remnant-material-1"
-
-
-def _finite_scalar(name: str, value) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a real number, got {value!r}") from None
-    if not np.isfinite(x):
-        raise ValueError(f"{name} must be finite, got {x}")
-    return x
 
 
 def everett_table(mu: np.ndarray) -> np.ndarray:
@@ -97,21 +91,21 @@ class Material:
         """
         arr = np.asarray(mu)
         if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
-            raise ValueError(f"mu must be a square (n, n) array, got shape {arr.shape}")
+            raise InputError(f"mu must be a square (n, n) array, got shape {arr.shape}")
         if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
-            raise ValueError(f"mu must hold real numbers, got dtype {arr.dtype}")
+            raise InputError(f"mu must hold real numbers, got dtype {arr.dtype}")
         n = arr.shape[0]
         if n < 2:
-            raise ValueError(f"a material needs n >= 2 levels, got n = {n}")
+            raise InputError(f"a material needs n >= 2 levels, got n = {n}")
         m = np.tril(arr.astype(np.float64))
         bad = ~np.isfinite(m)
         if bad.any():
             i, j = np.argwhere(bad)[0]
-            raise ValueError(f"mu[{i}, {j}] is {m[i, j]}: weights must be finite")
-        lo = _finite_scalar("u_min", u_min)
-        hi = _finite_scalar("u_max", u_max)
+            raise InputError(f"mu[{i}, {j}] is {m[i, j]}: weights must be finite")
+        lo = real("u_min", u_min)
+        hi = real("u_max", u_max)
         if not lo < hi:
-            raise ValueError(f"u_min must be below u_max, got u_min={lo}, u_max={hi}")
+            raise InputError(f"u_min must be below u_max, got u_min={lo}, u_max={hi}")
         m.setflags(write=False)
         table = everett_table(m)
         table.setflags(write=False)
@@ -128,18 +122,18 @@ class Material:
         ``f`` is called once on the arrays of cell-centre coordinates.
         """
         if int(n) != n or n < 2:
-            raise ValueError(f"a material needs an integer n >= 2 levels, got {n!r}")
+            raise InputError(f"a material needs an integer n >= 2 levels, got {n!r}")
         n = int(n)
-        lo = _finite_scalar("u_min", u_min)
-        hi = _finite_scalar("u_max", u_max)
+        lo = real("u_min", u_min)
+        hi = real("u_max", u_max)
         if not lo < hi:
-            raise ValueError(f"u_min must be below u_max, got u_min={lo}, u_max={hi}")
+            raise InputError(f"u_min must be below u_max, got u_min={lo}, u_max={hi}")
         du = (hi - lo) / n
         c = lo + (np.arange(n) + 0.5) * du
         alpha, beta = np.meshgrid(c, c, indexing="ij")
         dens = np.asarray(f(alpha, beta), dtype=np.float64)
         if dens.shape != (n, n):
-            raise ValueError(f"f(alpha, beta) must return shape {(n, n)}, got {dens.shape}")
+            raise InputError(f"f(alpha, beta) must return shape {(n, n)}, got {dens.shape}")
         m = np.tril(dens) * du * du
         m[np.diag_indices(n)] *= 0.5
         return cls.from_weights(m, lo, hi, name=name)
@@ -192,7 +186,7 @@ class Material:
     def sector_bounds(self, alpha2: float | None = None, beta2: float | None = None):
         """Sector bounds ``Gamma`` of the paper's Prop. 3.2 (or ``Gamma^Q`` of Prop. 3.3).
 
-        Delegates to :func:`remnant.preisach.theory.sector_bounds`; see there.
+        Delegates to :func:`remnant.preisach.sectors.sector_bounds`; see there.
 
         Parameters
         ----------
@@ -204,9 +198,7 @@ class Material:
         -------
         remnant.preisach.theory.SectorBounds
         """
-        from .theory import sector_bounds
-
-        return sector_bounds(self, alpha2, beta2)
+        return _sector_bounds(self, alpha2, beta2)
 
     # -- persistence --------------------------------------------------------
     def save(self, path) -> Path:
@@ -227,19 +219,19 @@ class Material:
         """Read a material written by :meth:`save`. Raises ``ValueError`` on a bad file."""
         path = Path(path)
         if not path.is_file():
-            raise ValueError(f"material file {path} does not exist")
+            raise InputError(f"material file {path} does not exist")
         try:
             with np.load(path, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
         except Exception as exc:  # not a zip, damaged, or holding pickled objects
-            raise ValueError(f"cannot read material file {path}: {exc}") from None
+            raise InputError(f"cannot read material file {path}: {exc}") from None
         fmt = str(data.get("format", ""))
         if fmt != NPZ_FORMAT:
-            raise ValueError(f"{path} is not a remnant material file (format {fmt or 'missing'!r}, "
+            raise InputError(f"{path} is not a remnant material file (format {fmt or 'missing'!r}, "
                              f"expected {NPZ_FORMAT!r})")
         missing = [k for k in ("mu", "u_min", "u_max") if k not in data]
         if missing:
-            raise ValueError(f"material file {path} lacks {', '.join(missing)}")
+            raise InputError(f"material file {path} lacks {', '.join(missing)}")
         return cls.from_weights(data["mu"], float(data["u_min"]), float(data["u_max"]),
                                 name=str(data.get("name", "")))
 

@@ -21,6 +21,9 @@ import numpy as np
 from .bank import Interface
 from .material import Material
 from .pnzt import pnzt
+from ..validate import positive as _positive
+from ..validate import real as _real
+from ..errors import InputError
 
 __all__ = [
     "classical",
@@ -39,26 +42,6 @@ __all__ = [
     "PAPER_GAMMA_D",
     "PAPER_W0",
 ]
-
-
-def _positive(name: str, value) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a real number, got {value!r}") from None
-    if not (np.isfinite(x) and x > 0):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-    return x
-
-
-def _real(name: str, value) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a real number, got {value!r}") from None
-    if not np.isfinite(x):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return x
 
 
 def _smoothstep(x):
@@ -113,7 +96,7 @@ def classical(u_max: float = 1.0, n: int = 64, *, coercive: float = 0.4, spread:
     elif kind == "lorentzian":
         g = lambda x: 1.0 / (1.0 + x * x)  # noqa: E731
     else:
-        raise ValueError(f"kind must be 'gaussian' or 'lorentzian', got {kind!r}")
+        raise InputError(f"kind must be 'gaussian' or 'lorentzian', got {kind!r}")
 
     def density(a, b):
         hc = 0.5 * (a - b)
@@ -122,7 +105,7 @@ def classical(u_max: float = 1.0, n: int = 64, *, coercive: float = 0.4, spread:
 
     raw = Material.from_function(density, -u, u, n)
     if not raw.total_weight > 0:  # pragma: no cover - g > 0 everywhere
-        raise ValueError("the classical density has no weight on this grid")
+        raise InputError("the classical density has no weight on this grid")
     return Material.from_weights(raw.mu * (sat / raw.total_weight), -u, u, name=name)
 
 
@@ -168,12 +151,12 @@ def butterfly(u_max: float = 1.0, n: int = 64, *, coercive: float = 0.5, softnes
     u = _positive("u_max", u_max)
     k = _real("coercive", coercive)
     if not 0.0 < k < 1.0:
-        raise ValueError(f"coercive must lie in (0, 1) (a fraction of u_max), got {coercive!r}")
+        raise InputError(f"coercive must lie in (0, 1) (a fraction of u_max), got {coercive!r}")
     soft = _positive("softness", softness)
     p = _real("positive", positive)
     q = _real("negative", negative)
     if p < 0 or q < 0 or p == q == 0:
-        raise ValueError(f"positive and negative must be >= 0 and not both 0, got {positive!r}, {negative!r}")
+        raise InputError(f"positive and negative must be >= 0 and not both 0, got {positive!r}, {negative!r}")
     c = k * u
     h = soft * u
 

@@ -42,8 +42,14 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from .bank import ActuatorBank, Interface
+from ..validate import real as _real
+from .bank import ActuatorBank, Interface, checked_interface
 from .material import Material
+from .sectors import SectorBounds
+from .sectors import check_box as _box
+from .sectors import overlapping_cells
+from .sectors import sector_bounds as _sector_bounds
+from ..errors import InputError, InputTypeError
 
 __all__ = [
     "SectorBounds",
@@ -64,178 +70,28 @@ __all__ = [
 # ---------------------------------------------------------------------------
 def _material(material) -> Material:
     if not isinstance(material, Material):
-        raise ValueError(f"material must be a remnant.Material, got {type(material).__name__}")
+        raise InputTypeError(f"material must be a remnant.Material, got {type(material).__name__}")
     return material
 
 
-def _real(name: str, value) -> float:
-    if isinstance(value, bool):
-        raise ValueError(f"{name} must be a real number, got {value!r}")
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a real number, got {value!r}") from None
-    if not math.isfinite(x):
-        raise ValueError(f"{name} must be finite, got {x}")
-    return x
-
-
-def _box(material: Material, alpha2, beta2) -> tuple[float, float]:
-    """Validated ``(alpha2, beta2)`` of Q, or the whole ``P_mu ∩ P_gamma`` when both are None."""
-    m = material
-    if not (m.u_min < 0.0 < m.u_max):
-        raise ValueError(f"P_mu ∩ P_gamma is empty: the input range [{m.u_min:g}, {m.u_max:g}] must "
-                         "contain 0 in its interior (remnants are outputs at zero input)")
-    if alpha2 is None and beta2 is None:
-        return m.u_max, m.u_min
-    if alpha2 is None or beta2 is None:
-        raise ValueError("give both alpha2 and beta2 (the corners of Q), or neither for the whole "
-                         "P_mu ∩ P_gamma")
-    a2 = _real("alpha2", alpha2)
-    b2 = _real("beta2", beta2)
-    if not a2 > 0.0:
-        raise ValueError(f"alpha2 must be > 0 (Q = {{0 <= alpha <= alpha2, beta2 <= beta <= 0}}), got {a2:g}")
-    if not b2 < 0.0:
-        raise ValueError(f"beta2 must be < 0 (Q = {{0 <= alpha <= alpha2, beta2 <= beta <= 0}}), got {b2:g}")
-    if a2 > m.u_max:
-        raise ValueError(f"alpha2 = {a2:g} exceeds the material's u_max = {m.u_max:g}: Q must lie in P_mu")
-    if b2 < m.u_min:
-        raise ValueError(f"beta2 = {b2:g} is below the material's u_min = {m.u_min:g}: Q must lie in P_mu")
-    return a2, b2
-
-
-def _overlapping_cells(nodes: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """Indices of the cells ``[x_k, x_k+1]`` that meet the open interval ``(lo, hi)``."""
-    left, right = nodes[:-1], nodes[1:]
-    return np.flatnonzero((right > lo) & (left < hi))
-
-
-def _offdiag_density(material: Material) -> np.ndarray:
-    d = np.tril(material.density, -1)
-    return d
-
-
 # ---------------------------------------------------------------------------
-# Prop. 3.2 / 3.3: sector bounds
+# Prop. 3.2 / 3.3: sector bounds (computed in .sectors; checked here)
 # ---------------------------------------------------------------------------
-@dataclass(frozen=True)
-class SectorBounds:
-    """Sector bounds of the remnant rate ``Delta_k gamma / Delta_k w`` (Props. 3.2, 3.3).
-
-    Attributes
-    ----------
-    gamma1_plus, gamma2_plus : float
-        ``Gamma_{1+} = 2 min`` and ``Gamma_{2+} = 2 max`` over ``(alpha, beta_1)``
-        of the row integral ``int_{beta_1}^0 mu(alpha, beta) d beta``;
-        ``Gamma_{1+} Dw <= Dgamma <= Gamma_{2+} Dw`` when ``Dw > 0``.
-    gamma1_minus, gamma2_minus : float
-        ``Gamma_{1-} = 2 max`` and ``Gamma_{2-} = 2 min`` over ``(alpha_1, beta)``
-        of the column integral ``int_0^{alpha_1} mu(alpha, beta) d alpha``;
-        ``Gamma_{1-} Dw <= Dgamma <= Gamma_{2-} Dw`` when ``Dw < 0``.
-    alpha2, beta2 : float or None
-        The corners of ``Q`` (Eq. (Q)); both None for the whole ``P_mu ∩ P_gamma``.
-
-    All four are output per input (e.g. nm / V). The minima are <= 0 and the
-    maxima >= 0 (the empty integral at ``beta_1 = 0`` / ``alpha_1 = 0`` is 0).
-    """
-
-    gamma1_plus: float
-    gamma2_plus: float
-    gamma1_minus: float
-    gamma2_minus: float
-    alpha2: Optional[float] = None
-    beta2: Optional[float] = None
-
-    @property
-    def on_q(self) -> bool:
-        """True for the bounds over a box ``Q`` (Prop. 3.3), False for ``P_mu ∩ P_gamma``."""
-        return self.alpha2 is not None
-
-
 def sector_bounds(material: Material, alpha2: Optional[float] = None,
                   beta2: Optional[float] = None) -> SectorBounds:
     """Sector bounds ``Gamma`` of Prop. 3.2, or ``Gamma^Q`` of Prop. 3.3 when a box is given.
 
-    Parameters
-    ----------
-    material : Material
-        The Preisach weights ``mu``.
-    alpha2, beta2 : float, optional
-        Corners of ``Q = {0 <= alpha <= alpha2, beta2 <= beta <= 0}`` with
-        ``0 < alpha2 <= u_max`` and ``u_min <= beta2 < 0``. Leave both out for
-        the whole ``P_mu ∩ P_gamma`` (``alpha2 = u_max``, ``beta2 = u_min``).
-
-    Returns
-    -------
-    SectorBounds
-        With, for ``(alpha, beta_1)`` and ``(alpha_1, beta)`` ranging over the box,
-
-        * ``gamma2_plus  = 2 max  int_{beta_1}^0 mu(alpha, beta) d beta``  (Eq. Gamma_2+)
-        * ``gamma1_plus  = 2 min  int_{beta_1}^0 mu(alpha, beta) d beta``  (Eq. Gamma_1+)
-        * ``gamma1_minus = 2 max  int_0^{alpha_1} mu(alpha, beta) d alpha`` (Eq. Gamma_1-)
-        * ``gamma2_minus = 2 min  int_0^{alpha_1} mu(alpha, beta) d alpha`` (Eq. Gamma_2-)
-
-        computed exactly for the piecewise-constant density ``mu / du**2``
-        (partial cells at non-node box edges included).
-
-    Raises
-    ------
-    ValueError
-        If only one of ``alpha2``, ``beta2`` is given, if ``alpha2 <= 0`` or
-        ``beta2 >= 0``, if the box leaves the input range, or if the range does
-        not contain 0.
+    The type-checked entry point of :func:`remnant.preisach.sectors.sector_bounds`, which documents
+    the parameters, the result (Eqs. Gamma_1+, Gamma_2+, Gamma_1-, Gamma_2-) and the errors.
     """
-    m = _material(material)
-    a_hi, b_lo = _box(m, alpha2, beta2)
-    x = m.nodes
-    du = m.du
-    dens = _offdiag_density(m)
-    rows = _overlapping_cells(x, 0.0, a_hi)   # alpha cells meeting (0, a_hi)
-    cols = _overlapping_cells(x, b_lo, 0.0)   # beta cells meeting (b_lo, 0)
-
-    # Row primitives: Phi[i, p] = int_{u_min}^{x_p} dens(alpha_i, beta) d beta
-    phi = np.zeros((m.n, m.n + 1))
-    phi[:, 1:] = np.cumsum(dens, axis=1) * du
-    # Column primitives: Psi[j, p] = int_{u_min}^{x_p} dens(alpha, beta_j) d alpha
-    psi = np.zeros((m.n, m.n + 1))
-    psi[:, 1:] = np.cumsum(dens.T, axis=1) * du
-
-    # Candidate end points: the box edge, the nodes inside, and 0 (the integrals
-    # are piecewise linear between nodes, so their extrema sit on these).
-    b_cand = np.unique(np.concatenate(([b_lo, 0.0], x[(x > b_lo) & (x < 0.0)])))
-    a_cand = np.unique(np.concatenate(([0.0, a_hi], x[(x > 0.0) & (x < a_hi)])))
-
-    def interp_rows(prim, idx, pts):
-        return np.array([np.interp(pts, x, prim[k]) for k in idx]).reshape(len(idx), len(pts))
-
-    if rows.size and cols.size:
-        pr = interp_rows(phi, rows, b_cand)             # Phi_i(b)
-        row_int = pr[:, [-1]] - pr                     # int_b^0  (last candidate is 0)
-        pc = interp_rows(psi, cols, a_cand)             # Psi_j(a)
-        col_int = pc - pc[:, [0]]                      # int_0^a  (first candidate is 0)
-    else:  # pragma: no cover - _box guarantees a non-empty box
-        row_int = col_int = np.zeros((1, 1))
-    return SectorBounds(
-        gamma1_plus=float(2.0 * row_int.min()),
-        gamma2_plus=float(2.0 * row_int.max()),
-        gamma1_minus=float(2.0 * col_int.max()),
-        gamma2_minus=float(2.0 * col_int.min()),
-        alpha2=None if alpha2 is None else float(a_hi),
-        beta2=None if beta2 is None else float(b_lo),
-    )
+    return _sector_bounds(_material(material), alpha2, beta2)
 
 
 # ---------------------------------------------------------------------------
 # Interfaces: turning points, staircase geometry, pulses
 # ---------------------------------------------------------------------------
 def _interface(material: Material, I0) -> Interface:
-    if not isinstance(I0, Interface):
-        raise ValueError(f"I0 must be a remnant.Interface, got {type(I0).__name__}")
-    try:
-        I0.validate(material.u_min, material.u_max)
-    except ValueError as exc:
-        raise ValueError(f"I0 is not a valid interface: {exc}") from None
-    return I0
+    return checked_interface("I0", I0, material.u_min, material.u_max)
 
 
 def _in_i_gamma(I0: Interface) -> bool:
@@ -256,7 +112,7 @@ def interface_after_pulses(material: Material, I0: Interface, amplitudes: Sequen
     m = _material(material)
     I0 = _interface(m, I0)
     if not _in_i_gamma(I0):
-        raise ValueError(f"I0 must be in I_gamma (end at zero input); its last turning point is "
+        raise InputError(f"I0 must be in I_gamma (end at zero input); its last turning point is "
                          f"{I0.extrema[-1] if I0.extrema else 'the saturation'}")
     seq = ([math.inf, -math.inf] if I0.start == "negative" else [-math.inf, math.inf]) + list(I0.extrema)
 
@@ -390,7 +246,7 @@ def conditioning_pulse(material: Material, I0: Interface, alpha2: float, beta2: 
     a2, b2 = _box(m, alpha2, beta2)
     I0 = _interface(m, I0)
     if not _in_i_gamma(I0):
-        raise ValueError("I0 must end at zero input (be in I_gamma) before conditioning pulses are applied; "
+        raise InputError("I0 must end at zero input (be in I_gamma) before conditioning pulses are applied; "
                          "move the input to 0 first")
     _, bad_a, bad_b = _shape_failures(m, I0, a2, b2)
     amps = tuple(([a2] if bad_b else []) + ([b2] if bad_a else []))
@@ -456,7 +312,7 @@ def remnant_range(material: Material, I0: Interface, alpha2: float, beta2: float
     I0 = _interface(m, I0)
     if not _in_i_gamma(I0):
         last = I0.extrema[-1] if I0.extrema else ("u_min" if I0.start == "negative" else "u_max")
-        raise ValueError(f"I0 must end at zero input (I0 ∈ I_gamma), but its current input is {last}")
+        raise InputError(f"I0 must end at zero input (I0 ∈ I_gamma), but its current input is {last}")
     bank = _bank(m, I0, 2)
     g0 = float(bank.output[0])
     g = bank.pulse(np.array([a2, b2]))
@@ -504,21 +360,21 @@ def lambda_bound(bounds: SectorBounds, sign: Optional[int] = None) -> float:
         If the bounds are sign-indefinite (no monotone sector) or all zero.
     """
     if not isinstance(bounds, SectorBounds):
-        raise ValueError(f"bounds must be a SectorBounds, got {type(bounds).__name__}")
+        raise InputTypeError(f"bounds must be a SectorBounds, got {type(bounds).__name__}")
     inferred = _sign_of_bounds(bounds)
     if sign is None:
         sign = inferred
         if sign == 0:
-            raise ValueError("the sector bounds are sign-indefinite (Gamma_1+ < 0 < Gamma_2+ or Gamma_2- < 0 < "
+            raise InputError("the sector bounds are sign-indefinite (Gamma_1+ < 0 < Gamma_2+ or Gamma_2- < 0 < "
                              "Gamma_1-) or all zero: Prop. 4.2 needs mu of one sign on Q")
     if sign not in (1, -1):
-        raise ValueError(f"sign must be +1 or -1, got {sign!r}")
+        raise InputError(f"sign must be +1 or -1, got {sign!r}")
     if sign == 1:
         top = max(bounds.gamma2_plus, bounds.gamma1_minus)
     else:
         top = max(abs(bounds.gamma2_minus), abs(bounds.gamma1_plus))
     if not top > 0.0:
-        raise ValueError("the sector bounds are zero for this sign: mu vanishes on Q and no remnant can be steered")
+        raise InputError("the sector bounds are zero for this sign: mu vanishes on Q and no remnant can be steered")
     return 2.0 / top
 
 
@@ -605,8 +461,8 @@ def check_conditions(material: Material, I0: Interface, alpha2: float, beta2: fl
     failures: list[str] = []
 
     # -- sign of mu on Q (off-diagonal cells with area in Q) ------------------
-    rows = _overlapping_cells(m.nodes, 0.0, a2)
-    cols = _overlapping_cells(m.nodes, b2, 0.0)
+    rows = overlapping_cells(m.nodes, 0.0, a2)
+    cols = overlapping_cells(m.nodes, b2, 0.0)
     sub = np.tril(m.mu, -1)[np.ix_(rows, cols)]
     ii, jj = np.meshgrid(rows, cols, indexing="ij")
     below = jj < ii

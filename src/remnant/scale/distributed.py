@@ -62,14 +62,17 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..control.scheduler import CHANNEL_FIELDS
-from ..io.observers import Snapshot
+from ..control.scheduler import CHANNEL_FIELDS, SchedulerState
+from ..declare import layout
+from ..io.observers import ENGINE_STATE_FIELDS, RunSummary, Snapshot
 from ..io.record import ZarrRecorder, _jsonable, _now, default_chunk_slots
 from ..mirror.arrayfile import ArraySpec
 from ..mirror.geometry import Layout, make_layout
 from ..mirror.model import Mirror, _crosstalk, _wiring, build_mirror, material_and_gain
 from ..preisach import ActuatorBank
+from ..preisach.bank import BankState
 from ..shaping import DEFAULT_CHUNK, Plan, Run, plan_run, run_info, scenario_of, start_run
+from ..errors import InputError
 
 __all__ = ["noise_seed", "sub_mirror", "segment_groups", "run_segment_group", "shape_segments",
            "shape_dask", "dask_client", "SegmentedRecorder", "load_sweep", "run_sweep"]
@@ -120,11 +123,11 @@ def sub_mirror(spec: ArraySpec, g0: int, g1: int) -> tuple[Mirror, int, int]:
     full = _full_layout(spec)
     G = full.segments
     if not 0 <= g0 < g1 <= G:
-        raise ValueError(f"segments {g0}..{g1 - 1} are outside 0..{G - 1}")
+        raise InputError(f"segments {g0}..{g1 - 1} are outside 0..{G - 1}")
     n = full.count // G
     c0, c1 = g0 * n, g1 * n
     if not np.array_equal(full.segment_of[c0:c1], np.repeat(np.arange(g0, g1), n)):
-        raise ValueError("the layout's segments are not contiguous, equal-sized channel ranges")
+        raise InputError("the layout's segments are not contiguous, equal-sized channel ranges")
     lay = Layout(kind=full.kind, pitch_mm=full.pitch_mm, positions_mm=full.positions_mm[c0:c1],
                  grid=full.grid[c0:c1], segment_of=full.segment_of[c0:c1] - g0,
                  segment_centres_mm=full.segment_centres_mm[g0:g1], aperture_radius_mm=full.aperture_radius_mm)
@@ -156,7 +159,7 @@ def sub_mirror(spec: ArraySpec, g0: int, g1: int) -> tuple[Mirror, int, int]:
         a, b = ptr[c0], ptr[c1]
         xt_idx = idx[a:b] - c0
         if xt_idx.size and (xt_idx.min() < 0 or xt_idx.max() >= c1 - c0):
-            raise ValueError("crosstalk.matrix couples different segments; segments cannot run apart")
+            raise InputError("crosstalk.matrix couples different segments; segments cannot run apart")
         xt_ptr, xt_val = ptr[c0:c1 + 1] - a, val[a:b].copy()
         xt_idx = np.ascontiguousarray(xt_idx)
     else:
@@ -297,7 +300,7 @@ def run_segment_group(task: GroupTask) -> dict:
         g["pulse_count"][c0:c1] = st.pulses
         g["final_converged"][c0:c1] = st.status == 1
         s = bank.state
-        for key in ("stack", "psum", "depth", "last", "drops"):
+        for key in ENGINE_STATE_FIELDS:
             g[f"engine_state/{key}"][c0:c1] = getattr(s, key)
         for key in _CONTROLLER_FIELDS:
             g[f"controller_state/{key}"][c0:c1] = getattr(st, key)
@@ -333,15 +336,15 @@ class SegmentedRecorder(ZarrRecorder):
         g, n, cc = self._group, int(self._info.channels), self.channel_chunk
         for name in _SLOT_2D_NAMES:
             g[name].resize((int(slot_limit), int(self._info.drivers)))
-        es = g.create_group("engine_state", attributes={"fields": ["stack", "psum", "depth", "last", "drops"]})
-        for key, shape, dt in (("stack", (n, capacity), "float64"), ("psum", (n, capacity), "float64"),
-                               ("depth", (n,), "int64"), ("last", (n,), "float64"), ("drops", (n,), "int64")):
-            dims = ("channel", "stack_slot") if len(shape) == 2 else ("channel",)
-            self._array(key, shape, dt, dims, (cc,) + shape[1:], fill=np.nan if dt == "float64" else None, group=es)
-        cs = g.create_group("controller_state", attributes={"fields": list(_CONTROLLER_FIELDS)})
-        for key in _CONTROLLER_FIELDS:
-            dt = "int64" if key in ("pulses", "status") else "float64"
-            self._array(key, (n,), dt, ("channel",), (cc,), fill=np.nan if dt == "float64" else None, group=cs)
+        # shapes, dtypes and dims from the declarations of BankState and SchedulerState (as the
+        # threaded store's, which writes the live arrays)
+        sizes = {"channel": n, "stack_slot": capacity}
+        for name, decl in (("engine_state", layout(BankState, sizes)),
+                           ("controller_state", layout(SchedulerState, sizes, dims=("channel",)))):
+            grp = g.create_group(name, attributes={"fields": list(decl)})
+            for key, a in decl.items():
+                self._array(key, a.shape, a.dtype, a.dims, (cc,) + a.shape[1:],
+                            fill=np.nan if a.dtype == "float64" else None, group=grp)
 
     def finish_parts(self, slots: int, totals: dict, final: Snapshot, summary, extra: dict) -> None:
         """Write the per-slot totals, trim to ``slots`` rows, the final snapshot and summary; complete."""
@@ -405,17 +408,6 @@ def _assemble(mirror: Mirror, plan: Plan, parts: list[dict], wall_s: float):
     return result, totals
 
 
-def _summary_of(result):
-    from ..io.observers import RunSummary
-
-    return RunSummary(status="complete", reason="", converged=result.converged, slots=result.slots,
-                      pulses=result.pulses, mirror_time_s=result.mirror_time_s, target_rms_nm=result.target_rms_nm,
-                      residual_rms_nm=result.residual_rms_nm, residual_pv_nm=result.residual_pv_nm,
-                      max_abs_error_nm=result.max_abs_error_nm, energy_j=result.energy_j, wall_s=result.wall_s,
-                      reentries=result.reentries, unreachable=result.unreachable, final_remnant=result.remnant,
-                      error=result.error, pulse_count=result.pulse_count, converged_flag=result.status == 1)
-
-
 def shape_segments(spec: ArraySpec, target: str, seed: int = 0, segments=None, chunk: int = DEFAULT_CHUNK,
                    clamp_target: bool = True, mirror: Mirror | None = None, plan: Plan | None = None) -> dict:
     """Run only some segments of a segmented mirror, in this process.
@@ -443,13 +435,13 @@ def parse_dask(address: str) -> tuple[str, object]:
         try:
             n = int(rest) if rest else (os.cpu_count() or 1)
         except ValueError:
-            raise ValueError(f"--dask local:N needs a whole number of workers, got {address!r}") from None
+            raise InputError(f"--dask local:N needs a whole number of workers, got {address!r}") from None
         if n < 1:
-            raise ValueError(f"--dask local:N needs N >= 1, got {address!r}")
+            raise InputError(f"--dask local:N needs N >= 1, got {address!r}")
         return "local", n
     if "://" in a:
         return "address", a
-    raise ValueError(f"--dask must be local:N or a scheduler address like tcp://HOST:8786, got {address!r}")
+    raise InputError(f"--dask must be local:N or a scheduler address like tcp://HOST:8786, got {address!r}")
 
 
 @contextlib.contextmanager
@@ -573,7 +565,7 @@ def shape_dask(spec: ArraySpec, target: str, seed: int = 0, dask: str | None = "
                                                  f"{info['workers']} workers"])
     if rec is not None:
         final = Snapshot(slot=result.slots, remnant=result.remnant, surface=result.surface)
-        rec.finish_parts(result.slots, totals, final, _summary_of(result), info)
+        rec.finish_parts(result.slots, totals, final, RunSummary.of(result), info)
     tm["assemble_s"] = time.perf_counter() - t2
     tm["task_setup_s"] = [p["setup_s"] for p in parts]
     tm["task_run_s"] = [p["run_s"] for p in parts]
@@ -605,23 +597,23 @@ def load_sweep(path) -> dict:
 
     p = os.fspath(path)
     if not os.path.isfile(p):
-        raise ValueError(f"sweep file {p} does not exist")
+        raise InputError(f"sweep file {p} does not exist")
     try:
         with open(p, "rb") as fh:
             data = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{p}: malformed TOML: {exc}") from None
+        raise InputError(f"{p}: malformed TOML: {exc}") from None
     unknown = set(data) - {"array", "target", "seed", "grid", "name"}
     if unknown:
-        raise ValueError(f"{p}: unknown key(s) {', '.join(sorted(unknown))}; allowed: name, array, target, seed, grid")
+        raise InputError(f"{p}: unknown key(s) {', '.join(sorted(unknown))}; allowed: name, array, target, seed, grid")
     if "array" not in data:
-        raise ValueError(f"{p}: missing required key array")
+        raise InputError(f"{p}: missing required key array")
     arr = str(data["array"])
     cand = os.path.join(os.path.dirname(os.path.abspath(p)), arr)
     spec = load_array(cand if os.path.isfile(cand) else arr)
     grid = data.get("grid", {})
     if not isinstance(grid, dict) or not grid:
-        raise ValueError(f"{p}: [grid] must hold at least one parameter list, e.g. lambda = [0.1, 0.2]")
+        raise InputError(f"{p}: [grid] must hold at least one parameter list, e.g. lambda = [0.1, 0.2]")
     keys, where = [], []
     for k, v in grid.items():
         if k in SWEEP_KEYS:
@@ -629,9 +621,9 @@ def load_sweep(path) -> dict:
         elif "." in k:
             sec_key = tuple(k.split(".", 1))
         else:
-            raise ValueError(f"{p}: unknown grid key {k!r}; use one of {', '.join(SWEEP_KEYS)} or section.key")
+            raise InputError(f"{p}: unknown grid key {k!r}; use one of {', '.join(SWEEP_KEYS)} or section.key")
         if not isinstance(v, list) or not v:
-            raise ValueError(f"{p}: grid.{k} must be a non-empty list, got {v!r}")
+            raise InputError(f"{p}: grid.{k} must be a non-empty list, got {v!r}")
         keys.append(k)
         where.append(sec_key)
     points = []

@@ -171,3 +171,19 @@ def test_diverging_colours():
 @pytest.mark.skipif(not os.environ.get("REMNANT_TEST_SPAWN"), reason="needs a display; set REMNANT_TEST_SPAWN=1")
 def test_spawn_with_display(run):  # pragma: no cover - manual
     play(RerunViewer(spawn=True), run)
+
+
+def test_error_colours_use_the_scenario_tolerance(run, tmp_path):
+    """The knee of the error colours is the run's ``tol_nm`` (the viewer once read a ``tol`` key no
+    scenario has, so it was always 1.0)."""
+    from dataclasses import replace
+
+    v = RerunViewer(rrd=tmp_path / "tol.rrd")
+    v.start(replace(run.info, scenario=dict(run.info.scenario, tol_nm=0.25)))
+    assert v._tol == 0.25
+    v.close()
+
+    from remnant.io.viewer import colour_tolerance
+
+    assert colour_tolerance({"tol_nm": 0.25}) == 0.25
+    assert colour_tolerance({}) == 1.0 and colour_tolerance({"tol_nm": True}) == 1.0

@@ -47,3 +47,12 @@ def test_digest_sees_a_changed_array(tmp_path):
     a[...] = v
     diff = stores.differences(before, stores.digest(path))
     assert diff == [f"differs: final_remnant: {before['final_remnant']} != {stores.digest(path)['final_remnant']}"]
+
+
+def test_segmented_store_state_equals_threaded():
+    """The Dask run's engine and controller state arrays equal the threaded run's, dtype included
+    (both layouts derive from the declarations; the segmented store once wrote kicks as float64)."""
+    thr, seg = GOLDEN["seg-2x2"], GOLDEN["seg-2x2-dask"]
+    state = [k for k in thr if k.startswith(("engine_state/", "controller_state/")) and not k.endswith("/")]
+    assert len(state) == 14
+    assert {k: seg[k] for k in state} == {k: thr[k] for k in state}

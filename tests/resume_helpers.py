@@ -71,7 +71,7 @@ if mode == "run":
 else:
     r = resume_run(path, progress=prog)
 print("done", r.slots if r is not None else -1, flush=True)
-""" % (TARGET, SEED)
+""" % (TARGET, SEED)  # noqa: UP031 (a template of Python source)
 
 
 def write_inputs(folder) -> None:

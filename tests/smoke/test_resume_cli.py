@@ -52,7 +52,7 @@ def test_sigkill_at_random_moments_then_resume_equals_uninterrupted(work):
         store = os.path.join(folder, f"killed{k}.zarr")
         for attempt in range(5):  # a loaded machine may finish a run early: kill sooner
             p = driver(folder, "run", store, DELAY)
-            assert wait_for(lambda: pointer(store) is not None, p), (p.communicate(), where)
+            assert wait_for(lambda store=store: pointer(store) is not None, p), (p.communicate(), where)
             _kill_at(p, frac * duration / 2 ** attempt)
             if root_attrs(store)["status"] != "complete":
                 break
@@ -65,7 +65,7 @@ def test_sigkill_at_random_moments_then_resume_equals_uninterrupted(work):
         if k == 2:
             # kill the resume too, once it has re-opened the store, then resume again
             p = driver(folder, "resume", store, DELAY)
-            assert wait_for(lambda: root_attrs(store).get("resumes"), p, step=0.005), (p.communicate(), where)
+            assert wait_for(lambda store=store: root_attrs(store).get("resumes"), p, step=0.005), (p.communicate(), where)
             _kill_at(p, rng.uniform(0.0, 0.6) * duration)
             assert root_attrs(store)["status"] in ("running", "failed", "complete"), where
             if root_attrs(store)["status"] == "complete":

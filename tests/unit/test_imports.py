@@ -9,7 +9,8 @@ import pytest
 
 import remnant
 
-MODULES = sorted(m.name for m in pkgutil.walk_packages(remnant.__path__, "remnant."))
+MODULES = sorted(m.name for m in pkgutil.walk_packages(remnant.__path__, "remnant.")
+                 if not m.name.endswith("__main__"))  # importing __main__ runs the CLI
 
 
 def test_modules_found():

@@ -1,4 +1,4 @@
-"""Controllers: recursive remnant laws per channel (and, later, the multiplexing scheduler)."""
+"""Controllers: recursive remnant laws per channel (:mod:`.laws`) and the multiplexing scheduler (:mod:`.scheduler`)."""
 
 from .laws import RULES, ControlTrace, RemnantController, run_control
 

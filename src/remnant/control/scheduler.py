@@ -54,7 +54,9 @@ POLICIES = {"round-robin": 0, "worst-first": 1}
 MAX_BOOST = 64.0  # a step through a weak stretch grows at most this many times
 KICK_LOOP = 4  # after this many knock-backs past the target, a disturbed channel stops re-applying w_last
 
-_M1 = np.uint64(0x9E3779B97F4A7C15)
+#: the odd multiplier of the noise hash; :func:`remnant.run.parts.noise_seed` inverts it
+NOISE_M1 = 0x9E3779B97F4A7C15
+_M1 = np.uint64(NOISE_M1)
 _M2 = np.uint64(0xBF58476D1CE4E5B9)
 _M3 = np.uint64(0x94D049BB133111EB)
 

@@ -20,7 +20,7 @@ root group and ``xarray.open_datatree(path, engine="zarr")`` opens all groups)::
       trace_channel (trace_channel) int64; time (time) s; trace_u, trace_y (trace_channel, time)
       engine_state/     stack, psum (channel, stack_slot) float64; depth, drops (channel) int64;
                         last (channel) float64                  written by finish()
-      controller_state/ free-form (channel, ...) arrays         written by finish()
+      controller_state/ the per-channel arrays SchedulerState declares (w_next .. status)  written by finish()
 
 The per-slot arrays are chunked ``(chunk_slots, D)`` inside shards ``(shard_slots, D)``; slot
 blocks are buffered in memory and written as whole shards (the last, partial shard at the end).
@@ -66,33 +66,27 @@ from datetime import datetime, timezone
 
 import numpy as np
 
-from .observers import (ENGINE_STATE_FIELDS, SLOT_FIELDS_2D, NullObserver, RunInfo, RunSummary, SlotBlock,
+from .observers import (SLOT_FIELDS_2D, NullObserver, RunInfo, RunSummary, SlotBlock,
                         Snapshot, Traces)
-from ..errors import InputError, InputTypeError
+from ..errors import InputError
+from .checkpoints import CK_GROUPS as _CK_GROUPS
+from .checkpoints import drop_checkpoints as _drop_checkpoints
+from .checkpoints import load_checkpoint as _load_checkpoint
+from .checkpoints import read_checkpoint_pointer
+from .checkpoints import remove_partials as _remove_partials
+from .checkpoints import write_pointer as _write_pointer
+from .layout import _FINAL, _SLOT_1D, _SLOT_2D, FORMAT, FORMAT_VERSION
+from .reader import RunStore, open_run, read_controller_state, read_engine_state  # re-exported: the reader
+from .paths import check_store_target
 
 __all__ = ["ZarrRecorder", "RunStore", "open_run", "read_engine_state", "read_controller_state",
            "read_checkpoint_pointer", "FORMAT", "FORMAT_VERSION"]
-
-FORMAT = "remnant-run"
-FORMAT_VERSION = 1
-
-#: per-slot arrays: store name -> (SlotBlock field, dtype, fill, units)
-_SLOT_2D = {"pulsed_channel": ("channel", "int64", -1, ""), "w": ("w", "float64", np.nan, "V"),
-            "measured": ("measured", "float64", np.nan, "nm"), "true": ("true", "float64", np.nan, "nm"),
-            "error": ("error", "float64", np.nan, "nm")}
-_SLOT_1D = {"rms_error": ("rms_error", "float64", np.nan, "nm"),
-            "max_abs_error": ("max_abs_error", "float64", np.nan, "nm"),
-            "converged": ("converged", "int64", -1, "channels")}
-_FINAL = {"final_remnant": ("final_remnant", "float64", np.nan, "nm"),
-          "final_error": ("error", "float64", np.nan, "nm"),
-          "pulse_count": ("pulse_count", "int64", -1, "pulses"),
-          "final_converged": ("converged_flag", "bool", False, "")}
 
 _CHUNK_BYTES = 512 * 1024  # target size of one per-slot chunk (uncompressed)
 _CHUNKS_PER_SHARD = 8
 
 
-def _now() -> str:
+def utc_now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
 
@@ -106,7 +100,7 @@ def _json_default(obj):
     return str(obj)
 
 
-def _jsonable(obj):
+def jsonable(obj):
     """A JSON-clean copy (NumPy scalars and arrays become Python numbers and lists)."""
     return json.loads(json.dumps(obj, default=_json_default))
 
@@ -121,24 +115,6 @@ def default_chunk_slots(drivers: int) -> int:
     """A power of two near 512 KiB of float64 per (chunk_slots, drivers) chunk, in [256, 65536]."""
     rows = _CHUNK_BYTES // (8 * max(int(drivers), 1))
     return int(min(65536, max(256, 2 ** int(math.floor(math.log2(max(rows, 1)))))))
-
-
-def _check_target(path: str, overwrite: bool) -> None:
-    """Fail early, before any work, when the store cannot be created at ``path``."""
-    if os.path.lexists(path):
-        if not overwrite:
-            raise FileExistsError(f"run store {path} already exists; pass --overwrite to replace it")
-        if not os.path.isdir(path):
-            raise InputError(f"refusing to overwrite {path}: it is a file, not a Zarr run store")
-        if os.listdir(path) and not os.path.exists(os.path.join(path, "zarr.json")):
-            raise InputError(f"refusing to overwrite {path}: it is a non-empty folder that is not a Zarr store")
-        if not os.access(path, os.W_OK):
-            raise PermissionError(f"cannot overwrite run store {path}: it is not writable")
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise InputError(f"cannot create run store {path}: folder {folder} does not exist")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise PermissionError(f"cannot create run store {path}: folder {folder} is not writable")
 
 
 class ZarrRecorder(NullObserver):
@@ -190,7 +166,7 @@ class ZarrRecorder(NullObserver):
             raise InputError(f"ZarrRecorder shard_slots ({shard_slots}) must be a multiple of "
                              f"chunk_slots ({chunk_slots})")
         self._shard_arg, self._chunk_arg, self._cc_arg = shard_slots, chunk_slots, channel_chunk
-        _check_target(self.path, self.overwrite)
+        check_store_target(self.path, self.overwrite)
         self._group = None
         self._info: RunInfo | None = None
         self._buf: list[SlotBlock] = []
@@ -251,7 +227,7 @@ class ZarrRecorder(NullObserver):
         info.validate()
         if self._resume is not None:
             return self._reopen(info)
-        _check_target(self.path, self.overwrite)
+        check_store_target(self.path, self.overwrite)
         self._choose_chunks(info)
         n, d = int(info.channels), int(info.drivers)
         h, w = len(info.pixel_y_mm), len(info.pixel_x_mm)
@@ -259,11 +235,11 @@ class ZarrRecorder(NullObserver):
         versions = dict(info.versions)
         versions.setdefault("zarr", zarr.__version__)
         self._group = g = zarr.open_group(self.path, mode="w", zarr_format=3)
-        g.attrs.update(_jsonable({
+        g.attrs.update(jsonable({
             "format": FORMAT, "format_version": FORMAT_VERSION, "status": "running", "reason": "",
             "array_name": info.array_name, "array_toml": info.array_toml, "scenario": info.scenario,
             "seed": int(info.seed), "versions": versions, "channels": n, "drivers": d,
-            "tau_s": float(info.tau_s), "started_at": _now(),
+            "tau_s": float(info.tau_s), "started_at": utc_now(),
             "chunking": {"chunk_slots": self.chunk_slots, "shard_slots": self.shard_slots,
                          "channel_chunk": cc},
             "checkpointing": {"every": self.checkpoint_every},
@@ -400,8 +376,8 @@ class ZarrRecorder(NullObserver):
             cs = g.create_group("controller_state", attributes={"fields": list(summary.controller_state)})
             for key, value in summary.controller_state.items():
                 self._state_array(cs, key, np.asarray(value), n, cc, None)
-        g.attrs.update(_jsonable({"summary": summary.scalars(), "slots_written": self._written,
-                                  "snapshots": self._snapshots, "finished_at": _now()}))
+        g.attrs.update(jsonable({"summary": summary.scalars(), "slots_written": self._written,
+                                  "snapshots": self._snapshots, "finished_at": utc_now()}))
         # every final array is written: the checkpoints go (a resume of a store killed from
         # here on only finalizes it), then the metadata is consolidated and the status set
         _drop_checkpoints(self.path, self._group)
@@ -436,7 +412,7 @@ class ZarrRecorder(NullObserver):
         except Exception as exc:  # the store may be what failed; still try to say so
             reason = f"{reason} (and buffered slots were lost: {exc})"
         try:
-            self._group.attrs.update({"finished_at": _now(), "slots_written": self._written,
+            self._group.attrs.update({"finished_at": utc_now(), "slots_written": self._written,
                                       "snapshots": self._snapshots})
             self._end("failed", str(reason))
         except Exception:
@@ -503,11 +479,11 @@ class ZarrRecorder(NullObserver):
         self._array("traced", traced.shape, "int64", ("trace_channel",), group=grp, data=traced)
         trace_len = int(g["time"].shape[0]) if self._traced is not None else None
         # the attributes go last: a group whose seq matches the pointer is complete
-        grp.attrs.put(_jsonable({
+        grp.attrs.put(jsonable({
             "seq": seq, "slot": slot, "slots_written": self._written, "pending": self._buffered,
             "snapshots": self._snapshots, "trace_len": trace_len, "next_snap": int(ck["next_snap"]),
             "chunk": int(ck["chunk"]), "snapshot_every": int(ck["snapshot_every"]), "fields": fields,
-            "written_at": _now()}))
+            "written_at": utc_now()}))
         _write_pointer(self.path, {"group": name, "seq": seq, "slot": slot})
         self._ck_seq, self._ck_slot, self._ck_written = seq, slot, self._written
 
@@ -581,8 +557,8 @@ class ZarrRecorder(NullObserver):
         for key in ("summary", "finished_at", "slots_written", "snapshots"):
             attrs.pop(key, None)
         attrs.update(status="running", reason="")
-        attrs["resumes"] = list(attrs.get("resumes", [])) + [{"slot": int(meta["slot"]), "at": _now()}]
-        g.attrs.put(_jsonable(attrs))
+        attrs["resumes"] = list(attrs.get("resumes", [])) + [{"slot": int(meta["slot"]), "at": utc_now()}]
+        g.attrs.put(jsonable(attrs))
         rows, snaps = int(meta["slots_written"]), int(meta["snapshots"])
         for name in ("slot",) + tuple(_SLOT_2D) + tuple(_SLOT_1D):
             g[name].resize((rows,) + g[name].shape[1:])
@@ -626,286 +602,3 @@ class ZarrRecorder(NullObserver):
         s = self._group.attrs.asdict().get("summary", {})
         self._end(str(s.get("status", "complete")), str(s.get("reason", "")))
         return self.status
-
-
-# ---------------------------------------------------------------------------------------------
-# checkpoint files
-
-POINTER_GROUP = "checkpoint"  # a group whose attributes are the pointer {"group", "seq", "slot"}
-POINTER = POINTER_GROUP + "/zarr.json"
-_CK_GROUPS = ("checkpoint_b", "checkpoint_a")  # checkpoint k goes into _CK_GROUPS[k % 2]
-_CK_SECTIONS = ("engine", "trace_engine", "scheduler", "pending")
-
-
-def _fsync_dir(path: str) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except OSError:
-        pass
-
-
-def _write_pointer(path: str, obj: dict) -> None:
-    """Switch the checkpoint pointer atomically: write a temporary file, fsync, rename over.
-
-    The pointer is the metadata document of the group ``checkpoint`` (so zarr and xarray see a
-    plain group, with the pointer as its attributes).
-    """
-    folder = os.path.join(path, POINTER_GROUP)
-    os.makedirs(folder, exist_ok=True)
-    final = os.path.join(path, POINTER)
-    tmp = final + ".tmp"
-    doc = {"zarr_format": 3, "node_type": "group", "attributes": obj}
-    with open(tmp, "w") as f:
-        json.dump(doc, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, final)
-    _fsync_dir(folder)
-
-
-def read_checkpoint_pointer(path) -> dict | None:
-    """The pointer ``{"group", "seq", "slot"}`` of a run store's last checkpoint, or None."""
-    p = os.path.join(os.fspath(path), POINTER)
-    try:
-        with open(p) as f:
-            return dict(json.load(f)["attributes"])
-    except FileNotFoundError:
-        return None
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise InputError(f"run store {path}: unreadable checkpoint pointer ({exc})") from None
-
-
-def _load_checkpoint(path: str, group) -> dict | None:
-    ptr = read_checkpoint_pointer(path)
-    if ptr is None:
-        return None
-    name = ptr.get("group")
-    if name not in _CK_GROUPS or name not in group:
-        raise InputError(f"run store {path}: the checkpoint pointer names {name!r}, which is missing")
-    grp = group[name]
-    meta = grp.attrs.asdict()
-    if meta.get("seq") != ptr.get("seq") or meta.get("slot") != ptr.get("slot"):
-        raise InputError(f"run store {path}: checkpoint {name} does not match its pointer (seq "
-                         f"{meta.get('seq')} != {ptr.get('seq')})")
-    out = {"meta": meta, "traced": np.asarray(grp["traced"][...])}
-    for section in _CK_SECTIONS:
-        sub = grp[section]
-        out[section] = {k: np.asarray(sub[k][...]) for k in meta["fields"][section]}
-    return out
-
-
-def _drop_checkpoints(path: str, group) -> None:
-    """Remove the pointer (first: from then on there is no checkpoint), then both groups."""
-    import shutil
-
-    p = os.path.join(path, POINTER)
-    if os.path.exists(p):
-        os.remove(p)
-    shutil.rmtree(os.path.join(path, POINTER_GROUP), ignore_errors=True)
-    for name in _CK_GROUPS:
-        if name in group:
-            del group[name]
-
-
-def _remove_partials(path: str) -> None:
-    """Delete the temporary files a killed writer left (zarr's ``*.partial``, the pointer's ``.tmp``)."""
-    for root, _, files in os.walk(path):
-        for f in files:
-            if f.endswith(".partial") or f == "zarr.json.tmp":
-                try:
-                    os.remove(os.path.join(root, f))
-                except OSError:
-                    pass
-
-
-# ---------------------------------------------------------------------------------------------
-# reading
-
-
-class RunStore:
-    """Read access to a run store written by :class:`ZarrRecorder` (see :func:`open_run`)."""
-
-    def __init__(self, path):
-        import zarr
-
-        self.path = os.fspath(path)
-        if not os.path.exists(self.path):
-            raise FileNotFoundError(f"run store {self.path} does not exist")
-        try:
-            self.group = zarr.open_group(self.path, mode="r")
-        except Exception as exc:
-            raise InputTypeError(f"{self.path} is not a Zarr store ({type(exc).__name__}: {exc})") from None
-        self.attrs = self.group.attrs.asdict()
-        if self.attrs.get("format") != FORMAT:
-            raise InputError(f"{self.path} is a Zarr store but not a remnant run store")
-
-    # attributes
-    @property
-    def status(self) -> str:
-        return str(self.attrs.get("status", "running"))
-
-    @property
-    def reason(self) -> str:
-        return str(self.attrs.get("reason", ""))
-
-    array_name = property(lambda self: self.attrs.get("array_name", ""))
-    array_toml = property(lambda self: self.attrs.get("array_toml", ""))
-    scenario = property(lambda self: dict(self.attrs.get("scenario", {})))
-    seed = property(lambda self: int(self.attrs.get("seed", 0)))
-    versions = property(lambda self: dict(self.attrs.get("versions", {})))
-    channels = property(lambda self: int(self.attrs["channels"]))
-    drivers = property(lambda self: int(self.attrs["drivers"]))
-    tau_s = property(lambda self: float(self.attrs["tau_s"]))
-
-    @property
-    def summary(self) -> dict | None:
-        """The scalar summary written by ``finish`` (None for a run that did not finish)."""
-        s = self.attrs.get("summary")
-        return dict(s) if s else None
-
-    @property
-    def n_slots(self) -> int:
-        return int(self.group["slot"].shape[0])
-
-    @property
-    def n_snapshots(self) -> int:
-        return int(self.group["snapshot_slot"].shape[0])
-
-    def has(self, name: str) -> bool:
-        return name in self.group
-
-    def array(self, name: str, sl=slice(None)) -> np.ndarray:
-        """Any array of the store by name (``engine_state/stack`` for subgroups) as NumPy."""
-        if name not in self.group:
-            raise KeyError(f"run store {self.path} has no array {name!r}")
-        return np.asarray(self.group[name][sl])
-
-    def slot_arrays(self, start: int = 0, stop: int | None = None) -> dict:
-        """The per-slot arrays for rows ``start:stop`` (row indices, not global slot numbers)."""
-        sl = slice(start, stop)
-        return {name: self.array(name, sl) for name in ("slot",) + tuple(_SLOT_2D) + tuple(_SLOT_1D)}
-
-    def slot_blocks(self, rows: int | None = None):
-        """Iterate over the slots as :class:`SlotBlock` of ``rows`` rows (default: one shard)."""
-        rows = int(rows or self.attrs.get("chunking", {}).get("shard_slots", 65536))
-        for a in range(0, self.n_slots, rows):
-            d = self.slot_arrays(a, a + rows)
-            yield SlotBlock(slot=d["slot"], **{f: d[name] for name, (f, *_) in {**_SLOT_2D, **_SLOT_1D}.items()})
-
-    def snapshots(self):
-        """Iterate over the snapshots as :class:`Snapshot`."""
-        slots = self.array("snapshot_slot")
-        for i, s in enumerate(slots):
-            yield Snapshot(slot=int(s), remnant=self.array("remnant", i), surface=self.array("surface", i))
-
-    def traces(self) -> Traces | None:
-        if "trace_channel" not in self.group:
-            return None
-        return Traces(channels=self.array("trace_channel"), t_s=self.array("time"),
-                      u=self.array("trace_u"), y=self.array("trace_y"))
-
-    def final(self) -> dict:
-        """Per-channel results of ``finish``: final_remnant, final_error, pulse_count, final_converged."""
-        return {name: self.array(name) for name in _FINAL}
-
-    def run_info(self) -> RunInfo:
-        """The :class:`RunInfo` the run started with (used by :func:`remnant.io.viewer.replay`)."""
-        tc = self.array("trace_channel") if "trace_channel" in self.group else np.zeros(0, np.int64)
-        return RunInfo(array_name=self.array_name, array_toml=self.array_toml, scenario=self.scenario,
-                       seed=self.seed, channels=self.channels, drivers=self.drivers, tau_s=self.tau_s,
-                       positions_mm=np.stack([self.array("x_mm"), self.array("y_mm")], axis=1),
-                       driver_of=self.array("driver_of"), segment_of=self.array("segment_of"),
-                       target_remnant=self.array("target_remnant"),
-                       reachable=np.stack([self.array("reachable_min"), self.array("reachable_max")], axis=1),
-                       pixel_x_mm=self.array("x"), pixel_y_mm=self.array("y"),
-                       aperture_mask=self.array("aperture_mask"), target_surface=self.array("target_surface"),
-                       traced_channels=tc, versions=self.versions)
-
-    def _group_arrays(self, name: str) -> dict:
-        if name not in self.group:
-            return {}
-        sub = self.group[name]
-        keys = sub.attrs.get("fields") or sorted(k for k, _ in sub.arrays())
-        return {k: np.asarray(sub[k][...]) for k in keys}
-
-    def engine_state(self) -> dict:
-        """The final engine state {stack, psum, depth, last, drops}; ValueError if there is none."""
-        state = self._group_arrays("engine_state")
-        if not state:
-            raise InputError(f"run store {self.path} has no final engine state (status {self.status}); "
-                             f"only a run that reached finish() can be continued")
-        missing = [k for k in ENGINE_STATE_FIELDS if k not in state]
-        if missing:
-            raise InputError(f"run store {self.path}: engine state lacks {', '.join(missing)}")
-        return state
-
-    def controller_state(self) -> dict:
-        return self._group_arrays("controller_state")
-
-    def run_summary(self) -> RunSummary | None:
-        """The :class:`RunSummary` rebuilt from the store (None when ``finish`` never ran)."""
-        s = self.summary
-        if s is None:
-            return None
-        f = self.final()
-        return RunSummary(**{k: s[k] for k in RunSummary.SCALARS if k in s},
-                          final_remnant=f["final_remnant"], error=f["final_error"],
-                          pulse_count=f["pulse_count"], converged_flag=f["final_converged"],
-                          engine_state=self._group_arrays("engine_state"),
-                          controller_state=self.controller_state())
-
-    def to_xarray(self):
-        """The root group as an ``xarray.Dataset`` (lazy, dask-backed)."""
-        import xarray as xr
-
-        consolidated = self.group.metadata.consolidated_metadata is not None
-        return xr.open_zarr(self.path, consolidated=consolidated)
-
-    def describe(self) -> dict:
-        """A JSON-able overview (what ``remnant inspect`` prints)."""
-        s = self.summary or {}
-        out = {"path": self.path, "status": self.status, "reason": self.reason, "array": self.array_name,
-               "channels": self.channels, "drivers": self.drivers, "tau_s": self.tau_s, "seed": self.seed,
-               "slots": self.n_slots, "snapshots": self.n_snapshots,
-               "traced_channels": int(self.group["trace_channel"].shape[0]) if "trace_channel" in self.group else 0,
-               "started_at": self.attrs.get("started_at"), "finished_at": self.attrs.get("finished_at")}
-        if self.n_slots:
-            last = self.n_slots - 1
-            out["last_slot"] = int(self.group["slot"][last])
-            out["last_rms_error_nm"] = float(self.group["rms_error"][last])
-            out["last_converged"] = int(self.group["converged"][last])
-        for k in ("converged", "pulses", "mirror_time_s", "target_rms_nm", "residual_rms_nm", "residual_pv_nm",
-                  "max_abs_error_nm", "energy_j", "wall_s", "reentries", "unreachable"):
-            if k in s:
-                out[k] = s[k]
-        if "final_converged" in self.group and s:
-            out["channels_converged"] = int(np.count_nonzero(self.array("final_converged")))
-        ptr = read_checkpoint_pointer(self.path)
-        if ptr is not None:
-            out["checkpoint_slot"] = int(ptr.get("slot", 0))
-        out["scenario"] = self.scenario
-        out["versions"] = self.versions
-        out["chunking"] = self.attrs.get("chunking", {})
-        return out
-
-
-def open_run(path) -> RunStore:
-    """Open a run store for reading. ``FileNotFoundError`` if missing, ``ValueError`` if not a run store."""
-    return RunStore(path)
-
-
-def read_engine_state(path) -> dict:
-    """The final engine state of a finished run: {stack, psum, depth, last, drops} as NumPy arrays.
-
-    ``remnant.preisach.bank.BankState(**read_engine_state(path))`` rebuilds the bank state.
-    """
-    return open_run(path).engine_state()
-
-
-def read_controller_state(path) -> dict:
-    """The final controller state of a finished run (free-form per-channel arrays)."""
-    return open_run(path).controller_state()

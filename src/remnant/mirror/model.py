@@ -118,7 +118,16 @@ def material_and_gain(spec: ArraySpec, count: int):
     return material, gain
 
 
-def _wiring(layout: Layout, drivers: int, wiring: str):
+def driver_table(driver_of: np.ndarray, drivers: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(drv_ch_ptr, drv_ch)``: the channels of each of ``drivers`` drivers (CSR, channels in order)."""
+    counts = np.bincount(driver_of, minlength=drivers)
+    drv_ch_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    return drv_ch_ptr, np.argsort(driver_of, kind="stable").astype(np.int64)
+
+
+def wiring_of(layout: Layout, drivers: int, wiring: str):
+    """``(driver_of, seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, drv_ch)``: ``drivers`` drivers per segment,
+    wired ``"interleaved"`` or in blocks."""
     N = layout.count
     driver_of = np.empty(N, dtype=np.int64)
     seg_ch_ptr = np.zeros(layout.segments + 1, dtype=np.int64)
@@ -133,15 +142,13 @@ def _wiring(layout: Layout, drivers: int, wiring: str):
             local = (np.arange(ch.size) * drivers) // ch.size
         driver_of[ch] = g * drivers + local
         seg_ch_ptr[g + 1] = seg_ch_ptr[g] + ch.size
-    order = np.argsort(driver_of, kind="stable")
-    counts = np.bincount(driver_of, minlength=layout.segments * drivers)
-    drv_ch_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    drv_ch_ptr, drv_ch = driver_table(driver_of, layout.segments * drivers)
     seg_ch = np.argsort(layout.segment_of, kind="stable").astype(np.int64)
     seg_drv_ptr = np.arange(layout.segments + 1, dtype=np.int64) * drivers
-    return driver_of, seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, order.astype(np.int64)
+    return driver_of, seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, drv_ch
 
 
-def _faults(spec: ArraySpec, layout: Layout, driver_of: np.ndarray, drivers: int):
+def faults_of(spec: ArraySpec, layout: Layout, driver_of: np.ndarray, drivers: int):
     """Dead channels and failed drivers; rewire a failed driver's channels if allowed."""
     f = spec.faults
     N = layout.count
@@ -174,7 +181,8 @@ def _faults(spec: ArraySpec, layout: Layout, driver_of: np.ndarray, drivers: int
     return dead, orphaned, tuple(failed), rewired, driver_of
 
 
-def _crosstalk(spec: ArraySpec, layout: Layout):
+def crosstalk_of(spec: ArraySpec, layout: Layout):
+    """``(xt_ptr, xt_idx, xt_val)``: the crosstalk ``c_ij`` as CSR rows by source channel ``j``."""
     xt = spec.crosstalk
     N = layout.count
     if xt["matrix"]:
@@ -217,13 +225,12 @@ def build_mirror(spec: ArraySpec) -> Mirror:
     material, gain = material_and_gain(spec, layout.count)
     lo, hi = spec.pulse["clamp_V"]
     drivers = int(spec.drivers["count"])
-    driver_of, seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, drv_ch = _wiring(layout, drivers, spec.drivers["wiring"])
-    dead, orphaned, failed, rewired, driver_of = _faults(spec, layout, driver_of, drivers)
+    driver_of, seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, drv_ch = wiring_of(layout, drivers,
+                                                                               spec.drivers["wiring"])
+    dead, orphaned, failed, rewired, driver_of = faults_of(spec, layout, driver_of, drivers)
     if rewired:
-        drv_ch = np.argsort(driver_of, kind="stable").astype(np.int64)
-        counts = np.bincount(driver_of, minlength=layout.segments * drivers)
-        drv_ch_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    xt_ptr, xt_idx, xt_val = _crosstalk(spec, layout)
+        drv_ch_ptr, drv_ch = driver_table(driver_of, layout.segments * drivers)
+    xt_ptr, xt_idx, xt_val = crosstalk_of(spec, layout)
     grid = pixel_grid(layout, float(spec.surface["pixels_per_pitch"]))
     inf = spec.influence
     if inf["kind"] == "matrix":

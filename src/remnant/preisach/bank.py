@@ -285,10 +285,8 @@ class ActuatorBank:
         m = self.material
         return m.everett, m.u_min, m.u_max, m.n / (m.u_max - m.u_min), m.n
 
-    _grid = kernel_grid
-
     def _run_apply(self, U, out):
-        T, lo, hi, inv, n = self._grid()
+        T, lo, hi, inv, n = self.kernel_grid()
         s = self.state
         K._apply(U, T, lo, hi, inv, n, s.stack, s.psum, s.depth, s.last, self.gain, self.offset, s.drops, out)
 
@@ -373,7 +371,7 @@ class ActuatorBank:
         arr = _real_array("pulse amplitudes", arr, arr.shape)
         _check_finite("pulse amplitudes", arr)
         out = np.empty(arr.shape)
-        T, lo, hi, inv, n = self._grid()
+        T, lo, hi, inv, n = self.kernel_grid()
         s = self.state
         K._pulse(idx, arr, T, lo, hi, inv, n, s.stack, s.psum, s.depth, s.last, self.gain, self.offset,
                  s.drops, out)
@@ -403,7 +401,7 @@ class ActuatorBank:
     def output(self) -> np.ndarray:
         """Output of every actuator at its current input, shape (count,)."""
         out = np.empty(self.count)
-        T, lo, hi, inv, n = self._grid()
+        T, lo, hi, inv, n = self.kernel_grid()
         s = self.state
         K._output(T, lo, inv, n, s.stack, s.psum, s.depth, s.last, self.gain, self.offset, out)
         return out

@@ -14,7 +14,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -317,8 +317,3 @@ def paper(n: int = PAPER_N, params: PaperParameters = PAPER_PARAMETERS, name: st
     mu = np.array(raw.mu)
     mu[0, 0] += params.corner
     return Material.from_weights(mu, -PAPER_U_MAX, PAPER_U_MAX, name=name)
-
-
-def paper_parameters_dict(params: PaperParameters = PAPER_PARAMETERS) -> dict:
-    """The parameters as a plain dict (for printing and calibration)."""
-    return asdict(params)

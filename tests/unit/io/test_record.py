@@ -54,7 +54,7 @@ def test_round_trip(run, store_path):
         np.testing.assert_array_equal(getattr(info, f), getattr(run.info, f), err_msg=f)
     snaps = list(st.snapshots())
     assert [s.slot for s in snaps] == [s.slot for s in run.snapshots]
-    for a, b in zip(snaps, run.snapshots):
+    for a, b in zip(snaps, run.snapshots, strict=True):
         np.testing.assert_array_equal(a.remnant, b.remnant)
         np.testing.assert_array_equal(a.surface, b.surface)
     tr = st.traces()

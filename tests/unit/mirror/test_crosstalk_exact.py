@@ -112,7 +112,7 @@ def test_replay_of_felt_amplitudes_matches_the_run(kind):
     rep_reset, final, true = _replay(m, blocks)
     np.testing.assert_array_equal(rep_reset, reset)
     np.testing.assert_allclose(final, run.bank.output, rtol=0, atol=1e-9)
-    for block, t in zip(blocks, true):
+    for block, t in zip(blocks, true, strict=True):
         on = block.channel >= 0
         np.testing.assert_array_equal(np.isnan(block.true), ~on)
         np.testing.assert_allclose(t[on], block.true[on], rtol=0, atol=1e-9)

@@ -14,7 +14,7 @@ from remnant.mirror.targets import parse_target, pixel_grid, solve_remnants
 
 def _pairs(layout):
     rows, cols = layout.neighbours()
-    return set(zip(rows.tolist(), cols.tolist()))
+    return set(zip(rows.tolist(), cols.tolist(), strict=True))
 
 
 def test_square_layout_counts_and_neighbours():

@@ -76,9 +76,9 @@ def test_gammas_are_density_line_integrals_scipy():
     a2, b2 = 0.8, -0.6
     bd = T.sector_bounds(mat, a2, b2)
     alphas = mat.levels[(mat.levels > 0) & (mat.levels < a2)]
-    rows = [integrate.quad(lambda b: f(a, b), b2, 0.0)[0] for a in alphas]
+    rows = [integrate.quad(lambda b, a=a: f(a, b), b2, 0.0)[0] for a in alphas]
     betas = mat.levels[(mat.levels < 0) & (mat.levels > b2)]
-    cols = [integrate.quad(lambda a: f(a, b), 0.0, a2)[0] for b in betas]
+    cols = [integrate.quad(lambda a, b=b: f(a, b), 0.0, a2)[0] for b in betas]
     assert bd.gamma2_plus == pytest.approx(2 * max(rows), rel=2e-3)
     assert bd.gamma1_minus == pytest.approx(2 * max(cols), rel=2e-3)
     assert bd.gamma1_plus == 0.0 and bd.gamma2_minus == 0.0

@@ -6,12 +6,13 @@ input (one line on stderr, no traceback), 3 a bug in remnant (its traceback, and
 
 from __future__ import annotations
 
-import json
 import sys
 
 import click
 
-from .errors import RemnantError
+from ..errors import RemnantError
+from .formatting import _dump_json, _format_value, _print_result
+from .plotting import plot_identification
 
 
 class UserError(click.ClickException):
@@ -23,8 +24,6 @@ class UserError(click.ClickException):
         click.echo(f"Error: {self.format_message()}", err=True, file=file)
 
 
-def _dump_json(obj) -> None:
-    click.echo(json.dumps(obj, indent=2, default=float))
 
 
 class _Group(click.Group):
@@ -78,7 +77,7 @@ def bench_engine_cmd(count, levels, repeats, quick, as_json):
     Example:
       remnant bench engine --repeats 7
     """
-    from .scale.bench import bench_engine, format_engine
+    from ..scale.bench import bench_engine, format_engine
 
     if quick:
         count, levels, repeats = min(count, 256), min(levels, 16), 1
@@ -104,7 +103,7 @@ def bench_shaping_cmd(array, target, quick, as_json):
     Example:
       remnant bench shaping --json
     """
-    from .scale.bench import bench_shaping, format_shaping
+    from ..scale.bench import bench_shaping, format_shaping
 
     result = bench_shaping(array="dm-32x32" if quick else array, target=target)
     _dump_json(result) if as_json else click.echo(format_shaping(result))
@@ -126,7 +125,7 @@ def bench_scaling_cmd(max_actuators, quick, as_json, plot_path):
     Example:
       remnant bench scaling --plot scaling.png
     """
-    from .scale.bench import bench_scaling, format_scaling, plot_scaling
+    from ..scale.bench import bench_scaling, format_scaling, plot_scaling
 
     if plot_path:
         _check_writable(plot_path)
@@ -152,7 +151,7 @@ def bench_dask_cmd(array, target, workers, quick, as_json):
     Example:
       remnant bench dask --json
     """
-    from .scale.bench import bench_dask, format_dask
+    from ..scale.bench import bench_dask, format_dask
 
     result = bench_dask(array="dm-32x32" if quick else array, target=target, workers=workers)
     _dump_json(result) if as_json else click.echo(format_dask(result))
@@ -179,7 +178,7 @@ def sweep_cmd(sweep_file, dask_address, out_path, plot_path, overwrite, as_json)
     """
     import os
 
-    from .scale.distributed import dask_client, load_sweep, parse_dask, run_sweep
+    from ..scale.distributed import dask_client, load_sweep, parse_dask, run_sweep
 
     sweep = load_sweep(sweep_file)
     stem = os.path.splitext(os.path.basename(sweep_file))[0]
@@ -240,7 +239,7 @@ def paper_cmd(material, rule, lam, target, pulses, w0, plot_path, as_json):
       remnant paper --rule secant --json
       remnant paper --material pnzt
     """
-    from .paper import plot_paper, run_paper, scenario_for
+    from ..paper import plot_paper, run_paper, scenario_for
 
     sc = scenario_for(material, rule=rule, lam=_number_or(lam, "auto", "--lambda"), target=target, pulses=pulses,
                       w0=w0)
@@ -297,18 +296,18 @@ class _Progress:
 def _run_local(spec, target, seed, clamp, traced, out_path, no_store, overwrite, rrd_path, spawn, connect, quiet,
                as_json):
     """`remnant run` in this process, with the store and viewer as observers."""
-    from .io.observers import Broadcast
-    from .shaping import shape
+    from ..io.observers import Broadcast
+    from ..shaping import shape
 
     observers = []
     if out_path and not no_store:
-        from .io.record import ZarrRecorder
+        from ..io.record import ZarrRecorder
 
         observers.append(ZarrRecorder(out_path, overwrite=overwrite))
     if rrd_path or spawn or connect:
         if rrd_path:
             _check_writable(rrd_path)
-        from .io.viewer import RerunViewer
+        from ..io.viewer import RerunViewer
 
         observers.append(RerunViewer(rrd=rrd_path, spawn=spawn, connect=connect))
     progress = _Progress(enabled=not quiet and not as_json and sys.stderr.isatty())
@@ -326,13 +325,13 @@ def _run_local(spec, target, seed, clamp, traced, out_path, no_store, overwrite,
 
 def _run_dask(spec, target, seed, clamp, address, segments_per_task, out_path, overwrite):
     """`remnant run --dask`: one Dask task per group of segments (remnant.scale.distributed)."""
-    from .scale.distributed import dask_client, parse_dask, shape_dask
+    from ..scale.distributed import dask_client, parse_dask, shape_dask
 
     parse_dask(address)  # bad address: exit 2 before any cluster starts
     if out_path:
-        from .io.record import _check_target
+        from ..io.paths import check_store_target
 
-        _check_target(out_path, overwrite)
+        check_store_target(out_path, overwrite)
     try:
         with dask_client(address) as client:
             return shape_dask(spec, target, seed, client=client, store=out_path, overwrite=overwrite,
@@ -392,7 +391,7 @@ def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, conne
       remnant run hdm-64x64 --target Z4=80,Z7=-20 --policy worst-first --json
       remnant run giant-1024 --target remnant=300 --dask local:2 --out giant.zarr
     """
-    from .mirror.arrayfile import load_array
+    from ..mirror.arrayfile import load_array
 
     traced = None
     if trace:
@@ -425,69 +424,32 @@ def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, conne
     _print_result(result, spec.name, as_json, store=None if no_store else out_path, rrd=rrd_path)
 
 
-def _print_result(result, title: str, as_json: bool, store=None, rrd=None, store_in_json: bool = False) -> None:
-    """The one printer of a run's (or a resumed run's) result: JSON or text; exit 1 unless it converged."""
-    out = result.as_json()
-    if as_json:
-        if store_in_json:
-            out["store"] = store
-        _dump_json(out)
-    else:
-        state = "converged" if result.converged else "did NOT converge"
-        click.echo(f"{title}: {result.channels} channels, {result.drivers} drivers: {state} in {result.slots} "
-                   f"slots ({result.mirror_time_s:.3g} s of mirror time), {result.pulses} pulses, "
-                   f"{result.reentries} crosstalk re-entries")
-        click.echo(f"target RMS {result.target_rms_nm:.3f} nm; residual RMS {result.residual_rms_nm:.3f} nm "
-                   f"(PV {result.residual_pv_nm:.3f}) = fitting {result.fit_rms_nm:.3f} nm (grid alone "
-                   f"{result.grid_fit_rms_nm:.3f}) + control {result.control_rms_nm:.3f} nm")
-        click.echo(f"max |e| {result.max_abs_error_nm:.3f} nm, {result.unreachable} channels at their reach limit, "
-                   f"energy {result.energy_j:.4g} J, wall {result.wall_s:.2f} s")
-        for note in result.notes:
-            click.echo(f"note: {note}")
-        f = result.faults
-        if f.get("dead") or f.get("orphaned"):
-            click.echo(f"faulty channels: dead {f['dead']}, unpulsed {f['orphaned']}")
-        if store:
-            click.echo(f"store: {store}  (remnant inspect {store})")
-        if rrd:
-            click.echo(f"recording: {rrd}  (rerun {rrd})")
-    if not result.converged:
-        _not_converged(result)
+@cli.command("arrays")
+def arrays_cmd():
+    """List the shipped actuator arrays and what they are.
 
+    \b
+    Example:
+      remnant arrays
+    """
+    from ..mirror.arrayfile import shipped_arrays
 
-def _not_converged(result) -> None:
-    """The summary of a run that ended without converging (stderr), then exit status 1."""
-    import numpy as np
-
-    bad = np.flatnonzero((result.status == 0) | (result.status == 2))
-    names = ", ".join(str(int(c)) for c in bad[:20]) + (", ..." if bad.size > 20 else "")
-    click.echo(f"{bad.size} of {result.channels} channels did not reach |e| <= tol within their pulse limit "
-               f"(channels {names}; max |e| {result.max_abs_error_nm:.3f} nm)", err=True)
-    sys.exit(1)
+    rows = shipped_arrays()
+    width = max(len(n) for n, _ in rows)
+    for name, desc in rows:
+        click.echo(f"{name:<{width}}  {desc}")
 
 
 def _check_writable(path) -> None:
     """Fail early, before any work, when an output file cannot be written."""
-    import os
+    from ..io.paths import check_writable
 
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise UserError(f"cannot write {path}: folder {folder} does not exist")
-    if not os.access(folder, os.W_OK):
-        raise UserError(f"cannot write {path}: folder {folder} is not writable")
+    check_writable(path)
 
 
 # -- run stores: inspect and view ------------------------------------------------------------
 
 
-def _format_value(v) -> str:
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f"{v:.6g}"
-    if isinstance(v, dict):
-        return json.dumps(v, default=str)
-    return "" if v is None else str(v)
 
 
 @cli.command("inspect")
@@ -503,7 +465,7 @@ def inspect_cmd(store, as_json):
       remnant inspect run.zarr
       remnant inspect run.zarr --json
     """
-    from .io.record import open_run
+    from ..io.record import open_run
 
     info = open_run(store).describe()
     if as_json:
@@ -548,8 +510,8 @@ def view_cmd(store, rrd, spawn, connect):
     """
     import warnings
 
-    from .io.record import open_run
-    from .io.viewer import RerunViewer, display_available, replay
+    from ..io.record import open_run
+    from ..io.viewer import RerunViewer, display_available, replay
 
     run = open_run(store)  # missing or not a run store: exit 2 before any viewer starts
     if not (rrd or spawn or connect):
@@ -602,16 +564,12 @@ def identify_cmd(loops, levels, method, lam, design, umin, umax, out_path, plot_
       remnant identify pnzt-loop-1300V.csv pnzt-loop-1600V.csv \\
           --levels 64 --method smooth --out pnzt.npz --plot fit.png --json
     """
-    import os
-
     import numpy as np
 
-    from .preisach.identify import identify
+    from ..preisach.identify import identify
 
     for p in [out_path] + ([plot_path] if plot_path else []):
-        folder = os.path.dirname(os.path.abspath(p))
-        if not os.path.isdir(folder):
-            raise UserError(f"cannot write {p}: folder {folder} does not exist")
+        _check_writable(p)
     if (umin is None) != (umax is None):
         raise UserError("give both --umin and --umax, or neither")
     grid = None if umin is None else (umin, umax)
@@ -622,24 +580,7 @@ def identify_cmd(loops, levels, method, lam, design, umin, umax, out_path, plot_
         raise UserError(str(exc)) from None
     res.material.save(out_path)
     if plot_path:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(7, 5))
-        for k, lf in enumerate(res.loops):
-            c = f"C{k}"
-            ax.plot(lf.u, lf.y, ".", ms=2.5, color=c, label=f"{os.path.basename(lf.name)} measured")
-            ax.plot(np.append(lf.u, lf.u[:1]), np.append(lf.fitted, lf.fitted[:1]), "-", lw=1, color=c,
-                    label=f"fit, RMS {lf.rms_pct:.2f}% of span")
-        ax.set_xlabel("input (V)")
-        ax.set_ylabel("output (nm)")
-        ax.set_title(f"{method}, {levels} levels: RMS {res.rms_pct:.2f}% of span")
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(plot_path, dpi=110)
-        plt.close(fig)
+        plot_identification(res, method, levels, plot_path)
     if as_json:
         out = res.to_dict()
         out["out"] = str(out_path)
@@ -675,8 +616,8 @@ def resume_cmd(store, as_json, quiet):
     Example:
       remnant resume run.zarr
     """
-    from .io.record import open_run
-    from .shaping import resume_run
+    from ..io.record import open_run
+    from ..shaping import resume_run
 
     before = open_run(store)  # missing or not a run store: exit 2
     if before.status == "complete":
@@ -726,7 +667,3 @@ def main(argv=None):
         click.echo(BUG_REPORT, err=True)
         sys.exit(3)
     sys.exit(0)
-
-
-if __name__ == "__main__":  # pragma: no cover
-    main()

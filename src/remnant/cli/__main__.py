@@ -1,0 +1,5 @@
+"""``python -m remnant.cli``."""
+
+from . import main
+
+main()

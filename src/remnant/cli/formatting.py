@@ -1,0 +1,65 @@
+"""How the command line prints: JSON, store attributes, and the one summary of a run or a resumed run."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import click
+
+__all__ = ["_dump_json", "_format_value", "_print_result", "_not_converged"]
+
+
+def _dump_json(obj) -> None:
+    click.echo(json.dumps(obj, indent=2, default=float))
+
+
+def _format_value(v) -> str:
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, dict):
+        return json.dumps(v, default=str)
+    return "" if v is None else str(v)
+
+
+def _print_result(result, title: str, as_json: bool, store=None, rrd=None, store_in_json: bool = False) -> None:
+    """The one printer of a run's (or a resumed run's) result: JSON or text; exit 1 unless it converged."""
+    out = result.as_json()
+    if as_json:
+        if store_in_json:
+            out["store"] = store
+        _dump_json(out)
+    else:
+        state = "converged" if result.converged else "did NOT converge"
+        click.echo(f"{title}: {result.channels} channels, {result.drivers} drivers: {state} in {result.slots} "
+                   f"slots ({result.mirror_time_s:.3g} s of mirror time), {result.pulses} pulses, "
+                   f"{result.reentries} crosstalk re-entries")
+        click.echo(f"target RMS {result.target_rms_nm:.3f} nm; residual RMS {result.residual_rms_nm:.3f} nm "
+                   f"(PV {result.residual_pv_nm:.3f}) = fitting {result.fit_rms_nm:.3f} nm (grid alone "
+                   f"{result.grid_fit_rms_nm:.3f}) + control {result.control_rms_nm:.3f} nm")
+        click.echo(f"max |e| {result.max_abs_error_nm:.3f} nm, {result.unreachable} channels at their reach limit, "
+                   f"energy {result.energy_j:.4g} J, wall {result.wall_s:.2f} s")
+        for note in result.notes:
+            click.echo(f"note: {note}")
+        f = result.faults
+        if f.get("dead") or f.get("orphaned"):
+            click.echo(f"faulty channels: dead {f['dead']}, unpulsed {f['orphaned']}")
+        if store:
+            click.echo(f"store: {store}  (remnant inspect {store})")
+        if rrd:
+            click.echo(f"recording: {rrd}  (rerun {rrd})")
+    if not result.converged:
+        _not_converged(result)
+
+
+def _not_converged(result) -> None:
+    """The summary of a run that ended without converging (stderr), then exit status 1."""
+    import numpy as np
+
+    bad = np.flatnonzero((result.status == 0) | (result.status == 2))
+    names = ", ".join(str(int(c)) for c in bad[:20]) + (", ..." if bad.size > 20 else "")
+    click.echo(f"{bad.size} of {result.channels} channels did not reach |e| <= tol within their pulse limit "
+               f"(channels {names}; max |e| {result.max_abs_error_nm:.3f} nm)", err=True)
+    sys.exit(1)

@@ -1,0 +1,200 @@
+"""Reading a run store written by :class:`~remnant.io.record.ZarrRecorder`: :func:`open_run`, :class:`RunStore`."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ..errors import InputError, StoreError
+from .observers import ENGINE_STATE_FIELDS, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
+from .checkpoints import read_checkpoint_pointer
+from .layout import _FINAL, _SLOT_1D, _SLOT_2D, FORMAT
+
+__all__ = ["RunStore", "open_run", "read_engine_state", "read_controller_state"]
+
+
+
+class RunStore:
+    """Read access to a run store written by :class:`ZarrRecorder` (see :func:`open_run`)."""
+
+    def __init__(self, path):
+        import zarr
+
+        self.path = os.fspath(path)
+        if not os.path.exists(self.path):
+            raise FileNotFoundError(f"run store {self.path} does not exist")
+        try:
+            self.group = zarr.open_group(self.path, mode="r")
+        except Exception as exc:
+            raise StoreError(f"{self.path} is not a Zarr store ({type(exc).__name__}: {exc})") from None
+        self.attrs = self.group.attrs.asdict()
+        if self.attrs.get("format") != FORMAT:
+            raise StoreError(f"{self.path} is a Zarr store but not a remnant run store")
+
+    # attributes
+    @property
+    def status(self) -> str:
+        return str(self.attrs.get("status", "running"))
+
+    @property
+    def reason(self) -> str:
+        return str(self.attrs.get("reason", ""))
+
+    array_name = property(lambda self: self.attrs.get("array_name", ""))
+    array_toml = property(lambda self: self.attrs.get("array_toml", ""))
+    scenario = property(lambda self: dict(self.attrs.get("scenario", {})))
+    seed = property(lambda self: int(self.attrs.get("seed", 0)))
+    versions = property(lambda self: dict(self.attrs.get("versions", {})))
+    channels = property(lambda self: int(self.attrs["channels"]))
+    drivers = property(lambda self: int(self.attrs["drivers"]))
+    tau_s = property(lambda self: float(self.attrs["tau_s"]))
+
+    @property
+    def summary(self) -> dict | None:
+        """The scalar summary written by ``finish`` (None for a run that did not finish)."""
+        s = self.attrs.get("summary")
+        return dict(s) if s else None
+
+    @property
+    def n_slots(self) -> int:
+        return int(self.group["slot"].shape[0])
+
+    @property
+    def n_snapshots(self) -> int:
+        return int(self.group["snapshot_slot"].shape[0])
+
+    def has(self, name: str) -> bool:
+        return name in self.group
+
+    def array(self, name: str, sl=slice(None)) -> np.ndarray:
+        """Any array of the store by name (``engine_state/stack`` for subgroups) as NumPy."""
+        if name not in self.group:
+            raise KeyError(f"run store {self.path} has no array {name!r}")
+        return np.asarray(self.group[name][sl])
+
+    def slot_arrays(self, start: int = 0, stop: int | None = None) -> dict:
+        """The per-slot arrays for rows ``start:stop`` (row indices, not global slot numbers)."""
+        sl = slice(start, stop)
+        return {name: self.array(name, sl) for name in ("slot",) + tuple(_SLOT_2D) + tuple(_SLOT_1D)}
+
+    def slot_blocks(self, rows: int | None = None):
+        """Iterate over the slots as :class:`SlotBlock` of ``rows`` rows (default: one shard)."""
+        rows = int(rows or self.attrs.get("chunking", {}).get("shard_slots", 65536))
+        for a in range(0, self.n_slots, rows):
+            d = self.slot_arrays(a, a + rows)
+            yield SlotBlock(slot=d["slot"], **{f: d[name] for name, (f, *_) in {**_SLOT_2D, **_SLOT_1D}.items()})
+
+    def snapshots(self):
+        """Iterate over the snapshots as :class:`Snapshot`."""
+        slots = self.array("snapshot_slot")
+        for i, s in enumerate(slots):
+            yield Snapshot(slot=int(s), remnant=self.array("remnant", i), surface=self.array("surface", i))
+
+    def traces(self) -> Traces | None:
+        if "trace_channel" not in self.group:
+            return None
+        return Traces(channels=self.array("trace_channel"), t_s=self.array("time"),
+                      u=self.array("trace_u"), y=self.array("trace_y"))
+
+    def final(self) -> dict:
+        """Per-channel results of ``finish``: final_remnant, final_error, pulse_count, final_converged."""
+        return {name: self.array(name) for name in _FINAL}
+
+    def run_info(self) -> RunInfo:
+        """The :class:`RunInfo` the run started with (used by :func:`remnant.io.viewer.replay`)."""
+        tc = self.array("trace_channel") if "trace_channel" in self.group else np.zeros(0, np.int64)
+        return RunInfo(array_name=self.array_name, array_toml=self.array_toml, scenario=self.scenario,
+                       seed=self.seed, channels=self.channels, drivers=self.drivers, tau_s=self.tau_s,
+                       positions_mm=np.stack([self.array("x_mm"), self.array("y_mm")], axis=1),
+                       driver_of=self.array("driver_of"), segment_of=self.array("segment_of"),
+                       target_remnant=self.array("target_remnant"),
+                       reachable=np.stack([self.array("reachable_min"), self.array("reachable_max")], axis=1),
+                       pixel_x_mm=self.array("x"), pixel_y_mm=self.array("y"),
+                       aperture_mask=self.array("aperture_mask"), target_surface=self.array("target_surface"),
+                       traced_channels=tc, versions=self.versions)
+
+    def _group_arrays(self, name: str) -> dict:
+        if name not in self.group:
+            return {}
+        sub = self.group[name]
+        keys = sub.attrs.get("fields") or sorted(k for k, _ in sub.arrays())
+        return {k: np.asarray(sub[k][...]) for k in keys}
+
+    def engine_state(self) -> dict:
+        """The final engine state {stack, psum, depth, last, drops}; ValueError if there is none."""
+        state = self._group_arrays("engine_state")
+        if not state:
+            raise InputError(f"run store {self.path} has no final engine state (status {self.status}); "
+                             f"only a run that reached finish() can be continued")
+        missing = [k for k in ENGINE_STATE_FIELDS if k not in state]
+        if missing:
+            raise InputError(f"run store {self.path}: engine state lacks {', '.join(missing)}")
+        return state
+
+    def controller_state(self) -> dict:
+        return self._group_arrays("controller_state")
+
+    def run_summary(self) -> RunSummary | None:
+        """The :class:`RunSummary` rebuilt from the store (None when ``finish`` never ran)."""
+        s = self.summary
+        if s is None:
+            return None
+        f = self.final()
+        return RunSummary(**{k: s[k] for k in RunSummary.SCALARS if k in s},
+                          final_remnant=f["final_remnant"], error=f["final_error"],
+                          pulse_count=f["pulse_count"], converged_flag=f["final_converged"],
+                          engine_state=self._group_arrays("engine_state"),
+                          controller_state=self.controller_state())
+
+    def to_xarray(self):
+        """The root group as an ``xarray.Dataset`` (lazy, dask-backed)."""
+        import xarray as xr
+
+        consolidated = self.group.metadata.consolidated_metadata is not None
+        return xr.open_zarr(self.path, consolidated=consolidated)
+
+    def describe(self) -> dict:
+        """A JSON-able overview (what ``remnant inspect`` prints)."""
+        s = self.summary or {}
+        out = {"path": self.path, "status": self.status, "reason": self.reason, "array": self.array_name,
+               "channels": self.channels, "drivers": self.drivers, "tau_s": self.tau_s, "seed": self.seed,
+               "slots": self.n_slots, "snapshots": self.n_snapshots,
+               "traced_channels": int(self.group["trace_channel"].shape[0]) if "trace_channel" in self.group else 0,
+               "started_at": self.attrs.get("started_at"), "finished_at": self.attrs.get("finished_at")}
+        if self.n_slots:
+            last = self.n_slots - 1
+            out["last_slot"] = int(self.group["slot"][last])
+            out["last_rms_error_nm"] = float(self.group["rms_error"][last])
+            out["last_converged"] = int(self.group["converged"][last])
+        for k in ("converged", "pulses", "mirror_time_s", "target_rms_nm", "residual_rms_nm", "residual_pv_nm",
+                  "max_abs_error_nm", "energy_j", "wall_s", "reentries", "unreachable"):
+            if k in s:
+                out[k] = s[k]
+        if "final_converged" in self.group and s:
+            out["channels_converged"] = int(np.count_nonzero(self.array("final_converged")))
+        ptr = read_checkpoint_pointer(self.path)
+        if ptr is not None:
+            out["checkpoint_slot"] = int(ptr.get("slot", 0))
+        out["scenario"] = self.scenario
+        out["versions"] = self.versions
+        out["chunking"] = self.attrs.get("chunking", {})
+        return out
+
+
+def open_run(path) -> RunStore:
+    """Open a run store for reading. ``FileNotFoundError`` if missing, ``ValueError`` if not a run store."""
+    return RunStore(path)
+
+
+def read_engine_state(path) -> dict:
+    """The final engine state of a finished run: {stack, psum, depth, last, drops} as NumPy arrays.
+
+    ``remnant.preisach.bank.BankState(**read_engine_state(path))`` rebuilds the bank state.
+    """
+    return open_run(path).engine_state()
+
+
+def read_controller_state(path) -> dict:
+    """The final controller state of a finished run (free-form per-channel arrays)."""
+    return open_run(path).controller_state()

@@ -1,0 +1,89 @@
+"""Planning a run: reset the mirror, solve the per-channel remnant targets, fix the law's constants."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InputError
+from ..mirror.arrayfile import ArraySpec
+from ..mirror.model import Mirror
+from ..mirror.targets import parse_target, solve_remnants
+from ..preisach import ActuatorBank, Interface
+from ..preisach.theory import check_conditions, sector_bounds
+from .state import Plan
+
+__all__ = ["REACH_MARGIN", "plan_run", "sensor_params"]
+
+REACH_MARGIN = 0.02  # targets stay this fraction of the remnant range inside [gamma_min, gamma_max]
+
+
+def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True) -> tuple[Plan, ActuatorBank]:
+    """Reset the mirror and decide the per-channel remnant targets.
+
+    The reset is one saturating pulse to ``alpha2`` on every channel at once:
+    whatever came before, every relay of ``Q = [0, alpha2] x [beta2, 0]`` is
+    then +1 and the interface meets the conditions of Prop. 3.3 (the paper's
+    remark), so the remnant starts at ``gamma_max`` and pulses in
+    ``[beta2, alpha2]`` reach every value down to ``gamma_min``. Returns the
+    plan and the bank in its reset state.
+    """
+    mat = mirror.material
+    lo, hi = mirror.clamp
+    N = mirror.channels
+    bank = ActuatorBank(mat, N, initial="negative", gain=mirror.gain)
+    bank.pulse(np.full(N, hi))
+    if mirror.dead.any():  # a stuck actuator keeps its reset remnant whatever it is sent
+        stuck = bank.output
+        bank.gain[mirror.dead] = 0.0
+        bank.offset[mirror.dead] = stuck[mirror.dead]
+    # the nominal remnant curve from the reset state (gain 1): flat for w >= 0, falling to beta2
+    curve_w = np.linspace(lo, 0.0, 513)
+    probe = ActuatorBank(mat, curve_w.size, initial="negative")
+    probe.pulse(np.full(curve_w.size, hi))
+    curve_g = probe.pulse(curve_w)
+    g_lo, g_hi = float(curve_g.min()), float(curve_g.max())
+    # the remnant curve flattens at its ends (near beta2 almost nothing is left to switch),
+    # where a fixed gain crawls: aim a small margin inside them
+    margin = REACH_MARGIN * (g_hi - g_lo)
+    reachable = np.stack([mirror.gain * (g_lo + margin), mirror.gain * (g_hi - margin)], axis=1)
+    report = check_conditions(mat, Interface([hi, 0.0]), hi, lo)
+    sign = report.sign if report.sign else (1 if curve_g[-1] >= curve_g[0] else -1)
+    bounds = sector_bounds(mat, alpha2=hi, beta2=lo)
+    slope_max = max(abs(bounds.gamma2_plus), abs(bounds.gamma1_minus), abs(bounds.gamma1_plus),
+                    abs(bounds.gamma2_minus)) * float(mirror.gain.max())
+    lam_spec = mirror.spec.controller["lambda"]
+    lam = 1.0 / slope_max if lam_spec == "auto" else float(lam_spec)
+    target = parse_target(target_spec, mirror.grid, N)
+    solution = None
+    excluded = mirror.excluded
+    if target.surface is not None:
+        # channels the controller cannot set keep their reset remnant: re-solve without them
+        fixed = bank.output
+        ok = ~excluded
+        A = mirror.influence
+        rest = target.surface - (A[:, excluded] @ fixed[excluded] if excluded.any() else 0.0)
+        solution = solve_remnants(A[:, ok] if excluded.any() else A, rest, reachable[ok, 0], reachable[ok, 1])
+        gd = fixed.copy()
+        gd[ok] = solution.remnant
+        unreachable = np.zeros(N, dtype=bool)
+        unreachable[ok] = solution.at_bound
+        tsurf = target.surface
+    else:
+        gd = target.remnant.copy()
+        unreachable = ((gd < reachable[:, 0]) | (gd > reachable[:, 1])) & ~excluded
+        if unreachable.any() and not clamp_target:
+            c = int(np.flatnonzero(unreachable)[0])
+            raise InputError(f"target remnant of channel {c} ({gd[c]:.2f} nm) is outside its reachable range "
+                             f"[{reachable[c, 0]:.2f}, {reachable[c, 1]:.2f}] nm; pass --clamp to clamp "
+                             f"({int(unreachable.sum())} channels out of reach)")
+        gd = np.clip(gd, reachable[:, 0], reachable[:, 1])
+        tsurf = None
+    return Plan(target=target, target_surface=tsurf, remnant_target=np.ascontiguousarray(gd, dtype=np.float64),
+                reachable=reachable, solution=solution, unreachable=unreachable, curve_w=curve_w,
+                curve_gamma=curve_g, lam=lam, slope_max=slope_max, sign=int(sign)), bank
+
+
+def sensor_params(spec: ArraySpec) -> np.ndarray:
+    """The sensor as the kernel takes it: ``[noise_nm, dropout, outliers, outlier_nm, readings]``."""
+    se = spec.sensor
+    return np.array([se["noise_nm"], se["dropout"], se["outliers"], se["outlier_nm"], se["readings"]], dtype=float)

@@ -1,0 +1,207 @@
+"""The slot loop: a run's state packed for the kernel and stepped in chunks; its result."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..control.laws import REVERSALS, RULES
+from ..control.scheduler import (ACTIVE, CONVERGED, EXCLUDED, POLICIES, Law, SchedulerState, SlotRecord, Wiring, Work,
+                                 _run_slots, _sense_many)
+from ..declare import pack
+from ..errors import InputError
+from ..io.observers import SlotBlock, Traces
+from ..mirror.model import Mirror
+from ..mirror.targets import rms
+from ..preisach import ActuatorBank
+from ..preisach.signals import triangle_phase, triangle_train
+from .plan import sensor_params
+from .state import Plan, ShapingResult
+
+__all__ = ["DEFAULT_CHUNK", "Run", "start_run", "default_traced", "build_result"]
+
+DEFAULT_CHUNK = 256
+
+
+class Run:
+    """A shaping run in progress: the mirror, the bank, the scheduler state; stepped in chunks."""
+
+    def __init__(self, mirror: Mirror, plan: Plan, bank: ActuatorBank, state: SchedulerState, seed: int,
+                 rule: str, policy: str, tol: float, max_pulses: int, sensor: np.ndarray, reversal: str = "edge",
+                 traced=None):
+        self.mirror, self.plan, self.bank, self.state = mirror, plan, bank, state
+        self.seed, self.rule, self.policy, self.reversal = int(seed), rule, policy, reversal
+        self.tol, self.max_pulses, self.sensor = float(tol), int(max_pulses), sensor
+        N = mirror.channels
+        self.traced = default_traced(mirror) if traced is None else _traced(traced, N)
+        trace_of = np.full(N, -1, dtype=np.int64)
+        trace_of[self.traced] = np.arange(self.traced.size)
+        self._work = Work(np.zeros(N), np.zeros(N, dtype=np.int64), np.zeros(N, dtype=np.int64), trace_of)
+        self.trace_bank = bank.subset(self.traced)
+
+    @property
+    def done(self) -> bool:
+        return int(self.state.drv_active.sum()) == 0
+
+    @property
+    def slot_limit(self) -> int:
+        """One past the last slot a run can need: the largest segment's channels times the pulse limit.
+
+        A segment is busy in a slot only if one of its drivers pulses, and it never becomes busy
+        again once idle (only its own pulses re-activate its channels), so it has at most
+        ``channels * max_pulses`` busy slots. The busiest driver's share is not a bound: while
+        one driver idles, crosstalk from the others can re-activate its channels later.
+        """
+        per_segment = np.diff(self.mirror.seg_ch_ptr).max()
+        return int(per_segment * self.max_pulses) + 1
+
+    def step(self, nslots: int) -> tuple[SlotBlock, Traces]:
+        """Run up to ``nslots`` slots (one compiled call); return what they did.
+
+        Returns the per-slot block and the sampled u(t), y(t) of the traced
+        channels over those slots (replayed through a copy of their actuators).
+        """
+        m, st, b = self.mirror, self.state, self.bank
+        nslots = int(max(1, min(nslots, self.slot_limit - st.slot)))
+        D, G = m.drivers, m.segments
+        rec_ch = np.empty((nslots, D), dtype=np.int64)
+        rec = [np.empty((nslots, D)) for _ in range(4)]
+        sum_e2 = np.empty((nslots, G))
+        conv = np.empty((nslots, G), dtype=np.int64)
+        maxe = np.empty((nslots, G))
+        amp = np.zeros((nslots, self.traced.size))
+        lo, hi = m.clamp
+        cap_f = float(m.spec.pulse["capacitance_nF"]) * 1e-9
+        law = Law(self.seed, POLICIES[self.policy], RULES[self.rule], REVERSALS[self.reversal], self.plan.lam,
+                  float(self.plan.sign), self.plan.slope_max, lo, hi, self.tol, self.max_pulses, self.sensor, cap_f,
+                  m.c_all)
+        wiring = Wiring(m.seg_ch_ptr, m.seg_ch, m.seg_drv_ptr, m.drv_ch_ptr, m.drv_ch, m.driver_of, m.xt_ptr,
+                        m.xt_idx, m.xt_val)
+        rec_ = SlotRecord(rec_ch, *rec, sum_e2, conv, maxe, amp)
+        _run_slots(st.slot, nslots, law, wiring, self.plan.remnant_target, pack(st), self._work, b.kernel_grid(),
+                   pack(b.state), b.gain, b.offset, rec_)
+        # slots after every segment finished did nothing: drop them
+        busy = np.flatnonzero((rec_ch >= 0).any(axis=1))
+        used = int(busy[-1]) + 1 if busy.size else 0
+        slots = np.arange(st.slot, st.slot + used, dtype=np.int64)
+        st.slot += used
+        # per segment and slot, for runs split over segments (remnant.scale.distributed)
+        self.last_segment_rows = (sum_e2[:used], conv[:used], maxe[:used])
+        N = m.channels
+        block = SlotBlock(slot=slots, channel=rec_ch[:used], w=rec[0][:used], measured=rec[1][:used],
+                          true=rec[2][:used], error=rec[3][:used],
+                          rms_error=np.sqrt(np.maximum(sum_e2[:used].sum(axis=1), 0.0) / N),
+                          max_abs_error=maxe[:used].max(axis=1), converged=conv[:used].sum(axis=1))
+        return block, self._traces(slots, amp[:used])
+
+    def _traces(self, slots: np.ndarray, amp: np.ndarray) -> Traces:
+        spp = int(self.mirror.spec.pulse["samples_per_pulse"])
+        tau = float(self.mirror.spec.pulse["tau_s"])
+        phase = triangle_phase(spp)
+        u = np.ascontiguousarray(triangle_train(amp.T, spp)) if amp.size else np.zeros((self.traced.size, 0))
+        y = self.trace_bank.apply(u) if u.shape[1] else u.copy()
+        t = ((slots[:, None] - 1) + phase[None, :]).ravel() * tau
+        return Traces(channels=self.traced.copy(), t_s=t, u=u, y=y)
+
+    def result(self, wall_s: float) -> ShapingResult:
+        """The run's outcome so far (see :func:`build_result`)."""
+        st = self.state
+        return build_result(self.mirror, self.plan, st.status, st.pulses, st.energy_j, st.reentries, st.slot,
+                            self.bank.output, int(self.bank.stats["drops"]), wall_s)
+
+
+def _traced(channels, N: int) -> np.ndarray:
+    idx = np.unique(np.asarray(channels, dtype=np.int64).ravel())
+    if idx.size and (idx[0] < 0 or idx[-1] >= N):
+        bad = idx[(idx < 0) | (idx >= N)][0]
+        raise InputError(f"traced channel {bad} is out of range 0..{N - 1}")
+    return idx
+
+
+def start_run(mirror: Mirror, plan: Plan, bank: ActuatorBank, seed: int = 0, traced=None) -> Run:
+    """Initial scheduler state: measure every channel after the reset, first guesses from the curve."""
+    c = mirror.spec.controller
+    N = mirror.channels
+    tol = float(c["tol_nm"])
+    sensor = sensor_params(mirror.spec)
+    order = np.argsort(plan.curve_gamma)
+    w0 = np.interp(plan.remnant_target, plan.curve_gamma[order], plan.curve_w[order])
+    y0 = np.empty(N)
+    _sense_many(seed, 0, bank.output, sensor, y0)  # the same sensor as in the slots, at slot 0
+    e0 = y0 - plan.remnant_target
+    status = np.where(np.abs(e0) <= tol, CONVERGED, ACTIVE).astype(np.int64)
+    status[mirror.excluded] = EXCLUDED
+    drv_active = np.bincount(mirror.driver_of[status == ACTIVE], minlength=mirror.drivers).astype(np.int64)
+    seg_of = mirror.layout.segment_of
+    G = mirror.segments
+    st = SchedulerState(
+        w_next=np.ascontiguousarray(w0, dtype=np.float64), w_last=np.zeros(N), w_prev=np.full(N, np.nan),
+        g_prev=np.full(N, np.nan), boost=np.ones(N), kicks=np.zeros(N, dtype=np.int64), e_meas=e0,
+        pulses=np.zeros(N, dtype=np.int64), status=status,
+        rr_ptr=np.zeros(mirror.drivers, dtype=np.int64), drv_active=drv_active,
+        sum_e2=np.bincount(seg_of, weights=e0 * e0, minlength=G).astype(np.float64),
+        conv=np.bincount(seg_of[status == CONVERGED], minlength=G).astype(np.int64),
+        max_e=np.zeros(G), arg_e=np.zeros(G, dtype=np.int64),
+        energy_j=np.zeros(G), reentries=np.zeros(G, dtype=np.int64), slot=1)
+    ptr, chans = mirror.seg_ch_ptr, mirror.seg_ch
+    for g in range(G):  # once per segment, at the start
+        ch = chans[ptr[g]:ptr[g + 1]]
+        k = int(np.argmax(np.abs(e0[ch])))
+        st.max_e[g], st.arg_e[g] = abs(e0[ch[k]]), ch[k]
+    return Run(mirror, plan, bank, st, seed, c["rule"], c["policy"], tol, int(c["max_pulses"]), sensor,
+               c["reversal"], traced)
+
+
+def default_traced(mirror: Mirror, count: int = 4) -> np.ndarray:
+    """Channels whose u(t), y(t) are sampled: the most central one and a few towards the edge."""
+    pos = mirror.layout.positions_mm - mirror.layout.segment_centres_mm[mirror.layout.segment_of]
+    r = np.hypot(pos[:, 0], pos[:, 1])
+    order = np.argsort(r, kind="stable")
+    picks = order[np.linspace(0, order.size - 1, min(count, order.size)).astype(int)]
+    return np.unique(picks).astype(np.int64)
+
+
+def build_result(mirror: Mirror, plan: Plan, status: np.ndarray, pulses: np.ndarray, energy_j: np.ndarray,
+                 reentries: np.ndarray, slot: int, remnant: np.ndarray, drops: int, wall_s: float) -> ShapingResult:
+    """The :class:`ShapingResult` of a run from its final state: per channel ``status``, ``pulses`` and
+    ``remnant``, per segment ``energy_j`` and ``reentries``, the next ``slot``, the dropped inner loops.
+
+    One builder for a threaded run (:meth:`Run.result`) and the parts of a segmented one assembled.
+    """
+    m = mirror
+    surf = m.surface(remnant)
+    notes = []
+    goal = m.surface(plan.remnant_target)  # what the remnant targets would give
+    ctrl = surf - goal
+    control_rms = rms(ctrl - ctrl.mean()) if ctrl.size else 0.0
+    if plan.target_surface is not None:
+        diff = surf - plan.target_surface
+        diff = diff - diff.mean()
+        t = plan.target_surface - plan.target_surface.mean()
+        target_rms, res_rms, res_pv = rms(t), rms(diff), float(np.ptp(diff))
+        fit, grid_fit = plan.solution.bounded_rms_nm, plan.solution.fit_rms_nm
+        tgt_img = m.grid.image(plan.target_surface)
+    else:
+        diff = ctrl - ctrl.mean()
+        target_rms, res_rms, res_pv, fit, grid_fit = rms(goal - goal.mean()), rms(diff), float(np.ptp(diff)), 0.0, 0.0
+        tgt_img = None
+    err = remnant - plan.remnant_target
+    healthy = ~m.excluded
+    faults = {"dead": np.flatnonzero(m.dead).tolist(), "orphaned": np.flatnonzero(m.orphaned).tolist(),
+              "failed_drivers": list(m.failed_drivers), "rewired": int(m.rewired)}
+    if m.excluded.any() or m.failed_drivers:
+        notes.append(f"faults: {len(faults['dead'])} dead channels, {len(faults['failed_drivers'])} failed "
+                     f"drivers ({faults['rewired']} channels rewired, {len(faults['orphaned'])} left unpulsed); "
+                     "targets re-solved without them")
+    if drops:
+        notes.append(f"{drops} inner loops dropped on full memory stacks")
+    slots_used = int(slot) - 1
+    return ShapingResult(
+        converged=bool(np.all(status[healthy] == CONVERGED)), channels=m.channels, drivers=m.drivers,
+        slots=slots_used, pulses=int(pulses.sum()), mirror_time_s=slots_used * float(m.spec.pulse["tau_s"]),
+        surface=m.grid.image(surf), target_surface=tgt_img, target_rms_nm=target_rms, residual_rms_nm=res_rms,
+        residual_pv_nm=res_pv, fit_rms_nm=fit, grid_fit_rms_nm=grid_fit, control_rms_nm=control_rms,
+        remnant_target=plan.remnant_target.copy(), remnant=remnant,
+        error=err, pulse_count=pulses.copy(), status=status.copy(),
+        max_abs_error_nm=float(np.abs(err[healthy]).max()) if healthy.any() else 0.0,
+        unreachable=int(plan.unreachable.sum()), faults=faults,
+        energy_j=float(energy_j.sum()), reentries=int(reentries.sum()), wall_s=wall_s, notes=notes)

@@ -65,7 +65,8 @@ def test_sigkill_at_random_moments_then_resume_equals_uninterrupted(work):
         if k == 2:
             # kill the resume too, once it has re-opened the store, then resume again
             p = driver(folder, "resume", store, DELAY)
-            assert wait_for(lambda store=store: root_attrs(store).get("resumes"), p, step=0.005), (p.communicate(), where)
+            reopened = wait_for(lambda store=store: root_attrs(store).get("resumes"), p, step=0.005)
+            assert reopened, (p.communicate(), where)
             _kill_at(p, rng.uniform(0.0, 0.6) * duration)
             assert root_attrs(store)["status"] in ("running", "failed", "complete"), where
             if root_attrs(store)["status"] == "complete":

@@ -318,7 +318,7 @@ def _run_local(spec, target, seed, clamp, traced, out_path, no_store, overwrite,
         except KeyboardInterrupt:
             progress.close()
             raise UserError(f"interrupted; the store {out_path} is marked failed; continue it with "
-                            f"`remnant resume {out_path}`" if out_path and not no_store else "interrupted")
+                            f"`remnant resume {out_path}`" if out_path and not no_store else "interrupted") from None
         finally:
             progress.close()
 
@@ -543,7 +543,8 @@ def view_cmd(store, rrd, spawn, connect):
 @click.option("--levels", type=click.IntRange(2, 512), default=64, show_default=True, help="Preisach levels n.")
 @click.option("--method", type=click.Choice(["smooth", "ridge", "lstsq", "nnls", "bounded"]), default="smooth",
               show_default=True, help="Solver (see remnant.preisach.identify).")
-@click.option("--lam", default=None, help="Ridge (ridge: 0.1) or smoothness (smooth: 'cv', from the loops) weight, or 'cv'.")
+@click.option("--lam", default=None, help="Ridge (ridge: 0.1) or smoothness (smooth: 'cv', from the loops) weight, "
+              "or 'cv'.")
 @click.option("--design", type=click.Choice(["cell", "relay"]), default="cell", show_default=True,
               help="Engine cells, or relays at the cell centres (Groningen).")
 @click.option("--umin", type=float, default=None, help="Grid lower end in V  [default: -max|V|, rounded up]")

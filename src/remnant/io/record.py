@@ -68,7 +68,10 @@ import numpy as np
 
 from .observers import (SLOT_FIELDS_2D, NullObserver, RunInfo, RunSummary, SlotBlock,
                         Snapshot, Traces)
+from ..control.scheduler import SchedulerState
+from ..declare import array_fields
 from ..errors import InputError
+from ..preisach.bank import BankState
 from .checkpoints import CK_GROUPS as _CK_GROUPS
 from .checkpoints import drop_checkpoints as _drop_checkpoints
 from .checkpoints import load_checkpoint as _load_checkpoint
@@ -367,15 +370,14 @@ class ZarrRecorder(NullObserver):
             if values.shape != (n,):
                 raise InputError(f"RunSummary.{field} has shape {values.shape}, expected {(n,)}")
             g[name][...] = values.astype(dt, copy=False)
-        if summary.engine_state:
-            es = g.create_group("engine_state", attributes={"fields": list(summary.engine_state)})
-            for key, value in summary.engine_state.items():
-                a = np.asarray(value)
-                self._state_array(es, key, a, n, cc, "stack_slot" if key in ("stack", "psum") else None)
-        if summary.controller_state:
-            cs = g.create_group("controller_state", attributes={"fields": list(summary.controller_state)})
-            for key, value in summary.controller_state.items():
-                self._state_array(cs, key, np.asarray(value), n, cc, None)
+        # dims as BankState and SchedulerState declare them (the segmented store uses the same)
+        for name, state, decl in (("engine_state", summary.engine_state, array_fields(BankState)),
+                                  ("controller_state", summary.controller_state, array_fields(SchedulerState))):
+            if state:
+                grp = g.create_group(name, attributes={"fields": list(state)})
+                for key, value in state.items():
+                    dims = decl[key].dims if key in decl else ()
+                    self._state_array(grp, key, np.asarray(value), n, cc, dims[1] if len(dims) > 1 else None)
         g.attrs.update(jsonable({"summary": summary.scalars(), "slots_written": self._written,
                                   "snapshots": self._snapshots, "finished_at": utc_now()}))
         # every final array is written: the checkpoints go (a resume of a store killed from

@@ -234,7 +234,8 @@ class RerunViewer(NullObserver):
         pitch = np.median(np.diff(info.pixel_x_mm)) if w > 1 else 1.0
         self._radius = float(max(0.5, 0.25 / max(pitch, 1e-12) if pitch > 0 else 0.5))
         text = (f"# remnant run\n\n* array: **{info.array_name}**, {info.channels} channels, {info.drivers} drivers\n"
-                f"* tau = {info.tau_s:g} s, seed {info.seed}\n* traced channels: {list(map(int, info.traced_channels))}\n\n"
+                f"* tau = {info.tau_s:g} s, seed {info.seed}\n"
+                f"* traced channels: {list(map(int, info.traced_channels))}\n\n"
                 f"## scenario\n```json\n{json.dumps(info.scenario, indent=2, default=str)}\n```\n\n"
                 f"## versions\n```json\n{json.dumps(info.versions, indent=2, default=str)}\n```\n")
         rec.log("/info", rr.TextDocument(text, media_type="text/markdown"), static=True)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
-from typing import Sequence, Union
+from typing import Sequence
 
 import numpy as np
 
@@ -82,7 +82,7 @@ class Interface:
             rising = not rising
 
 
-InitialState = Union[str, Interface, Sequence[Interface]]
+InitialState = str | Interface | Sequence[Interface]
 
 
 

@@ -144,7 +144,7 @@ def _staircase(I0: Interface) -> list[tuple[float, float]]:
     (positive start: a horizontal ray). The last vertex is ``(u, u)``.
     """
     seq = [-math.inf if I0.start == "negative" else math.inf] + list(I0.extrema)
-    verts = [(max(a, b), min(a, b)) for a, b in zip(seq[:-1], seq[1:])]
+    verts = [(max(a, b), min(a, b)) for a, b in zip(seq[:-1], seq[1:], strict=True)]
     verts.append((seq[-1], seq[-1]))
     return verts
 
@@ -188,7 +188,7 @@ def _shape_failures(material: Material, I0: Interface, alpha2: float, beta2: flo
             failures.append(f"I0 has a vertex at (alpha={a:g}, beta={b:g}) inside {reg['text']}{more}: {reg['why']}")
             bad[key] = True
             continue
-        for (a0, b0), (a1, b1) in zip(verts[:-1], verts[1:]):
+        for (a0, b0), (a1, b1) in zip(verts[:-1], verts[1:], strict=True):
             if _meets(min(a0, a1), max(a0, a1), *reg["a"]) and _meets(min(b0, b1), max(b0, b1), *reg["b"]):
                 failures.append(f"I0 passes through {reg['text']} on its segment from (alpha={a0:g}, beta={b0:g}) "
                                 f"to (alpha={a1:g}, beta={b1:g}): {reg['why']}")

@@ -185,7 +185,7 @@ class _ShardWriter:
         if k == 0:
             return
         r0 = self.row
-        for arr, data in zip(self.arrays, cat):
+        for arr, data in zip(self.arrays, cat, strict=True):
             arr[r0:r0 + k, self.d0:self.d1] = data[:k]
         self.writes += 1
         self.row += k

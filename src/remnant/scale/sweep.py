@@ -72,10 +72,10 @@ def load_sweep(path) -> dict:
     points = []
     for combo in itertools.product(*(grid[k] for k in keys)):
         changes: dict = {}
-        for (sec, key), value in zip(where, combo):
+        for (sec, key), value in zip(where, combo, strict=True):
             changes.setdefault(sec, {})[key] = value
         spec.with_changes(**changes)  # validate every point before any work
-        points.append(dict(zip(keys, combo)))
+        points.append(dict(zip(keys, combo, strict=True)))
     return {"name": str(data.get("name", os.path.splitext(os.path.basename(p))[0])), "spec": spec,
             "target": str(data.get("target", "Z4=100")), "seed": int(data.get("seed", 0)), "keys": keys,
             "where": where, "points": points}
@@ -87,7 +87,7 @@ def sweep_point(spec: ArraySpec, where, point: dict, target: str, seed: int, thr
 
     set_task_threads(threads)
     changes: dict = {}
-    for (sec, key), value in zip(where, point.values()):
+    for (sec, key), value in zip(where, point.values(), strict=True):
         changes.setdefault(sec, {})[key] = value
     res = shape(spec.with_changes(**changes), target, seed=seed)
     js = res.as_json()
@@ -108,7 +108,7 @@ def run_sweep(sweep: dict, client=None, out=None, overwrite: bool = False, plot=
     else:
         futures = [client.submit(sweep_point, *a, pure=False) for a in args]
         metrics = client.gather(futures)
-    rows = [{**pt, **m} for pt, m in zip(sweep["points"], metrics)]
+    rows = [{**pt, **m} for pt, m in zip(sweep["points"], metrics, strict=True)]
     if out is not None:
         write_sweep_table(out, sweep, rows)
     if plot is not None:
@@ -161,11 +161,11 @@ def plot_sweep(path, sweep: dict, rows: list[dict]) -> None:
     for r in rows:
         lines.setdefault(tuple(r[k] for k in rest), []).append(r)
     for label, rs in lines.items():
-        name = ", ".join(f"{k}={v}" for k, v in zip(rest, label)) or sweep["name"]
+        name = ", ".join(f"{k}={v}" for k, v in zip(rest, label, strict=True)) or sweep["name"]
         x = [pos[r[first]] for r in rs]
         axes[0].plot(x, [r["residual_rms_nm"] for r in rs], "o-", label=name)
         axes[1].plot(x, [r["slots"] for r in rs], "o-", label=name)
-    for ax, yl in zip(axes, ("residual RMS (nm)", "slots to finish")):
+    for ax, yl in zip(axes, ("residual RMS (nm)", "slots to finish"), strict=True):
         ax.set_xlabel(first)
         ax.set_ylabel(yl)
         if not numeric:

@@ -7,9 +7,9 @@ import os
 import numpy as np
 
 from ..errors import InputError, StoreError
-from .observers import ENGINE_STATE_FIELDS, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
 from .checkpoints import read_checkpoint_pointer
-from .layout import _FINAL, _SLOT_1D, _SLOT_2D, FORMAT
+from .layout import FINAL, FORMAT, SLOT_1D, SLOT_2D
+from .observers import ENGINE_STATE_FIELDS, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
 
 __all__ = ["RunStore", "open_run", "read_engine_state", "read_controller_state"]
 
@@ -76,14 +76,14 @@ class RunStore:
     def slot_arrays(self, start: int = 0, stop: int | None = None) -> dict:
         """The per-slot arrays for rows ``start:stop`` (row indices, not global slot numbers)."""
         sl = slice(start, stop)
-        return {name: self.array(name, sl) for name in ("slot",) + tuple(_SLOT_2D) + tuple(_SLOT_1D)}
+        return {name: self.array(name, sl) for name in ("slot",) + tuple(SLOT_2D) + tuple(SLOT_1D)}
 
     def slot_blocks(self, rows: int | None = None):
         """Iterate over the slots as :class:`SlotBlock` of ``rows`` rows (default: one shard)."""
         rows = int(rows or self.attrs.get("chunking", {}).get("shard_slots", 65536))
         for a in range(0, self.n_slots, rows):
             d = self.slot_arrays(a, a + rows)
-            yield SlotBlock(slot=d["slot"], **{f: d[name] for name, (f, *_) in {**_SLOT_2D, **_SLOT_1D}.items()})
+            yield SlotBlock(slot=d["slot"], **{f: d[name] for name, (f, *_) in {**SLOT_2D, **SLOT_1D}.items()})
 
     def snapshots(self):
         """Iterate over the snapshots as :class:`Snapshot`."""
@@ -99,7 +99,7 @@ class RunStore:
 
     def final(self) -> dict:
         """Per-channel results of ``finish``: final_remnant, final_error, pulse_count, final_converged."""
-        return {name: self.array(name) for name in _FINAL}
+        return {name: self.array(name) for name in FINAL}
 
     def run_info(self) -> RunInfo:
         """The :class:`RunInfo` the run started with (used by :func:`remnant.io.viewer.replay`)."""

@@ -78,7 +78,7 @@ from .checkpoints import load_checkpoint as _load_checkpoint
 from .checkpoints import read_checkpoint_pointer
 from .checkpoints import remove_partials as _remove_partials
 from .checkpoints import write_pointer as _write_pointer
-from .layout import _FINAL, _SLOT_1D, _SLOT_2D, FORMAT, FORMAT_VERSION
+from .layout import FINAL, SLOT_1D, SLOT_2D, FORMAT, FORMAT_VERSION
 from .reader import RunStore, open_run, read_controller_state, read_engine_state  # re-exported: the reader
 from .paths import check_store_target
 
@@ -249,9 +249,9 @@ class ZarrRecorder(NullObserver):
         }))
         cs, ss = self.chunk_slots, self.shard_slots
         self._array("slot", (0,), "int64", ("slot",), (cs,), (ss,), fill=-1, doc="global slot index")
-        for name, (_, dt, fill, units) in _SLOT_2D.items():
+        for name, (_, dt, fill, units) in SLOT_2D.items():
             self._array(name, (0, d), dt, ("slot", "driver"), (cs, d), (ss, d), fill, units)
-        for name, (_, dt, fill, units) in _SLOT_1D.items():
+        for name, (_, dt, fill, units) in SLOT_1D.items():
             self._array(name, (0,), dt, ("slot",), (cs,), (ss,), fill, units)
         # per channel, known at the start
         pos = np.asarray(info.positions_mm, dtype=np.float64)
@@ -262,7 +262,7 @@ class ZarrRecorder(NullObserver):
                   "driver_of": (info.driver_of, "int64", ""), "segment_of": (info.segment_of, "int64", "")}
         for name, (data, dt, units) in static.items():
             self._array(name, (n,), dt, ("channel",), (cc,), units=units, data=data)
-        for name, (_, dt, fill, units) in _FINAL.items():
+        for name, (_, dt, fill, units) in FINAL.items():
             self._array(name, (n,), dt, ("channel",), (cc,), fill=fill, units=units)
         self._array("driver", (d,), "int64", ("driver",), data=np.arange(d))
         # surface grid
@@ -303,10 +303,10 @@ class ZarrRecorder(NullObserver):
         if k == 0:
             return
         cat = {f: np.concatenate([np.asarray(getattr(b, f)) for b in self._buf], axis=0)
-               for f in ("slot",) + tuple(v[0] for v in _SLOT_2D.values()) + tuple(v[0] for v in _SLOT_1D.values())}
+               for f in ("slot",) + tuple(v[0] for v in SLOT_2D.values()) + tuple(v[0] for v in SLOT_1D.values())}
         g = self._group
         g["slot"].append(cat["slot"][:k].astype(np.int64, copy=False), axis=0)
-        for name, (field, dt, _, _) in {**_SLOT_2D, **_SLOT_1D}.items():
+        for name, (field, dt, _, _) in {**SLOT_2D, **SLOT_1D}.items():
             g[name].append(cat[field][:k].astype(dt, copy=False), axis=0)
         self._written += k
         rest = total - k
@@ -365,7 +365,7 @@ class ZarrRecorder(NullObserver):
         info, g = self._info, self._group
         n, cc = int(info.channels), self.channel_chunk
         self._flush_slots(whole_shards_only=False)
-        for name, (field, dt, _, _) in _FINAL.items():
+        for name, (field, dt, _, _) in FINAL.items():
             values = np.asarray(getattr(summary, field))
             if values.shape != (n,):
                 raise InputError(f"RunSummary.{field} has shape {values.shape}, expected {(n,)}")
@@ -495,8 +495,8 @@ class ZarrRecorder(NullObserver):
 
     def _pending(self) -> dict:
         """The buffered slot rows as one dict of arrays (SlotBlock field names)."""
-        names = ("slot",) + tuple(v[0] for v in _SLOT_2D.values()) + tuple(v[0] for v in _SLOT_1D.values())
-        dts = {"slot": "int64", **{v[0]: v[1] for v in {**_SLOT_2D, **_SLOT_1D}.values()}}
+        names = ("slot",) + tuple(v[0] for v in SLOT_2D.values()) + tuple(v[0] for v in SLOT_1D.values())
+        dts = {"slot": "int64", **{v[0]: v[1] for v in {**SLOT_2D, **SLOT_1D}.values()}}
         d = int(self._info.drivers)
         out = {}
         for f in names:
@@ -562,7 +562,7 @@ class ZarrRecorder(NullObserver):
         attrs["resumes"] = list(attrs.get("resumes", [])) + [{"slot": int(meta["slot"]), "at": utc_now()}]
         g.attrs.put(jsonable(attrs))
         rows, snaps = int(meta["slots_written"]), int(meta["snapshots"])
-        for name in ("slot",) + tuple(_SLOT_2D) + tuple(_SLOT_1D):
+        for name in ("slot",) + tuple(SLOT_2D) + tuple(SLOT_1D):
             g[name].resize((rows,) + g[name].shape[1:])
         for name in ("snapshot_slot", "remnant", "surface"):
             g[name].resize((snaps,) + g[name].shape[1:])

@@ -30,6 +30,7 @@ import numpy as np
 from ..control.scheduler import CHANNEL_FIELDS, NOISE_M1, SchedulerState
 from ..declare import layout
 from ..errors import InputError
+from ..io.layout import SLOT_2D
 from ..io.observers import ENGINE_STATE_FIELDS, Snapshot
 from ..io.record import ZarrRecorder, default_chunk_slots, jsonable, utc_now
 from ..mirror.arrayfile import ArraySpec
@@ -47,10 +48,9 @@ __all__ = ["noise_seed", "sub_mirror", "segment_groups", "default_group_size", "
 _MASK = (1 << 64) - 1
 _M1_INV = pow(NOISE_M1, -1, 1 << 64)
 
-_SLOT_2D_NAMES = ("pulsed_channel", "w", "measured", "true", "error")
-
-
-_SLOT_2D_FIELDS = ("channel", "w", "measured", "true", "error")
+#: the per-slot (slot, driver) arrays of the store and the SlotBlock fields they hold (io.layout's table)
+_SLOT_2D_NAMES = tuple(SLOT_2D)
+_SLOT_2D_FIELDS = tuple(f for f, *_ in SLOT_2D.values())
 
 
 def noise_seed(seed: int, c0: int) -> int:

@@ -68,7 +68,7 @@ class Plan:
     #: the fields indexed by channel (a part of the mirror takes its slice of them)
     PER_CHANNEL = ("remnant_target", "reachable", "unreachable")
 
-    def part(self, c0: int, c1: int) -> "Plan":
+    def part(self, c0: int, c1: int) -> Plan:
         """The plan of channels ``c0 .. c1-1`` (a part of a segmented run): per-channel fields sliced,
         the law's constants and the nominal curve shared; no target surface or solution."""
         sl = {k: getattr(self, k)[c0:c1].copy() for k in self.PER_CHANNEL}
@@ -104,7 +104,7 @@ class Scenario:
     array_file: str | None = None
 
     @classmethod
-    def of(cls, spec: ArraySpec, target: str, seed: int) -> "Scenario":
+    def of(cls, spec: ArraySpec, target: str, seed: int) -> Scenario:
         c = spec.controller
         return cls(target=target, seed=int(seed), rule=c["rule"], policy=c["policy"], lam=c["lambda"],
                    tol_nm=c["tol_nm"], max_pulses=c["max_pulses"], reversal=c["reversal"],

@@ -5,8 +5,19 @@ from __future__ import annotations
 import numpy as np
 
 from ..control.laws import REVERSALS, RULES
-from ..control.scheduler import (ACTIVE, CONVERGED, EXCLUDED, POLICIES, Law, SchedulerState, SlotRecord, Wiring, Work,
-                                 _run_slots, _sense_many)
+from ..control.scheduler import (
+    ACTIVE,
+    CONVERGED,
+    EXCLUDED,
+    POLICIES,
+    Law,
+    SchedulerState,
+    SlotRecord,
+    Wiring,
+    Work,
+    _run_slots,
+    _sense_many,
+)
 from ..declare import pack
 from ..errors import InputError
 from ..io.observers import SlotBlock, Traces

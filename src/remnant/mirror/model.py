@@ -13,6 +13,7 @@ from .arrayfile import ArraySpec
 from .geometry import Layout, make_layout
 from .influence import gaussian_influence, load_influence
 from .targets import PixelGrid, pixel_grid
+from ..errors import InputError
 
 
 @dataclass(frozen=True)
@@ -109,7 +110,7 @@ def material_and_gain(spec: ArraySpec, count: int):
     material = material_of(spec)
     lo, hi = spec.pulse["clamp_V"]
     if lo < material.u_min or hi > material.u_max:
-        raise ValueError(f"pulse.clamp_V = {[lo, hi]} leaves the material's input range "
+        raise InputError(f"pulse.clamp_V = {[lo, hi]} leaves the material's input range "
                          f"[{material.u_min:g}, {material.u_max:g}] V")
     rng = np.random.default_rng(int(spec.material["seed"]))
     spread = float(spec.material["gain_spread"])
@@ -117,14 +118,23 @@ def material_and_gain(spec: ArraySpec, count: int):
     return material, gain
 
 
-def _wiring(layout: Layout, drivers: int, wiring: str):
+def driver_table(driver_of: np.ndarray, drivers: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(drv_ch_ptr, drv_ch)``: the channels of each of ``drivers`` drivers (CSR, channels in order)."""
+    counts = np.bincount(driver_of, minlength=drivers)
+    drv_ch_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    return drv_ch_ptr, np.argsort(driver_of, kind="stable").astype(np.int64)
+
+
+def wiring_of(layout: Layout, drivers: int, wiring: str):
+    """``(driver_of, seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, drv_ch)``: ``drivers`` drivers per segment,
+    wired ``"interleaved"`` or in blocks."""
     N = layout.count
     driver_of = np.empty(N, dtype=np.int64)
     seg_ch_ptr = np.zeros(layout.segments + 1, dtype=np.int64)
     for g in range(layout.segments):
         ch = np.flatnonzero(layout.segment_of == g)
         if ch.size < drivers:
-            raise ValueError(f"drivers.count = {drivers} exceeds the {ch.size} channels of a segment; "
+            raise InputError(f"drivers.count = {drivers} exceeds the {ch.size} channels of a segment; "
                              "use fewer drivers")
         if wiring == "interleaved":
             local = np.arange(ch.size) % drivers
@@ -132,22 +142,20 @@ def _wiring(layout: Layout, drivers: int, wiring: str):
             local = (np.arange(ch.size) * drivers) // ch.size
         driver_of[ch] = g * drivers + local
         seg_ch_ptr[g + 1] = seg_ch_ptr[g] + ch.size
-    order = np.argsort(driver_of, kind="stable")
-    counts = np.bincount(driver_of, minlength=layout.segments * drivers)
-    drv_ch_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    drv_ch_ptr, drv_ch = driver_table(driver_of, layout.segments * drivers)
     seg_ch = np.argsort(layout.segment_of, kind="stable").astype(np.int64)
     seg_drv_ptr = np.arange(layout.segments + 1, dtype=np.int64) * drivers
-    return driver_of, seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, order.astype(np.int64)
+    return driver_of, seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, drv_ch
 
 
-def _faults(spec: ArraySpec, layout: Layout, driver_of: np.ndarray, drivers: int):
+def faults_of(spec: ArraySpec, layout: Layout, driver_of: np.ndarray, drivers: int):
     """Dead channels and failed drivers; rewire a failed driver's channels if allowed."""
     f = spec.faults
     N = layout.count
     dead = np.zeros(N, dtype=bool)
     listed = np.asarray(f["dead_channels"], dtype=np.int64)
     if listed.size and listed.max() >= N:
-        raise ValueError(f"faults.dead_channels: channel {int(listed.max())} is out of range 0..{N - 1}")
+        raise InputError(f"faults.dead_channels: channel {int(listed.max())} is out of range 0..{N - 1}")
     dead[listed] = True
     if f["dead_fraction"]:
         rng = np.random.default_rng(int(f["seed"]))
@@ -156,7 +164,7 @@ def _faults(spec: ArraySpec, layout: Layout, driver_of: np.ndarray, drivers: int
     total = layout.segments * drivers
     failed = sorted(set(int(d) for d in f["failed_drivers"]))
     if failed and failed[-1] >= total:
-        raise ValueError(f"faults.failed_drivers: driver {failed[-1]} is out of range 0..{total - 1}")
+        raise InputError(f"faults.failed_drivers: driver {failed[-1]} is out of range 0..{total - 1}")
     orphaned = np.zeros(N, dtype=bool)
     driver_of = driver_of.copy()
     rewired = 0
@@ -173,7 +181,8 @@ def _faults(spec: ArraySpec, layout: Layout, driver_of: np.ndarray, drivers: int
     return dead, orphaned, tuple(failed), rewired, driver_of
 
 
-def _crosstalk(spec: ArraySpec, layout: Layout):
+def crosstalk_of(spec: ArraySpec, layout: Layout):
+    """``(xt_ptr, xt_idx, xt_val)``: the crosstalk ``c_ij`` as CSR rows by source channel ``j``."""
     xt = spec.crosstalk
     N = layout.count
     if xt["matrix"]:
@@ -181,20 +190,20 @@ def _crosstalk(spec: ArraySpec, layout: Layout):
         try:
             C = sp.load_npz(path) if path.suffix == ".npz" else sp.csr_matrix(np.load(path, allow_pickle=False))
         except Exception as exc:
-            raise ValueError(f"crosstalk.matrix: cannot read {path}: {exc}") from None
+            raise InputError(f"crosstalk.matrix: cannot read {path}: {exc}") from None
         if C.shape != (N, N):
-            raise ValueError(f"crosstalk.matrix {path} has shape {C.shape}, expected ({N}, {N})")
+            raise InputError(f"crosstalk.matrix {path} has shape {C.shape}, expected ({N}, {N})")
         C = C.tocsr()
         C.setdiag(0.0)
         C.eliminate_zeros()
         if C.nnz and (not np.all(np.isfinite(C.data)) or np.abs(C.data).max() >= 1):
-            raise ValueError(f"crosstalk.matrix {path}: coefficients must be finite with |c| < 1")
+            raise InputError(f"crosstalk.matrix {path}: coefficients must be finite with |c| < 1")
         C = C.tocoo()
         # segments run in parallel and share nothing: a coupling across them would race
         across = layout.segment_of[C.row] != layout.segment_of[C.col]
         if across.any():
             k = int(np.flatnonzero(across)[0])
-            raise ValueError(f"crosstalk.matrix {path}: c[{C.row[k]}, {C.col[k]}] couples channels of segments "
+            raise InputError(f"crosstalk.matrix {path}: c[{C.row[k]}, {C.col[k]}] couples channels of segments "
                              f"{layout.segment_of[C.row[k]]} and {layout.segment_of[C.col[k]]}; crosstalk must "
                              f"stay inside a segment ({int(across.sum())} such entries)")
     else:
@@ -216,13 +225,12 @@ def build_mirror(spec: ArraySpec) -> Mirror:
     material, gain = material_and_gain(spec, layout.count)
     lo, hi = spec.pulse["clamp_V"]
     drivers = int(spec.drivers["count"])
-    driver_of, seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, drv_ch = _wiring(layout, drivers, spec.drivers["wiring"])
-    dead, orphaned, failed, rewired, driver_of = _faults(spec, layout, driver_of, drivers)
+    driver_of, seg_ch_ptr, seg_ch, seg_drv_ptr, drv_ch_ptr, drv_ch = wiring_of(layout, drivers,
+                                                                               spec.drivers["wiring"])
+    dead, orphaned, failed, rewired, driver_of = faults_of(spec, layout, driver_of, drivers)
     if rewired:
-        drv_ch = np.argsort(driver_of, kind="stable").astype(np.int64)
-        counts = np.bincount(driver_of, minlength=layout.segments * drivers)
-        drv_ch_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    xt_ptr, xt_idx, xt_val = _crosstalk(spec, layout)
+        drv_ch_ptr, drv_ch = driver_table(driver_of, layout.segments * drivers)
+    xt_ptr, xt_idx, xt_val = crosstalk_of(spec, layout)
     grid = pixel_grid(layout, float(spec.surface["pixels_per_pitch"]))
     inf = spec.influence
     if inf["kind"] == "matrix":

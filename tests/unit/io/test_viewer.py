@@ -204,16 +204,6 @@ def test_log10_residual_panel(run, tmp_path):
         store.schema().entity_paths())
 
 
-def test_tolerance_of_the_scenario_sets_the_colour_threshold(run, tmp_path):
-    from dataclasses import replace
-
-    info = replace(run.info, scenario={**run.info.scenario, "tol_nm": 3.5})
-    v = RerunViewer(rrd=tmp_path / "t.rrd")
-    v.start(info)
-    v.close()
-    assert v._tol == 3.5
-
-
 def test_large_mirror_is_reduced_and_says_so(run, tmp_path, monkeypatch):
     import remnant.io.viewer as viewer
 
@@ -274,3 +264,19 @@ def test_a_hanging_disconnect_does_not_hang_close(run, tmp_path, monkeypatch):
     msgs = [str(w.message) for w in got]
     assert any("disconnect failed" in m for m in msgs) and any("h.rrd.partial" in m for m in msgs)
     assert time.monotonic() - t0 < 5 and not v.complete
+
+
+def test_error_colours_use_the_scenario_tolerance(run, tmp_path):
+    """The knee of the error colours is the run's ``tol_nm`` (the viewer once read a ``tol`` key no
+    scenario has, so it was always 1.0)."""
+    from dataclasses import replace
+
+    v = RerunViewer(rrd=tmp_path / "tol.rrd")
+    v.start(replace(run.info, scenario=dict(run.info.scenario, tol_nm=0.25)))
+    assert v._tol == 0.25
+    v.close()
+
+    from remnant.io.viewer import colour_tolerance
+
+    assert colour_tolerance({"tol_nm": 0.25}) == 0.25
+    assert colour_tolerance({}) == 1.0 and colour_tolerance({"tol_nm": True}) == 1.0

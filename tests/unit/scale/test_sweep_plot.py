@@ -8,7 +8,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from remnant.scale.distributed import plot_sweep, sweep_figure  # noqa: E402
+from remnant.scale.sweep import plot_sweep, sweep_figure  # noqa: E402
 
 
 def _sweep():

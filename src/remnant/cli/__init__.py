@@ -1,16 +1,17 @@
 """The ``remnant`` command line. Commands stay thin; only here do errors become exit codes.
 
 Exit codes: 0 success, 1 a run that ended without converging, 2 bad usage or
-input (one line on stderr, no traceback).
+input (one line on stderr, no traceback), 3 a bug in remnant (its traceback, and a request to report it).
 """
 
 from __future__ import annotations
 
-import json
-import os
 import sys
 
 import click
+
+from ..errors import RemnantError
+from .formatting import _dump_json, _format_value, _print_result
 
 
 class UserError(click.ClickException):
@@ -22,17 +23,18 @@ class UserError(click.ClickException):
         click.echo(f"Error: {self.format_message()}", err=True, file=file)
 
 
-def _dump_json(obj) -> None:
-    click.echo(json.dumps(obj, indent=2, default=float))
 
 
 class _Group(click.Group):
-    """Turns the library's ``ValueError`` (bad input) into a one-line usage error."""
+    """Turns the library's own errors (:mod:`remnant.errors`) and ``OSError`` into a one-line usage error.
+
+    Any other exception is a bug and propagates with its traceback (see :func:`main`).
+    """
 
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
-        except (ValueError, FileNotFoundError, FileExistsError, IsADirectoryError, PermissionError) as exc:
+        except (RemnantError, OSError) as exc:
             raise UserError(str(exc)) from None
 
 
@@ -74,7 +76,7 @@ def bench_engine_cmd(count, levels, repeats, quick, as_json):
     Example:
       remnant bench engine --repeats 7
     """
-    from .scale.bench import bench_engine, format_engine
+    from ..scale.bench import bench_engine, format_engine
 
     if quick:
         count, levels, repeats = min(count, 256), min(levels, 16), 1
@@ -100,7 +102,7 @@ def bench_shaping_cmd(array, target, quick, as_json):
     Example:
       remnant bench shaping --json
     """
-    from .scale.bench import bench_shaping, format_shaping
+    from ..scale.bench import bench_shaping, format_shaping
 
     result = bench_shaping(array="dm-32x32" if quick else array, target=target)
     _dump_json(result) if as_json else click.echo(format_shaping(result))
@@ -122,7 +124,7 @@ def bench_scaling_cmd(max_actuators, quick, as_json, plot_path):
     Example:
       remnant bench scaling --plot scaling.png
     """
-    from .scale.bench import bench_scaling, format_scaling, plot_scaling
+    from ..scale.bench import bench_scaling, format_scaling, plot_scaling
 
     if plot_path:
         _check_writable(plot_path)
@@ -148,7 +150,7 @@ def bench_dask_cmd(array, target, workers, quick, as_json):
     Example:
       remnant bench dask --json
     """
-    from .scale.bench import bench_dask, format_dask
+    from ..scale.bench import bench_dask, format_dask
 
     result = bench_dask(array="dm-32x32" if quick else array, target=target, workers=workers)
     _dump_json(result) if as_json else click.echo(format_dask(result))
@@ -175,7 +177,7 @@ def sweep_cmd(sweep_file, dask_address, out_path, plot_path, overwrite, as_json)
     """
     import os
 
-    from .scale.distributed import dask_client, load_sweep, parse_dask, run_sweep
+    from ..scale.distributed import dask_client, load_sweep, parse_dask, run_sweep
 
     sweep = load_sweep(sweep_file)
     stem = os.path.splitext(os.path.basename(sweep_file))[0]
@@ -236,7 +238,7 @@ def paper_cmd(material, rule, lam, target, pulses, w0, plot_path, as_json):
       remnant paper --rule secant --json
       remnant paper --material pnzt
     """
-    from .paper import plot_paper, run_paper, scenario_for
+    from ..paper import plot_paper, run_paper, scenario_for
 
     sc = scenario_for(material, rule=rule, lam=_number_or(lam, "auto", "--lambda"), target=target, pulses=pulses,
                       w0=w0)
@@ -293,18 +295,18 @@ class _Progress:
 def _run_local(spec, target, seed, clamp, traced, out_path, no_store, overwrite, rrd_path, spawn, connect, quiet,
                as_json):
     """`remnant run` in this process, with the store and viewer as observers."""
-    from .io.observers import Broadcast
-    from .shaping import shape
+    from ..io.observers import Broadcast
+    from ..shaping import shape
 
     observers = []
     if out_path and not no_store:
-        from .io.record import ZarrRecorder
+        from ..io.record import ZarrRecorder
 
         observers.append(ZarrRecorder(out_path, overwrite=overwrite))
     if rrd_path or spawn or connect:
         if rrd_path:
             _check_writable(rrd_path)
-        from .io.viewer import RerunViewer
+        from ..io.viewer import RerunViewer
 
         observers.append(RerunViewer(rrd=rrd_path, spawn=spawn, connect=connect))
     progress = _Progress(enabled=not quiet and not as_json and sys.stderr.isatty())
@@ -315,20 +317,20 @@ def _run_local(spec, target, seed, clamp, traced, out_path, no_store, overwrite,
         except KeyboardInterrupt:
             progress.close()
             raise UserError(f"interrupted; the store {out_path} is marked failed; continue it with "
-                            f"`remnant resume {out_path}`" if out_path and not no_store else "interrupted")
+                            f"`remnant resume {out_path}`" if out_path and not no_store else "interrupted") from None
         finally:
             progress.close()
 
 
 def _run_dask(spec, target, seed, clamp, address, segments_per_task, out_path, overwrite):
     """`remnant run --dask`: one Dask task per group of segments (remnant.scale.distributed)."""
-    from .scale.distributed import dask_client, parse_dask, shape_dask
+    from ..scale.distributed import dask_client, parse_dask, shape_dask
 
     parse_dask(address)  # bad address: exit 2 before any cluster starts
     if out_path:
-        from .io.record import _check_target
+        from ..io.paths import check_store_target
 
-        _check_target(out_path, overwrite)
+        check_store_target(out_path, overwrite)
     try:
         with dask_client(address) as client:
             return shape_dask(spec, target, seed, client=client, store=out_path, overwrite=overwrite,
@@ -388,7 +390,7 @@ def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, conne
       remnant run hdm-64x64 --target Z4=80,Z7=-20 --policy worst-first --json
       remnant run giant-1024 --target remnant=300 --dask local:2 --out giant.zarr
     """
-    from .mirror.arrayfile import load_array
+    from ..mirror.arrayfile import load_array
 
     traced = None
     if trace:
@@ -418,35 +420,7 @@ def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, conne
             rrd_path = "run.rrd"
         result = _run_local(spec, target, seed, clamp, traced, out_path, no_store, overwrite, rrd_path, spawn,
                             connect, quiet, as_json)
-    out = result.as_json()
-    if as_json:
-        _dump_json(out)
-    else:
-        state = "converged" if result.converged else "did NOT converge"
-        click.echo(f"{spec.name}: {result.channels} channels, {result.drivers} drivers: {state} in {result.slots} "
-                   f"slots ({result.mirror_time_s:.3g} s of mirror time), {result.pulses} pulses, "
-                   f"{result.reentries} crosstalk re-entries")
-        click.echo(f"target RMS {result.target_rms_nm:.3f} nm; residual RMS {result.residual_rms_nm:.3f} nm "
-                   f"(PV {result.residual_pv_nm:.3f}) = fitting {result.fit_rms_nm:.3f} nm (grid alone "
-                   f"{result.grid_fit_rms_nm:.3f}) + control {result.control_rms_nm:.3f} nm")
-        click.echo(f"max |e| {result.max_abs_error_nm:.3f} nm, {result.unreachable} channels at their reach limit, "
-                   f"energy {result.energy_j:.4g} J, wall {result.wall_s:.2f} s")
-        for note in result.notes:
-            click.echo(f"note: {note}")
-        f = result.faults
-        if f.get("dead") or f.get("orphaned"):
-            click.echo(f"faulty channels: dead {f['dead']}, unpulsed {f['orphaned']}")
-        if out_path and not no_store:
-            click.echo(f"store: {out_path}  (remnant inspect {out_path})")
-        if rrd_path:
-            from .io.viewer import PARTIAL_SUFFIX
-
-            if os.path.exists(rrd_path + PARTIAL_SUFFIX):
-                click.echo(f"recording: incomplete, left as {rrd_path}{PARTIAL_SUFFIX}", err=True)
-            else:
-                click.echo(f"recording: {rrd_path}  (rerun {rrd_path})")
-    if not result.converged:
-        _not_converged(result)
+    _print_result(result, spec.name, as_json, store=None if no_store else out_path, rrd=rrd_path)
 
 
 @cli.command("arrays")
@@ -457,7 +431,7 @@ def arrays_cmd():
     Example:
       remnant arrays
     """
-    from .mirror.arrayfile import shipped_arrays
+    from ..mirror.arrayfile import shipped_arrays
 
     rows = shipped_arrays()
     width = max(len(n) for n, _ in rows)
@@ -465,39 +439,16 @@ def arrays_cmd():
         click.echo(f"{name:<{width}}  {desc}")
 
 
-def _not_converged(result) -> None:
-    """The summary of a run that ended without converging (stderr), then exit status 1."""
-    import numpy as np
-
-    bad = np.flatnonzero((result.status == 0) | (result.status == 2))
-    names = ", ".join(str(int(c)) for c in bad[:20]) + (", ..." if bad.size > 20 else "")
-    click.echo(f"{bad.size} of {result.channels} channels did not reach |e| <= tol within their pulse limit "
-               f"(channels {names}; max |e| {result.max_abs_error_nm:.3f} nm)", err=True)
-    sys.exit(1)
-
-
 def _check_writable(path) -> None:
     """Fail early, before any work, when an output file cannot be written."""
-    import os
+    from ..io.paths import check_writable
 
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise UserError(f"cannot write {path}: folder {folder} does not exist")
-    if not os.access(folder, os.W_OK):
-        raise UserError(f"cannot write {path}: folder {folder} is not writable")
+    check_writable(path)
 
 
 # -- run stores: inspect and view ------------------------------------------------------------
 
 
-def _format_value(v) -> str:
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f"{v:.6g}"
-    if isinstance(v, dict):
-        return json.dumps(v, default=str)
-    return "" if v is None else str(v)
 
 
 @cli.command("inspect")
@@ -513,7 +464,7 @@ def inspect_cmd(store, as_json):
       remnant inspect run.zarr
       remnant inspect run.zarr --json
     """
-    from .io.record import open_run
+    from ..io.record import open_run
 
     info = open_run(store).describe()
     if as_json:
@@ -558,8 +509,8 @@ def view_cmd(store, rrd, spawn, connect):
     """
     import warnings
 
-    from .io.record import open_run
-    from .io.viewer import RerunViewer, display_available, replay
+    from ..io.record import open_run
+    from ..io.viewer import RerunViewer, display_available, replay
 
     run = open_run(store)  # missing or not a run store: exit 2 before any viewer starts
     if not (rrd or spawn or connect):
@@ -586,7 +537,7 @@ def view_cmd(store, rrd, spawn, connect):
                         f"run `remnant view` again")
 
 
-# -- identify: Preisach weights from measured loops (issue 7) ----------------------------------
+# -- identify: Preisach weights from measured loops --------------------------------------------
 
 
 @cli.command("identify")
@@ -622,20 +573,19 @@ def identify_cmd(loops, levels, method, prior, lam, design, umin, umax, out_path
       remnant identify pnzt-loop-1300V.csv pnzt-loop-1400V.csv pnzt-loop-1600V.csv \\
           --out pnzt.npz --plot fit.png --json
     """
-    import os
-
-    from .preisach.identify import identify
-    from .preisach.identify.report import plot, text
+    from ..preisach.identify import identify
+    from ..preisach.identify.report import plot, text
 
     for p in [out_path] + ([plot_path] if plot_path else []):
-        folder = os.path.dirname(os.path.abspath(p))
-        if not os.path.isdir(folder):
-            raise UserError(f"cannot write {p}: folder {folder} does not exist")
+        _check_writable(p)
     if (umin is None) != (umax is None):
         raise UserError("give both --umin and --umax, or neither")
     grid = None if umin is None else (umin, umax)
-    res = identify(list(loops), levels=levels, method=method, lam=_number_or(lam, "cv", "--lam"), grid=grid,
-                   design=design, prior=prior)
+    try:
+        res = identify(list(loops), levels=levels, method=method, lam=_number_or(lam, "cv", "--lam"), grid=grid,
+                       design=design, prior=prior)
+    except ValueError as exc:  # the identify package raises plain ValueError for a bad loop file
+        raise UserError(str(exc)) from None
     res.material.save(out_path)
     if plot_path:
         plot(res, plot_path)
@@ -650,7 +600,7 @@ def identify_cmd(loops, levels, method, prior, lam, design, umin, umax, out_path
             click.echo(line)
 
 
-# -- resume: continue a run store from its last checkpoint (issue 8) ---------------------------
+# -- resume: continue a run store from its last checkpoint -------------------------------------
 
 
 @cli.command("resume")
@@ -669,8 +619,8 @@ def resume_cmd(store, as_json, quiet):
     Example:
       remnant resume run.zarr
     """
-    from .io.record import open_run
-    from .shaping import resume_run
+    from ..io.record import open_run
+    from ..shaping import resume_run
 
     before = open_run(store)  # missing or not a run store: exit 2
     if before.status == "complete":
@@ -691,21 +641,18 @@ def resume_cmd(store, as_json, quiet):
         else:
             click.echo(f"{store}: the run had ended; its store is now marked {status}")
         return
-    out = result.as_json()
-    if as_json:
-        out["store"] = store
-        _dump_json(out)
-    else:
-        state = "converged" if result.converged else "did NOT converge"
-        click.echo(f"resumed {store}: {result.channels} channels, {result.drivers} drivers: {state} in "
-                   f"{result.slots} slots, {result.pulses} pulses; residual RMS {result.residual_rms_nm:.3f} nm, "
-                   f"max |e| {result.max_abs_error_nm:.3f} nm  (remnant inspect {store})")
-    if not result.converged:
-        _not_converged(result)
+    _print_result(result, f"resumed {store}", as_json, store=store, store_in_json=True)
+
+
+BUG_REPORT = ("This is a bug in remnant, not a problem with your input: please report it with the command "
+              "line and the traceback above.")
 
 
 def main(argv=None):
-    """Console entry point: user errors (``ValueError``) become one line and exit 2."""
+    """Console entry point: user errors (:mod:`remnant.errors`, ``OSError``) become one line and exit 2.
+
+    Anything else is a bug: its traceback, a line asking to report it, exit 3.
+    """
     try:
         cli.main(args=argv, prog_name="remnant", standalone_mode=False)
     except click.exceptions.Abort:
@@ -716,8 +663,10 @@ def main(argv=None):
         sys.exit(exc.exit_code)
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
+    except Exception:
+        import traceback
+
+        traceback.print_exc()
+        click.echo(BUG_REPORT, err=True)
+        sys.exit(3)
     sys.exit(0)
-
-
-if __name__ == "__main__":  # pragma: no cover
-    main()

@@ -269,6 +269,7 @@ class _Progress:
     def __init__(self, enabled: bool):
         self.enabled = enabled
         self.t0 = None
+        self.planned = False
 
     def __call__(self, run, block):
         import time
@@ -284,8 +285,14 @@ class _Progress:
                    f"  rms {float(block.rms_error[-1]):8.3f} nm  {time.perf_counter() - self.t0:6.1f} s",
                    err=True, nl=False)
 
+    def planning(self, done, total, stage):
+        """The plan's bounded least squares: blocks (segments) solved in this pass."""
+        if self.enabled:
+            click.echo(f"\rplanning: {stage} {done:>5}/{total} segments", err=True, nl=False)
+            self.planned = True
+
     def close(self):
-        if self.enabled and self.t0 is not None:
+        if self.enabled and (self.t0 is not None or self.planned):
             click.echo("", err=True)
 
 

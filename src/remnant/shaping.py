@@ -137,6 +137,9 @@ class ShapingResult:
     wall_s: float
     faults: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
+    build_s: float = 0.0
+    plan_s: float = 0.0
+    loop_s: float = 0.0
 
     def as_json(self) -> dict:
         return {
@@ -147,6 +150,7 @@ class ShapingResult:
             "grid_fit_rms_nm": self.grid_fit_rms_nm, "control_rms_nm": self.control_rms_nm,
             "max_abs_error_nm": self.max_abs_error_nm, "unreachable": self.unreachable,
             "energy_j": self.energy_j, "reentries": self.reentries, "wall_s": self.wall_s,
+            "build_s": self.build_s, "plan_s": self.plan_s, "loop_s": self.loop_s,
             "faulty_channels": len(self.faults.get("dead", [])) + len(self.faults.get("orphaned", [])),
             "faults": self.faults,
             "notes": list(self.notes),
@@ -170,6 +174,7 @@ class Run:
         self._trace_of = np.full(N, -1, dtype=np.int64)
         self._trace_of[self.traced] = np.arange(self.traced.size)
         self.trace_bank = bank.subset(self.traced)
+        self.timing = {}  # build_s, plan_s, loop_s: wall seconds of the stages, for the result
 
     @property
     def done(self) -> bool:
@@ -277,10 +282,12 @@ class Run:
             error=err, pulse_count=st.pulses.copy(), status=st.status.copy(),
             max_abs_error_nm=float(np.abs(err[healthy]).max()) if healthy.any() else 0.0,
             unreachable=int(plan.unreachable.sum()), faults=faults,
-            energy_j=float(st.energy_j.sum()), reentries=int(st.reentries.sum()), wall_s=wall_s, notes=notes)
+            energy_j=float(st.energy_j.sum()), reentries=int(st.reentries.sum()), wall_s=wall_s, notes=notes,
+            **self.timing)
 
 
-def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True) -> tuple[Plan, ActuatorBank]:
+def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,
+             progress=None) -> tuple[Plan, ActuatorBank]:
     """Reset the mirror and decide the per-channel remnant targets.
 
     The reset is one saturating pulse to ``alpha2`` on every channel at once:
@@ -288,7 +295,8 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True) -> tup
     then +1 and the interface meets the conditions of Prop. 3.3 (the paper's
     remark), so the remnant starts at ``gamma_max`` and pulses in
     ``[beta2, alpha2]`` reach every value down to ``gamma_min``. Returns the
-    plan and the bank in its reset state.
+    plan and the bank in its reset state. ``progress(done, total, stage)`` sees the
+    segments' bounded least squares (:func:`remnant.mirror.targets.solve_remnants`).
     """
     mat = mirror.material
     lo, hi = mirror.clamp
@@ -325,7 +333,8 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True) -> tup
         ok = ~excluded
         A = mirror.influence
         rest = target.surface - (A[:, excluded] @ fixed[excluded] if excluded.any() else 0.0)
-        solution = solve_remnants(A[:, ok] if excluded.any() else A, rest, reachable[ok, 0], reachable[ok, 1])
+        solution = solve_remnants(A[:, ok] if excluded.any() else A, rest, reachable[ok, 0], reachable[ok, 1],
+                                  labels=mirror.layout.segment_of[ok], progress=progress)
         gd = fixed.copy()
         gd[ok] = solution.remnant
         unreachable = np.zeros(N, dtype=bool)
@@ -478,8 +487,11 @@ def shape(spec: ArraySpec, target: str, seed: int = 0, observer=None, chunk: int
     """
     t0 = time.perf_counter()
     mirror = build_mirror(spec)
-    plan, bank = plan_run(mirror, target, clamp_target=clamp_target)
+    t1 = time.perf_counter()
+    # a progress object with a ``planning(done, total, stage)`` method sees the plan's block solves
+    plan, bank = plan_run(mirror, target, clamp_target=clamp_target, progress=getattr(progress, "planning", None))
     run = start_run(mirror, plan, bank, seed, traced)
+    run.timing.update(build_s=t1 - t0, plan_s=time.perf_counter() - t1)
     obs = observer
     if obs is not None:
         obs.start(run_info(run, scenario_of(spec, target, seed)))
@@ -495,6 +507,7 @@ def _drive(run: Run, obs, chunk: int, snapshot_every: int, next_snap: int, progr
     due), so a resume from it continues with the same chunk boundaries and snapshot slots.
     """
     mirror, bank = run.mirror, run.bank
+    t_loop = time.perf_counter()
     try:
         if obs is not None and first_checkpoint:
             _offer_checkpoint(obs, run, next_snap, chunk, snapshot_every, force=True)
@@ -513,6 +526,7 @@ def _drive(run: Run, obs, chunk: int, snapshot_every: int, next_snap: int, progr
                 _offer_checkpoint(obs, run, next_snap, chunk, snapshot_every)
             if progress is not None:
                 progress(run, block)
+        run.timing["loop_s"] = time.perf_counter() - t_loop
         result = run.result(time.perf_counter() - t0)
         if obs is not None:
             obs.snapshot(Snapshot(slot=result.slots, remnant=result.remnant, surface=result.surface))
@@ -589,12 +603,16 @@ def resume_run(path, observers=(), progress=None) -> ShapingResult | None:
     meta = ck["meta"]
     sc = store.scenario
     spec = spec_from_store(store)
+    t1 = time.perf_counter()
     mirror = build_mirror(spec)
-    plan, bank = plan_run(mirror, sc["target"], clamp_target=True)
+    t2 = time.perf_counter()
+    plan, bank = plan_run(mirror, sc["target"], clamp_target=True, progress=getattr(progress, "planning", None))
+    t3 = time.perf_counter()
     if not np.array_equal(plan.remnant_target, store.array("target_remnant")):
         raise ValueError(f"cannot resume {store.path}: re-planning target {sc['target']!r} gives other remnant "
                          f"targets than the store's (a target file changed, or is read from another folder)")
     run = start_run(mirror, plan, bank, int(sc.get("seed", store.seed)), ck["traced"])
+    run.timing.update(build_s=t2 - t1, plan_s=t3 - t2)
     for name, src_dict, dst in (("engine", ck["engine"], run.bank.state),
                                 ("trace_engine", ck["trace_engine"], run.trace_bank.state)):
         for f in ENGINE_STATE_FIELDS:

@@ -238,20 +238,68 @@ def rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if x.size else 0.0
 
 
-@one_blas_thread
-def solve_remnants(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                   tol: float = 1e-10) -> RemnantSolution:
-    """Remnant targets ``r`` in ``[lo, hi]`` minimising ``||A r + p - surface||`` (piston ``p`` free).
+def _solution(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray, r_free: np.ndarray,
+              p_free: float, r: np.ndarray, p: float) -> RemnantSolution:
+    span = np.maximum(hi - lo, 1e-12)
+    at_bound = (r - lo <= 1e-6 * span) | (hi - r <= 1e-6 * span)
+    return RemnantSolution(remnant=r, piston=float(p), at_bound=at_bound,
+                           fit_rms_nm=rms(A @ r_free + p_free - surface), bounded_rms_nm=rms(A @ r + p - surface))
 
-    Uses ``scipy.optimize.lsq_linear`` (trust-region reflective, sparse).
-    """
+
+def _check_shapes(A, surface, lo, hi) -> None:
     P, N = A.shape
     if surface.shape != (P,):
         raise ValueError(f"target surface has {surface.shape} pixels, expected ({P},)")
+    if lo.shape != (N,) or hi.shape != (N,):
+        raise ValueError(f"bounds have shapes {lo.shape} and {hi.shape}, expected ({N},)")
+
+
+@one_blas_thread
+def solve_remnants(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                   labels: np.ndarray | None = None, workers: int | None = None,
+                   progress=None) -> RemnantSolution:
+    """Remnant targets ``r`` in ``[lo, hi]`` minimising ``||A r + p - surface||`` (piston ``p`` free).
+
+    The channels split into blocks that no pixel couples (the segments of a segmented
+    mirror), solved on ``workers`` threads; one free piston for the whole mirror
+    couples them (:mod:`remnant.mirror.lsq`). The answer is that of
+    :func:`solve_remnants_lsq` (the global ``lsq_linear``) to its tolerance.
+
+    Parameters
+    ----------
+    A : scipy.sparse matrix, shape (P, N)
+    surface : ndarray, shape (P,)
+    lo, hi : ndarray, shape (N,)
+    labels : ndarray of int, shape (N,), optional
+        The segment of each channel: a first guess of the blocks (checked against ``A``,
+        merged where a pixel couples two). Without it the blocks are ``A``'s connected
+        components, which costs seconds on 10^6 channels.
+    workers : int, optional
+        Threads (default: the cores this process may use).
+    progress : callable, optional
+        ``progress(done, total, stage)`` in the calling thread, after every block of a
+        pass (``stage`` is ``"fit"`` for the unbounded pass, ``"bounds (pass k)"`` after).
+    """
+    from .lsq import solve_blocks
+
+    _check_shapes(A, surface, lo, hi)
+    r_free, p_free, r, p, _ = solve_blocks(A, surface, lo, hi, labels=labels, workers=workers, progress=progress)
+    return _solution(A, surface, lo, hi, r_free, p_free, r, p)
+
+
+@one_blas_thread
+def solve_remnants_lsq(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                       tol: float = 1e-10) -> RemnantSolution:
+    """The reference for :func:`solve_remnants`: one global ``scipy.optimize.lsq_linear``.
+
+    Trust-region reflective with LSMR over every channel and the piston at once; minutes on
+    10^6 channels, so the run uses the block solve.
+    """
+    _check_shapes(A, surface, lo, hi)
+    P, N = A.shape
     ones = sp.csr_matrix(np.ones((P, 1)))
     Aug = sp.hstack([A, ones]).tocsr()
     free = lsq_linear(Aug, surface, method="trf", lsq_solver="lsmr", tol=tol, max_iter=2000)
-    fit_rms = rms(Aug @ free.x - surface)
     lb = np.concatenate([lo, [-np.inf]])
     ub = np.concatenate([hi, [np.inf]])
     if np.all((free.x[:N] >= lo) & (free.x[:N] <= hi)):
@@ -259,8 +307,4 @@ def solve_remnants(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np
     else:
         res = lsq_linear(Aug, surface, bounds=(lb, ub), method="trf", lsq_solver="lsmr", tol=tol, max_iter=2000)
         x = np.clip(res.x, lb, ub)
-    r = x[:N]
-    span = np.maximum(hi - lo, 1e-12)
-    at_bound = (r - lo <= 1e-6 * span) | (hi - r <= 1e-6 * span)
-    return RemnantSolution(remnant=r, piston=float(x[N]), at_bound=at_bound, fit_rms_nm=fit_rms,
-                           bounded_rms_nm=rms(Aug @ x - surface))
+    return _solution(A, surface, lo, hi, free.x[:N], free.x[N], x[:N], x[N])

@@ -1,0 +1,502 @@
+"""Bounded least squares of remnant targets, block by block (segments share no influence).
+
+The problem of :func:`remnant.mirror.targets.solve_remnants` is
+
+    min  || A r + p 1 - s ||^2   over  lo <= r <= hi  and a free piston p,
+
+with ``A`` (P pixels x N channels) sparse and, on a segmented mirror, block
+diagonal up to a permutation: no pixel sees two segments. The channels and
+pixels then split into independent blocks ``b`` (:func:`influence_blocks`),
+and only the one piston ``p`` couples them.
+
+The primal-dual active set method (Hintermueller, Ito and Kunisch 2002: a
+semismooth Newton method for the box constraints) runs on the whole problem.
+For given active sets (channels held at ``lo`` or ``hi``) each block's free
+channels solve their normal equations for two right-hand sides,
+``M_FF x_F = A_F^T (s - A_B r_B)`` and ``M_FF y_F = A_F^T 1`` with ``M = A^T A``
+(:func:`solve_block_sets`), so that ``r_F(p) = x_F - p y_F`` for every piston;
+the piston is then the root of the residual sum
+``S(p) = sum_b 1^T (A_b r_b(p) + p - s_b)``, one scalar equation; and every block
+updates its active sets from its bounds and its gradient (:func:`active_sets`).
+A pass re-solves only the blocks whose sets changed. When no set changes, all
+KKT conditions hold: the answer is the optimum. The unbounded fit is the first
+pass with empty sets.
+
+Both block functions are pure functions of one block's data (:class:`BlockData`),
+run here on a thread pool (SciPy's sparse products and SuperLU release the GIL);
+a Dask run can submit them as tasks the same way (per pass: the blocks, then the
+piston on the client). The answer does not depend on the thread count: every
+block's arithmetic is its own, and the sums run in block order.
+
+Inside a block the solver was chosen by measurement (the README has the table):
+a square ``A_F`` (one pixel per channel) is factorised itself; otherwise
+Jacobi-preconditioned conjugate gradients on ``M_FF``, handing over to SuperLU of
+``M_FF`` for blocks where CG stalls (ill-conditioned sampling).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+SET_TOL = 1e-10  # relative slack of the active-set tests (bounds and gradients)
+CG_RTOL = 1e-12  # relative residual of the normal equations at which CG stops
+CG_MAX_ITER = 200  # with method "auto", CG iterations before a block is factorised instead
+PDAS_MAX_ITER = 100  # active-set passes before the global lsq_linear takes over
+PISTON_FREE = 1e-8  # below this slope per pixel the residual sum does not depend on the piston
+
+
+@dataclass(frozen=True)
+class Blocks:
+    """A partition of the channels and pixels of ``A`` into blocks that share no entry.
+
+    Attributes
+    ----------
+    cols : ndarray of int, shape (N,)
+        Channels in block order; block ``b`` holds ``cols[col_ptr[b]:col_ptr[b+1]]``.
+    col_ptr : ndarray of int, shape (B + 1,)
+    rows : ndarray of int, shape (P_used,)
+        Pixels seen by some channel, in block order; block ``b`` holds
+        ``rows[row_ptr[b]:row_ptr[b+1]]``.
+    row_ptr : ndarray of int, shape (B + 1,)
+    empty_rows : ndarray of int
+        Pixels no channel reaches: only the piston moves them.
+    """
+
+    cols: np.ndarray
+    col_ptr: np.ndarray
+    rows: np.ndarray
+    row_ptr: np.ndarray
+    empty_rows: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return self.col_ptr.shape[0] - 1
+
+
+def influence_blocks(A: sp.csr_matrix, labels: np.ndarray | None = None) -> Blocks:
+    """Split the channels of ``A`` into blocks that no pixel couples.
+
+    Parameters
+    ----------
+    A : scipy.sparse matrix, shape (P, N)
+        Influence matrix.
+    labels : ndarray of int, shape (N,), optional
+        A first partition of the channels (the segments). Labels that some
+        pixel couples are merged, so the blocks are exact whatever the labels
+        say; with no labels the blocks are the connected components of the
+        pixel-channel graph of ``A`` (slower on large mirrors).
+
+    Returns
+    -------
+    Blocks
+        Blocks ordered by their smallest label (or component), channels and
+        pixels in ascending order inside a block.
+    """
+    A = sp.csr_matrix(A)
+    P, N = A.shape
+    if labels is None:
+        from scipy.sparse.csgraph import connected_components
+
+        graph = sp.bmat([[None, A], [A.T, None]], format="csr")
+        _, comp = connected_components(graph, directed=False)
+        col_block = comp[P:]
+    else:
+        labels = np.asarray(labels, dtype=np.int64)
+        if labels.shape != (N,):
+            raise ValueError(f"labels have shape {labels.shape}, expected ({N},)")
+        uniq, col_block = np.unique(labels, return_inverse=True)
+        col_block = col_block.astype(np.int64)
+        nz = np.flatnonzero(np.diff(A.indptr) > 0)
+        if nz.size:
+            lab = col_block[A.indices]
+            starts = A.indptr[nz]
+            lo_lab = np.minimum.reduceat(lab, starts)
+            hi_lab = np.maximum.reduceat(lab, starts)
+            cross = lo_lab != hi_lab
+            if cross.any():  # some pixels see two labels: merge them (union-find over the labels)
+                parent = np.arange(uniq.size)
+
+                def root(a):
+                    while parent[a] != a:
+                        parent[a] = parent[parent[a]]
+                        a = parent[a]
+                    return a
+
+                for r in nz[cross]:  # once per coupling pixel
+                    ls = np.unique(col_block[A.indices[A.indptr[r]:A.indptr[r + 1]]])
+                    base = root(ls[0])
+                    for other in ls[1:]:
+                        o = root(other)
+                        if o != base:
+                            parent[max(o, base)] = min(o, base)
+                            base = min(o, base)
+                col_block = np.array([root(a) for a in range(uniq.size)])[col_block]
+    # renumber the blocks by first appearance order of their smallest member
+    _, col_block = np.unique(col_block, return_inverse=True)
+    nblocks = int(col_block.max()) + 1 if N else 0
+    cols = np.argsort(col_block, kind="stable").astype(np.int64)
+    col_ptr = np.concatenate([[0], np.cumsum(np.bincount(col_block, minlength=nblocks))]).astype(np.int64)
+    # a pixel belongs to the block of its channels (all of them share one now)
+    counts = np.diff(A.indptr)
+    row_block = np.full(P, -1, dtype=np.int64)
+    has = counts > 0
+    row_block[has] = col_block[A.indices[A.indptr[:-1][has]]]
+    used = np.flatnonzero(has)
+    rows = used[np.argsort(row_block[used], kind="stable")].astype(np.int64)
+    row_ptr = np.concatenate([[0], np.cumsum(np.bincount(row_block[used], minlength=nblocks))]).astype(np.int64)
+    return Blocks(cols=cols, col_ptr=col_ptr, rows=rows, row_ptr=row_ptr,
+                  empty_rows=np.flatnonzero(~has).astype(np.int64))
+
+
+@dataclass(frozen=True)
+class BlockData:
+    """One block's bounded problem: ``min ||A r + p - s||`` over ``lo <= r <= hi`` at a given ``p``.
+
+    Attributes
+    ----------
+    A : scipy.sparse.csr_matrix, shape (P_b, N_b)
+    At : scipy.sparse.csr_matrix, shape (N_b, P_b)
+        ``A.T`` in CSR (the products with it run as fast as with ``A``).
+    s : ndarray, shape (P_b,)
+        Target surface on the block's pixels.
+    lo, hi : ndarray, shape (N_b,)
+        Bounds of the block's channels.
+    """
+
+    A: sp.csr_matrix
+    At: sp.csr_matrix
+    s: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+    @property
+    def mu_scale(self) -> float:
+        """Scale of the gradient ``A^T (A r + p - s)``: ``max |A^T s|`` (at least 1)."""
+        return max(1.0, float(np.abs(self.At @ self.s).max(initial=0.0)))
+
+    @property
+    def diag(self) -> np.ndarray:
+        """Diagonal of ``M = A^T A`` (squared column norms)."""
+        return np.asarray(self.A.multiply(self.A).sum(axis=0)).ravel()
+
+
+@dataclass(frozen=True)
+class BlockAffine:
+    """A block's least squares for given active sets, as a function of the piston.
+
+    The channels of ``lower`` sit at ``lo``, those of ``upper`` at ``hi``; the
+    free ones are ``r_F(p) = x_F - p y_F`` (``x`` holds the bound values on the
+    active sets, ``y`` zeros there). ``S(p) = sum0 + p * slope`` is the block's
+    residual sum ``1^T (A r(p) + p - s)``.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    sum0: float
+    slope: float
+
+    def at(self, p: float) -> np.ndarray:
+        """The remnants ``r(p)``."""
+        return self.x - p * self.y
+
+
+def _cg(data: BlockData, free: np.ndarray, rhs: np.ndarray, x0: np.ndarray, inv_diag: np.ndarray,
+        rtol: float = CG_RTOL, max_iter: int | None = None) -> tuple[np.ndarray, int, bool]:
+    """Solve ``M_FF x = rhs`` (columns of ``rhs`` at once) by Jacobi-preconditioned CG.
+
+    ``M = A^T A`` restricted to the channels where ``free`` is True; entries of
+    ``x`` outside ``free`` stay 0. ``rhs`` and ``x0`` are (N_b, k).
+    Converges to the minimum-norm solution from ``x0 = 0`` when ``M_FF`` is singular
+    (the right-hand sides are in its range).
+    """
+    A, At = data.A, data.At
+    f = free[:, None].astype(float)
+
+    def op(v):  # column by column: scipy's CSR product of one vector beats its (n, k) product
+        v = v * f
+        return np.stack([At @ (A @ v[:, j]) for j in range(v.shape[1])], axis=1) * f
+
+    x = x0 * f
+    r = rhs * f - op(x)
+    z = r * inv_diag[:, None]
+    d = z.copy()
+    rz = np.einsum("ij,ij->j", r, z)
+    bnorm = np.sqrt(np.einsum("ij,ij->j", rhs * f, rhs * f))
+    stop = rtol * np.where(bnorm > 0, bnorm, 1.0)
+    n = int(free.sum())
+    top = 10 * n + 20 if max_iter is None else int(max_iter)
+    it = 0
+    ok = False
+    while True:  # once per CG iteration
+        if np.all(np.sqrt(np.einsum("ij,ij->j", r, r)) <= stop):
+            ok = True
+            break
+        if it >= top:
+            break
+        it += 1
+        q = op(d)
+        dq = np.einsum("ij,ij->j", d, q)
+        alpha = np.divide(rz, dq, out=np.zeros_like(rz), where=dq > 0)
+        x += alpha * d
+        r -= alpha * q
+        z = r * inv_diag[:, None]
+        rz_new = np.einsum("ij,ij->j", r, z)
+        beta = np.divide(rz_new, rz, out=np.zeros_like(rz), where=rz > 0)
+        rz = rz_new
+        d = z + beta * d
+    return x, it, ok
+
+
+def _inv_diag(data: BlockData) -> np.ndarray:
+    dg = data.diag
+    return np.divide(1.0, dg, out=np.ones_like(dg), where=dg > 0)
+
+
+METHODS = ("auto", "cg", "lu")
+
+
+def _lu(matrix: sp.spmatrix, symmetric: bool):
+    """SuperLU with the minimum degree ordering of ``A + A^T`` (diagonal pivots for SPD ``M``)."""
+    import scipy.sparse.linalg as spl
+
+    opts = {"permc_spec": "MMD_AT_PLUS_A"}
+    if symmetric:
+        opts.update(diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    return spl.splu(sp.csc_matrix(matrix), **opts)
+
+
+def _free_solver(data: BlockData, free: np.ndarray, method: str, inv_diag: np.ndarray):
+    """``solve(rhs, x0)``: the least squares of the free channels for (N_b, k) right-hand sides.
+
+    ``rhs`` are ``A_F^T t`` for targets ``t``; the answer is 0 outside ``free``.
+
+    * ``"cg"``: Jacobi-preconditioned CG on ``M_FF = A_F^T A_F`` from ``x0``.
+    * ``"lu"``: SuperLU of ``M_FF``.
+    * ``"auto"`` (what the plan uses, chosen by measurement, see the README): a square
+      ``A_F`` (as many pixels as free channels, ``pixels_per_pitch = 1``) is factorised
+      itself, which squares no condition number; otherwise CG, handing over to the LU of
+      ``M_FF`` when it has not converged in ``CG_MAX_ITER`` iterations (an ill-conditioned
+      block: sampling that misses the checkerboard mode).
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    idx = np.flatnonzero(free)
+    if idx.size == 0:
+        return lambda rhs, x0: np.zeros_like(rhs)
+    AF = data.A[:, idx] if idx.size < free.size else data.A
+
+    def scatter(fn):
+        def solve(rhs, x0):
+            out = np.zeros_like(rhs)
+            out[idx] = fn(rhs, x0)
+            return out
+        return solve
+
+    if method == "auto" and AF.shape[0] == idx.size:
+        try:
+            lu = _lu(AF, symmetric=False)
+        except RuntimeError:  # exactly singular: least squares it is
+            pass
+        else:
+            # rhs = A_F^T t; with A_F square the fit is exact, A_F r = t, and A_F^T is invertible too
+            luT = lambda rhs, x0: lu.solve(np.ascontiguousarray(rhs[idx]), trans="T")  # noqa: E731
+            return scatter(lambda rhs, x0: lu.solve(luT(rhs, x0)))
+    if method in ("cg", "auto"):
+        cap = CG_MAX_ITER if method == "auto" else None
+
+        def cg_or_lu(rhs, x0):
+            x, it, ok = _cg(data, free, rhs, x0, inv_diag, max_iter=cap)
+            if ok:
+                return x[idx]
+            return _lu(AF.T @ AF, symmetric=True).solve(np.ascontiguousarray(rhs[idx]))
+
+        return scatter(cg_or_lu)
+    lu = _lu(AF.T @ AF, symmetric=True)
+    return scatter(lambda rhs, x0: lu.solve(np.ascontiguousarray(rhs[idx])))
+
+
+def solve_block_sets(data: BlockData, lower: np.ndarray | None = None, upper: np.ndarray | None = None,
+                     start: BlockAffine | None = None, method: str = "auto") -> BlockAffine:
+    """One block's least squares with the channels of ``lower``/``upper`` held at their bounds (pure).
+
+    Solves ``M_FF x_F = A_F^T (s - A_B r_B)`` and ``M_FF y_F = A_F^T 1`` (the free
+    channels F, ``M = A^T A``), so that ``r_F(p) = x_F - p y_F`` for any piston
+    ``p``. A thread or a Dask task can run it: it reads only its arguments.
+
+    Parameters
+    ----------
+    data : BlockData
+    lower, upper : ndarray of bool, shape (N_b,), optional
+        Channels held at ``lo`` and at ``hi`` (default: none, the unbounded fit).
+    start : BlockAffine, optional
+        A warm start (the same block's solution for other active sets).
+    method : {"auto", "cg", "lu"}
+        How the free channels' least squares is solved (see :func:`_free_solver`).
+        With CG from zero, ``x`` and ``y`` are the minimum-norm solutions when ``M_FF``
+        is singular.
+    """
+    A, At = data.A, data.At
+    P_b, n = A.shape
+    lower = np.zeros(n, dtype=bool) if lower is None else lower
+    upper = np.zeros(n, dtype=bool) if upper is None else upper
+    free = ~(lower | upper)
+    rb = np.where(lower, data.lo, np.where(upper, data.hi, 0.0))
+    resid = data.s - A @ rb if (lower.any() or upper.any()) else data.s
+    rhs = np.stack([At @ resid, At @ np.ones(P_b)], axis=1)
+    x0 = np.zeros((n, 2)) if start is None else np.stack([start.x, start.y], axis=1)
+    xy = _free_solver(data, free, method, _inv_diag(data))(rhs, x0)
+    x = np.where(free, xy[:, 0], rb)
+    y = np.where(free, xy[:, 1], 0.0)
+    return BlockAffine(x=x, y=y, lower=lower, upper=upper, sum0=float(np.sum(A @ x - data.s)),
+                       slope=float(P_b - np.sum(A @ y)))
+
+
+def active_sets(data: BlockData, sol: BlockAffine, p: float) -> tuple[np.ndarray, np.ndarray]:
+    """The next active sets of the primal-dual active set method for one block at piston ``p`` (pure).
+
+    A free channel past a bound joins that bound's set; a held channel stays held
+    while the gradient ``mu = A^T (A r + p - s)`` pushes it against its bound
+    (``mu > 0`` at ``lo``, ``mu < 0`` at ``hi``) and is freed otherwise.
+    """
+    r = sol.at(p)
+    free = ~(sol.lower | sol.upper)
+    if not (sol.lower.any() or sol.upper.any()):
+        return r < data.lo, r > data.hi
+    mu = data.At @ (data.A @ r + p - data.s)
+    # tolerances keep a channel that sits on its bound with no pull either way from toggling
+    tr = SET_TOL * (data.hi - data.lo)
+    tm = SET_TOL * data.mu_scale
+    return (np.where(free, r < data.lo - tr, sol.lower & (mu > -tm)),
+            np.where(free, r > data.hi + tr, sol.upper & (mu < tm)))
+
+
+def block_data(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray, blocks: Blocks) -> list:
+    """The :class:`BlockData` of every block (one permutation of ``A``, then contiguous slices)."""
+    Ap = sp.csr_matrix(A)[blocks.rows][:, blocks.cols].tocsr()
+    out = []
+    for b in range(blocks.count):  # once per block
+        r0, r1 = blocks.row_ptr[b], blocks.row_ptr[b + 1]
+        c0, c1 = blocks.col_ptr[b], blocks.col_ptr[b + 1]
+        Ab = Ap[r0:r1, c0:c1].tocsr()
+        cols = blocks.cols[c0:c1]
+        out.append(BlockData(A=Ab, At=Ab.T.tocsr(), s=surface[blocks.rows[r0:r1]], lo=lo[cols], hi=hi[cols]))
+    return out
+
+
+@dataclass(frozen=True)
+class BlockSolveStats:
+    """How a block solve went: blocks, active-set passes, block solves, whether the reference took over."""
+
+    blocks: int
+    passes: int
+    bounded_blocks: int
+    block_solves: int
+    fallback: bool = False
+
+
+def _map(fn, items: list, workers: int, progress, stage: str) -> list:
+    """``[fn(i) for i in items]`` on ``workers`` threads, in order; ``progress(done, total, stage)``."""
+    total = len(items)
+    if progress is not None:
+        progress(0, total, stage)
+    if workers <= 1 or total <= 1:
+        out = []
+        for k, it in enumerate(items):  # once per block
+            out.append(fn(it))
+            if progress is not None:
+                progress(k + 1, total, stage)
+        return out
+    with ThreadPoolExecutor(max_workers=workers) as ex:
+        futures = [ex.submit(fn, it) for it in items]
+        out = []
+        for k, fut in enumerate(futures):  # results in block order: the answer is thread-count free
+            out.append(fut.result())
+            if progress is not None:
+                progress(k + 1, total, stage)
+    return out
+
+
+def default_workers() -> int:
+    """Threads for the block solves: the cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _piston(sols: list, empty_s: np.ndarray, P: int) -> float:
+    """The piston that zeroes the total residual sum of the affine block solutions.
+
+    When no piston moves it (a constant is in the range of the free channels'
+    influence) every piston fits equally: take the one of least norm
+    ``||r||^2 + p^2``, as LSMR from zero does.
+    """
+    sum0 = sum(f.sum0 for f in sols) - float(empty_s.sum())
+    slope = sum(f.slope for f in sols) + float(empty_s.size)
+    if slope > PISTON_FREE * max(P, 1):
+        return -sum0 / slope
+    return sum(float(f.x @ f.y) for f in sols) / (1.0 + sum(float(f.y @ f.y) for f in sols))
+
+
+def solve_blocks(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                 labels: np.ndarray | None = None, workers: int | None = None,
+                 progress: Callable[[int, int, str], None] | None = None, method: str = "auto"):
+    """Bounded least squares with a free piston, block by block (see the module docstring).
+
+    The primal-dual active set method runs on the whole problem at once: each pass
+    solves the blocks whose active sets changed (in parallel), then the piston from
+    the scalar equation ``S(p) = 0``, then every block's next active sets. It stops
+    when no set changes, which is the optimum (all KKT conditions hold). Should the
+    sets not settle in ``PDAS_MAX_ITER`` passes, the global ``lsq_linear`` takes over.
+
+    Returns
+    -------
+    r_free, p_free : ndarray (N,), float
+        The unbounded solution.
+    r, p : ndarray (N,), float
+        The bounded solution.
+    stats : BlockSolveStats
+    """
+    P, N = A.shape
+    workers = default_workers() if workers is None else int(workers)
+    blocks = influence_blocks(A, labels)
+    data = block_data(A, surface, lo, hi, blocks)
+    empty_s = surface[blocks.empty_rows]
+    B = blocks.count
+
+    def gather(sols, p):
+        r = np.empty(N)
+        for b in range(B):  # once per block
+            r[blocks.cols[blocks.col_ptr[b]:blocks.col_ptr[b + 1]]] = sols[b].at(p)
+        return r
+
+    sols = _map(lambda d: solve_block_sets(d, method=method), data, workers, progress, "fit")
+    p_free = _piston(sols, empty_s, P)
+    r_free = gather(sols, p_free)
+    solves, bounded = B, set()
+    p = p_free
+    for it in range(1, PDAS_MAX_ITER + 1):  # once per active-set pass
+        sets = _map(lambda b, p=p: active_sets(data[b], sols[b], p), list(range(B)), workers, None, "")
+        todo = [b for b in range(B) if not (np.array_equal(sets[b][0], sols[b].lower)
+                                             and np.array_equal(sets[b][1], sols[b].upper))]
+        if not todo:
+            return r_free, p_free, gather(sols, p), p, BlockSolveStats(B, it - 1, len(bounded), solves)
+        bounded.update(todo)
+        new = _map(lambda b, sets=sets: solve_block_sets(data[b], *sets[b], start=sols[b], method=method), todo,
+                   workers, progress, f"bounds (pass {it})")
+        for b, sol in zip(todo, new, strict=True):
+            sols[b] = sol
+        solves += len(todo)
+        p = _piston(sols, empty_s, P)
+    from .targets import solve_remnants_lsq
+
+    ref = solve_remnants_lsq(A, surface, lo, hi)
+    return r_free, p_free, ref.remnant, ref.piston, BlockSolveStats(B, PDAS_MAX_ITER, len(bounded), solves, True)

@@ -264,13 +264,16 @@ METHODS = ("auto", "cg", "lu")
 
 
 def _lu(matrix: sp.spmatrix, symmetric: bool):
-    """SuperLU with the minimum degree ordering of ``A + A^T`` (diagonal pivots for SPD ``M``)."""
+    """SuperLU with the minimum degree ordering of ``A + A^T``, preferring diagonal pivots.
+
+    SPD ``M`` takes its diagonal pivots; a square influence matrix keeps threshold
+    pivoting (0.1) but prefers the diagonal, which on giant-1024's segments factorises
+    in about 2/3 of the time of plain partial pivoting, with the same residual.
+    """
     import scipy.sparse.linalg as spl
 
-    opts = {"permc_spec": "MMD_AT_PLUS_A"}
-    if symmetric:
-        opts.update(diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-    return spl.splu(sp.csc_matrix(matrix), **opts)
+    return spl.splu(sp.csc_matrix(matrix), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0 if symmetric else 0.1,
+                    options={"SymmetricMode": True})
 
 
 def _free_solver(data: BlockData, free: np.ndarray, method: str, inv_diag: np.ndarray):

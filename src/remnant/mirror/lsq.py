@@ -202,6 +202,7 @@ class BlockAffine:
     upper: np.ndarray
     sum0: float
     slope: float
+    direct: bool = False  # solved by a factorisation (the next active sets of this block go straight to one)
 
     def at(self, p: float) -> np.ndarray:
         """The remnants ``r(p)``."""
@@ -276,7 +277,7 @@ def _lu(matrix: sp.spmatrix, symmetric: bool):
                     options={"SymmetricMode": True})
 
 
-def _free_solver(data: BlockData, free: np.ndarray, method: str, inv_diag: np.ndarray):
+def _free_solver(data: BlockData, free: np.ndarray, method: str, inv_diag: np.ndarray, info: dict | None = None):
     """``solve(rhs, x0)``: the least squares of the free channels for (N_b, k) right-hand sides.
 
     ``rhs`` are ``A_F^T t`` for targets ``t``; the answer is 0 outside ``free``.
@@ -288,7 +289,11 @@ def _free_solver(data: BlockData, free: np.ndarray, method: str, inv_diag: np.nd
       itself, which squares no condition number; otherwise CG, handing over to the LU of
       ``M_FF`` when it has not converged in ``CG_MAX_ITER`` iterations (an ill-conditioned
       block: sampling that misses the checkerboard mode).
+
+    ``info["direct"]`` is set when a factorisation was used.
     """
+    info = {} if info is None else info
+    info["direct"] = method == "lu"
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     idx = np.flatnonzero(free)
@@ -311,6 +316,7 @@ def _free_solver(data: BlockData, free: np.ndarray, method: str, inv_diag: np.nd
         else:
             # rhs = A_F^T t; with A_F square the fit is exact, A_F r = t, and A_F^T is invertible too
             luT = lambda rhs, x0: lu.solve(np.ascontiguousarray(rhs[idx]), trans="T")  # noqa: E731
+            info["direct"] = True
             return scatter(lambda rhs, x0: lu.solve(luT(rhs, x0)))
     if method in ("cg", "auto"):
         cap = CG_MAX_ITER if method == "auto" else None
@@ -319,6 +325,7 @@ def _free_solver(data: BlockData, free: np.ndarray, method: str, inv_diag: np.nd
             x, it, ok = _cg(data, free, rhs, x0, inv_diag, max_iter=cap)
             if ok:
                 return x[idx]
+            info["direct"] = True
             return _lu(AF.T @ AF, symmetric=True).solve(np.ascontiguousarray(rhs[idx]))
 
         return scatter(cg_or_lu)
@@ -355,11 +362,14 @@ def solve_block_sets(data: BlockData, lower: np.ndarray | None = None, upper: np
     resid = data.s - A @ rb if (lower.any() or upper.any()) else data.s
     rhs = np.stack([At @ resid, At @ np.ones(P_b)], axis=1)
     x0 = np.zeros((n, 2)) if start is None else np.stack([start.x, start.y], axis=1)
-    xy = _free_solver(data, free, method, _inv_diag(data))(rhs, x0)
+    info: dict = {}
+    if method == "auto" and start is not None and start.direct and free.sum() < data.A.shape[0]:
+        method = "lu"  # CG stalled on this block (or it was square): factorise at once
+    xy = _free_solver(data, free, method, _inv_diag(data), info)(rhs, x0)
     x = np.where(free, xy[:, 0], rb)
     y = np.where(free, xy[:, 1], 0.0)
     return BlockAffine(x=x, y=y, lower=lower, upper=upper, sum0=float(np.sum(A @ x - data.s)),
-                       slope=float(P_b - np.sum(A @ y)))
+                       slope=float(P_b - np.sum(A @ y)), direct=bool(info.get("direct")))
 
 
 def active_sets(data: BlockData, sol: BlockAffine, p: float) -> tuple[np.ndarray, np.ndarray]:
@@ -383,7 +393,9 @@ def active_sets(data: BlockData, sol: BlockAffine, p: float) -> tuple[np.ndarray
 
 def block_data(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray, blocks: Blocks) -> list:
     """The :class:`BlockData` of every block (one permutation of ``A``, then contiguous slices)."""
-    Ap = sp.csr_matrix(A)[blocks.rows][:, blocks.cols].tocsr()
+    Ap = sp.csr_matrix(A)[blocks.rows]
+    if not np.array_equal(blocks.cols, np.arange(blocks.cols.size)):  # segments not contiguous channel ranges
+        Ap = Ap[:, blocks.cols].tocsr()
     out = []
     for b in range(blocks.count):  # once per block
         r0, r1 = blocks.row_ptr[b], blocks.row_ptr[b + 1]

@@ -283,7 +283,7 @@ class Run:
             max_abs_error_nm=float(np.abs(err[healthy]).max()) if healthy.any() else 0.0,
             unreachable=int(plan.unreachable.sum()), faults=faults,
             energy_j=float(st.energy_j.sum()), reentries=int(st.reentries.sum()), wall_s=wall_s, notes=notes,
-            **self.timing)
+            **getattr(self, "timing", {}))  # the Dask assembly calls this on a namespace without timings
 
 
 def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,

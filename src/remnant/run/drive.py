@@ -87,8 +87,11 @@ def shape(spec: ArraySpec, target: str, seed: int = 0, observer=None, chunk: int
     """
     t0 = time.perf_counter()
     mirror = build_mirror(spec)
-    plan, bank = plan_run(mirror, target, clamp_target=clamp_target)
+    t1 = time.perf_counter()
+    # a progress object with a ``planning(done, total, stage)`` method sees the plan's block solves
+    plan, bank = plan_run(mirror, target, clamp_target=clamp_target, progress=getattr(progress, "planning", None))
     run = start_run(mirror, plan, bank, seed, traced)
+    run.timing.update(build_s=t1 - t0, plan_s=time.perf_counter() - t1)
     obs = observer
     if obs is not None:
         obs.start(run_info(run, scenario_of(spec, target, seed)))
@@ -104,6 +107,7 @@ def drive(run: Run, obs, chunk: int, snapshot_every: int, next_snap: int, progre
     due), so a resume from it continues with the same chunk boundaries and snapshot slots.
     """
     mirror, bank = run.mirror, run.bank
+    t_loop = time.perf_counter()
     try:
         if obs is not None and first_checkpoint:
             offer_checkpoint(obs, run, next_snap, chunk, snapshot_every, force=True)
@@ -122,6 +126,7 @@ def drive(run: Run, obs, chunk: int, snapshot_every: int, next_snap: int, progre
                 offer_checkpoint(obs, run, next_snap, chunk, snapshot_every)
             if progress is not None:
                 progress(run, block)
+        run.timing["loop_s"] = time.perf_counter() - t_loop
         result = run.result(time.perf_counter() - t0)
         if obs is not None:
             obs.snapshot(Snapshot(slot=result.slots, remnant=result.remnant, surface=result.surface))
@@ -157,12 +162,16 @@ def resume_run(path, observers=(), progress=None) -> ShapingResult | None:
     meta = ck["meta"]
     sc = store.scenario
     spec = spec_from_store(store)
+    t1 = time.perf_counter()
     mirror = build_mirror(spec)
-    plan, bank = plan_run(mirror, sc["target"], clamp_target=True)
+    t2 = time.perf_counter()
+    plan, bank = plan_run(mirror, sc["target"], clamp_target=True, progress=getattr(progress, "planning", None))
+    t3 = time.perf_counter()
     if not np.array_equal(plan.remnant_target, store.array("target_remnant")):
         raise InputError(f"cannot resume {store.path}: re-planning target {sc['target']!r} gives other remnant "
                          f"targets than the store's (a target file changed, or is read from another folder)")
     run = start_run(mirror, plan, bank, int(sc.get("seed", store.seed)), ck["traced"])
+    run.timing.update(build_s=t2 - t1, plan_s=t3 - t2)
     restore_state(run, ck, store.path)
     obs = Broadcast([rec, *observers])
     with obs:

@@ -17,7 +17,8 @@ __all__ = ["REACH_MARGIN", "plan_run", "sensor_params"]
 REACH_MARGIN = 0.02  # targets stay this fraction of the remnant range inside [gamma_min, gamma_max]
 
 
-def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True) -> tuple[Plan, ActuatorBank]:
+def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,
+             progress=None) -> tuple[Plan, ActuatorBank]:
     """Reset the mirror and decide the per-channel remnant targets.
 
     The reset is one saturating pulse to ``alpha2`` on every channel at once:
@@ -62,7 +63,8 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True) -> tup
         ok = ~excluded
         A = mirror.influence
         rest = target.surface - (A[:, excluded] @ fixed[excluded] if excluded.any() else 0.0)
-        solution = solve_remnants(A[:, ok] if excluded.any() else A, rest, reachable[ok, 0], reachable[ok, 1])
+        solution = solve_remnants(A[:, ok] if excluded.any() else A, rest, reachable[ok, 0], reachable[ok, 1],
+                                  labels=mirror.layout.segment_of[ok], progress=progress)
         gd = fixed.copy()
         gd[ok] = solution.remnant
         unreachable = np.zeros(N, dtype=bool)

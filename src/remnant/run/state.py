@@ -189,6 +189,9 @@ class ShapingResult:
     wall_s: float
     faults: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
+    build_s: float = 0.0
+    plan_s: float = 0.0
+    loop_s: float = 0.0
 
     def as_json(self) -> dict:
         return {
@@ -199,6 +202,7 @@ class ShapingResult:
             "grid_fit_rms_nm": self.grid_fit_rms_nm, "control_rms_nm": self.control_rms_nm,
             "max_abs_error_nm": self.max_abs_error_nm, "unreachable": self.unreachable,
             "energy_j": self.energy_j, "reentries": self.reentries, "wall_s": self.wall_s,
+            "build_s": self.build_s, "plan_s": self.plan_s, "loop_s": self.loop_s,
             "faulty_channels": len(self.faults.get("dead", [])) + len(self.faults.get("orphaned", [])),
             "faults": self.faults,
             "notes": list(self.notes),

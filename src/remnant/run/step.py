@@ -48,6 +48,7 @@ class Run:
         trace_of[self.traced] = np.arange(self.traced.size)
         self._work = Work(np.zeros(N), np.zeros(N, dtype=np.int64), np.zeros(N, dtype=np.int64), trace_of)
         self.trace_bank = bank.subset(self.traced)
+        self.timing: dict = {}  # build_s, plan_s, loop_s: wall seconds of the stages, for the result
 
     @property
     def done(self) -> bool:
@@ -117,7 +118,7 @@ class Run:
         """The run's outcome so far (see :func:`build_result`)."""
         st = self.state
         return build_result(self.mirror, self.plan, st.status, st.pulses, st.energy_j, st.reentries, st.slot,
-                            self.bank.output, int(self.bank.stats["drops"]), wall_s)
+                            self.bank.output, int(self.bank.stats["drops"]), wall_s, timing=self.timing)
 
 
 def _traced(channels, N: int) -> np.ndarray:
@@ -172,7 +173,8 @@ def default_traced(mirror: Mirror, count: int = 4) -> np.ndarray:
 
 
 def build_result(mirror: Mirror, plan: Plan, status: np.ndarray, pulses: np.ndarray, energy_j: np.ndarray,
-                 reentries: np.ndarray, slot: int, remnant: np.ndarray, drops: int, wall_s: float) -> ShapingResult:
+                 reentries: np.ndarray, slot: int, remnant: np.ndarray, drops: int, wall_s: float,
+                 timing: dict | None = None) -> ShapingResult:
     """The :class:`ShapingResult` of a run from its final state: per channel ``status``, ``pulses`` and
     ``remnant``, per segment ``energy_j`` and ``reentries``, the next ``slot``, the dropped inner loops.
 
@@ -215,4 +217,5 @@ def build_result(mirror: Mirror, plan: Plan, status: np.ndarray, pulses: np.ndar
         error=err, pulse_count=pulses.copy(), status=status.copy(),
         max_abs_error_nm=float(np.abs(err[healthy]).max()) if healthy.any() else 0.0,
         unreachable=int(plan.unreachable.sum()), faults=faults,
-        energy_j=float(energy_j.sum()), reentries=int(reentries.sum()), wall_s=wall_s, notes=notes)
+        energy_j=float(energy_j.sum()), reentries=int(reentries.sum()), wall_s=wall_s, notes=notes,
+        **(timing or {}))

@@ -177,6 +177,9 @@ class ActuatorBank:
     Inputs beyond ``[u_min, u_max]`` saturate: they act as the nearest bound.
     """
 
+    #: The module of kernels that steps the state (a frozen older engine in ``remnant bench engine``).
+    _kernels = K
+
     def __init__(self, material: Material, count: int, initial: InitialState = "negative",
                  gain=None, offset=None, capacity: int = DEFAULT_CAPACITY):
         if not isinstance(material, Material):
@@ -271,7 +274,8 @@ class ActuatorBank:
     def _run_apply(self, U, out):
         T, lo, hi, inv, n = self._grid()
         s = self.state
-        K._apply(U, T, lo, hi, inv, n, s.stack, s.psum, s.depth, s.last, self.gain, self.offset, s.drops, out)
+        self._kernels._apply(U, T, lo, hi, inv, n, s.stack, s.psum, s.depth, s.last, self.gain, self.offset,
+                             s.drops, out)
 
     def apply(self, U, out=None) -> np.ndarray:
         """Apply input samples and advance the state.
@@ -356,7 +360,7 @@ class ActuatorBank:
         out = np.empty(arr.shape)
         T, lo, hi, inv, n = self._grid()
         s = self.state
-        K._pulse(idx, arr, T, lo, hi, inv, n, s.stack, s.psum, s.depth, s.last, self.gain, self.offset,
+        self._kernels._pulse(idx, arr, T, lo, hi, inv, n, s.stack, s.psum, s.depth, s.last, self.gain, self.offset,
                  s.drops, out)
         return out
 

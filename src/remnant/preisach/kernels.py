@@ -189,6 +189,50 @@ def _apply(U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops
         last[i] = up
 
 
+@inline_kernel
+def _pulse_general(S, P, i, K, w, zero, pz, fz, T, u_min, inv_du, n, drops):
+    """One pulse ``zero -> w -> zero`` on actuator ``i`` (at ``zero``) in full generality; return the new depth.
+
+    The two moves ``0 -> w`` and ``w -> 0`` are :func:`_move` specialised to a
+    start at zero and written sign-normalised (``s = +1`` on an ascending
+    segment, ``-1`` on a descending one), so the ascending and descending
+    cases share one code path. Stack, sums and drop counts come out exactly
+    as two :func:`_move` calls leave them.
+    """
+    s = 1.0 if K & 1 == 1 else -1.0
+    zs = s * zero
+    ws = s * w
+    if ws >= zs:  # 0 -> w continues the current segment
+        while K >= 2 and ws >= s * S[i, K - 1]:
+            K -= 2
+        if zs < ws:  # turning point at w
+            if ws > s * S[i, K] or K == 0:
+                pw, fw = _cell(w, u_min, inv_du, n)
+                K = _push_cell(S, P, i, K, w, pw, fw, T, u_min, inv_du, n, drops)
+            else:
+                K -= 1
+            while K >= 2 and zs <= s * S[i, K - 1]:
+                K -= 2
+        else:  # w == 0: no move
+            while K >= 2 and zs >= s * S[i, K - 1]:
+                K -= 2
+    else:  # turning points at 0 and at w
+        if zs > s * S[i, K] or K == 0:
+            K = _push_cell(S, P, i, K, zero, pz, fz, T, u_min, inv_du, n, drops)
+        else:
+            K -= 1
+        while K >= 2 and ws <= s * S[i, K - 1]:
+            K -= 2
+        if ws < s * S[i, K] or K == 0:
+            pw, fw = _cell(w, u_min, inv_du, n)
+            K = _push_cell(S, P, i, K, w, pw, fw, T, u_min, inv_du, n, drops)
+        else:
+            K -= 1
+        while K >= 2 and zs >= s * S[i, K - 1]:
+            K -= 2
+    return K
+
+
 @parallel_kernel
 def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops, out):
     """Triangular pulses ``0 -> W[r, k] -> 0`` on actuator ``idx[r]``, for k in order.
@@ -198,16 +242,25 @@ def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, 
     remnant, the output back at zero input, after pulse ``k``. The entries of
     ``idx`` must be distinct.
 
-    The two moves ``0 -> w`` and ``w -> 0`` are :func:`_move` specialised to a
-    start at zero and written sign-normalised (``s = +1`` on an ascending
-    segment, ``-1`` on a descending one), so the ascending and descending
-    cases share one code path; the cell of zero is computed once and that of
-    ``w`` once per pulse. Stack, sums and drop counts come out exactly as two
-    :func:`_move` calls leave them.
+    Fast path. At rest at zero the top ``t = S[K]`` of the stack is the last
+    dominant pulse. With ``sg`` the sign of ``w`` and everything multiplied
+    by ``sg`` (so the pulse rises), a pulse with ``t`` on its own side and
+    ``|w| < |t|`` is a closed minor loop and changes nothing; otherwise the
+    pulse wipes out ``t`` (when on its side) and every further pair whose
+    maximum it reaches, and ``w`` becomes the new top: one Everett value for
+    its partial sum and one for the remnant ``P[K] + 2 E(0, w)``, both with
+    the cell of ``w``. The remnant is kept in a register between pulses.
+    Whenever a precondition of this reasoning fails (zero not strictly
+    inside the input range, ``w`` or ``t`` exactly at zero, a stack within
+    two slots of its capacity, a saturating pulse from ``K = 0``), the
+    pulse goes through :func:`_pulse_general`. Both give the same stack,
+    sums, drop counts and remnants bit for bit.
     """
     rows, pulses = W.shape
+    cap = S.shape[1]
     zero = _clip(0.0, u_min, u_max)
     pz, fz = _cell(zero, u_min, inv_du, n)
+    inside = (u_min < 0.0) & (0.0 < u_max)
     for r in prange(rows):
         i = idx[r]
         K = depth[i]
@@ -216,41 +269,42 @@ def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, 
         off = offset[i]
         if up != zero:
             K = _move(S, P, i, K, up, zero, T, u_min, inv_du, n, drops)
+        y = 0.0
+        have_y = False  # the remnant at rest, computed when a minor loop first needs it
         for k in range(pulses):
             w = _clip(W[r, k], u_min, u_max)
-            s = 1.0 if K & 1 == 1 else -1.0
-            zs = s * zero
-            ws = s * w
-            if ws >= zs:  # 0 -> w continues the current segment
-                while K >= 2 and ws >= s * S[i, K - 1]:
-                    K -= 2
-                if zs < ws:  # turning point at w
-                    if ws > s * S[i, K] or K == 0:
-                        pw, fw = _cell(w, u_min, inv_du, n)
-                        K = _push_cell(S, P, i, K, w, pw, fw, T, u_min, inv_du, n, drops)
-                    else:
-                        K -= 1
-                    while K >= 2 and zs <= s * S[i, K - 1]:
-                        K -= 2
-                else:  # w == 0: no move
-                    while K >= 2 and zs >= s * S[i, K - 1]:
-                        K -= 2
-            else:  # turning points at 0 and at w
-                if zs > s * S[i, K] or K == 0:
-                    K = _push_cell(S, P, i, K, zero, pz, fz, T, u_min, inv_du, n, drops)
-                else:
-                    K -= 1
-                while K >= 2 and ws <= s * S[i, K - 1]:
-                    K -= 2
-                if ws < s * S[i, K] or K == 0:
+            t = S[i, K]
+            fast = inside & (w != 0.0) & (t != 0.0) & (K + 2 < cap)
+            if fast:
+                sg = 1.0 if w > 0.0 else -1.0
+                sw = sg * w
+                st = sg * t
+                same = st > 0.0
+                if same and sw < st:  # a closed minor loop: nothing changes
+                    if not have_y:
+                        pb, fb = _cell(t, u_min, inv_du, n)
+                        y = P[i, K] + 2.0 * _interp(T, pz, fz, pb, fb)
+                        have_y = True
+                    out[r, k] = g * y + off
+                    continue
+                Kb = K - 1 if same else K
+                while Kb >= 2 and sw >= sg * S[i, Kb - 1]:
+                    Kb -= 2
+                sb = S[i, Kb if Kb >= 0 else 0]
+                fast = (Kb >= 0) & (sg * sb < 0.0)
+                if fast:
                     pw, fw = _cell(w, u_min, inv_du, n)
-                    K = _push_cell(S, P, i, K, w, pw, fw, T, u_min, inv_du, n, drops)
-                else:
-                    K -= 1
-                while K >= 2 and zs >= s * S[i, K - 1]:
-                    K -= 2
-            pb, fb = _cell(S[i, K], u_min, inv_du, n)
-            y = P[i, K] + 2.0 * _interp(T, pz, fz, pb, fb)
+                    pb, fb = _cell(sb, u_min, inv_du, n)
+                    K = Kb + 1
+                    S[i, K] = w
+                    P[i, K] = P[i, Kb] + 2.0 * _interp(T, pw, fw, pb, fb)
+                    y = P[i, K] + 2.0 * _interp(T, pz, fz, pw, fw)
+                    have_y = True
+            if not fast:
+                K = _pulse_general(S, P, i, K, w, zero, pz, fz, T, u_min, inv_du, n, drops)
+                pb, fb = _cell(S[i, K], u_min, inv_du, n)
+                y = P[i, K] + 2.0 * _interp(T, pz, fz, pb, fb)
+                have_y = True
             out[r, k] = g * y + off
         depth[i] = K
         last[i] = zero

@@ -59,6 +59,25 @@ def _interp(T, pa, fa, pb, fb):
 
 
 @inline_kernel
+def _interp_rows(T, pa, fa, pb, fb):
+    """:func:`_interp` read along rows ``pb`` and ``pb + 1`` (bit for bit the same value).
+
+    The table is antisymmetric, ``T[p, q] = -T[q, p]`` exactly, so the four
+    corners can be read as ``-T[pb, pa]`` and so on. Along a monotone segment
+    ``pb`` is fixed and ``pa`` moves by a cell or so per sample, so these reads
+    stay in two rows of the table (a few cache lines) instead of walking
+    down two columns.
+    """
+    x00 = -T[pb, pa]
+    x01 = -T[pb + 1, pa]
+    x10 = -T[pb, pa + 1]
+    x11 = -T[pb + 1, pa + 1]
+    lo = x00 + fb * (x01 - x00)
+    hi = x10 + fb * (x11 - x10)
+    return lo + fa * (hi - lo)
+
+
+@inline_kernel
 def _everett(T, u_min, inv_du, n, a, b):
     """``E(a, b)``: weight of relays with ``b <= beta <= alpha <= a`` (antisymmetric)."""
     pa, fa = _cell(a, u_min, inv_du, n)
@@ -182,7 +201,7 @@ def _apply(U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops
                 su = sg * u
             else:
                 pa, fa = _cell(u, u_min, inv_du, n)
-                Y[i, t] = base + g2 * _interp(T, pa, fa, pb, fb)
+                Y[i, t] = base + g2 * _interp_rows(T, pa, fa, pb, fb)
             up = u
             sup = su
         depth[i] = K
@@ -269,42 +288,32 @@ def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, 
         off = offset[i]
         if up != zero:
             K = _move(S, P, i, K, up, zero, T, u_min, inv_du, n, drops)
-        y = 0.0
-        have_y = False  # the remnant at rest, computed when a minor loop first needs it
         for k in range(pulses):
             w = _clip(W[r, k], u_min, u_max)
             t = S[i, K]
-            fast = inside & (w != 0.0) & (t != 0.0) & (K + 2 < cap)
+            sg = 1.0 if w > 0.0 else -1.0
+            sw = sg * w
+            st = sg * t
+            same = st > 0.0
+            noop = same & (sw < st)  # a closed minor loop: nothing changes
+            Kb = K - 1 if same else K
+            while Kb >= 2 and sw >= sg * S[i, Kb - 1]:
+                Kb -= 2
+            sb = S[i, Kb if Kb >= 0 else 0]
+            fast = inside & (w != 0.0) & (t != 0.0) & (K + 2 < cap) & (Kb >= 0) & (sg * sb < 0.0)
             if fast:
-                sg = 1.0 if w > 0.0 else -1.0
-                sw = sg * w
-                st = sg * t
-                same = st > 0.0
-                if same and sw < st:  # a closed minor loop: nothing changes
-                    if not have_y:
-                        pb, fb = _cell(t, u_min, inv_du, n)
-                        y = P[i, K] + 2.0 * _interp(T, pz, fz, pb, fb)
-                        have_y = True
-                    out[r, k] = g * y + off
-                    continue
-                Kb = K - 1 if same else K
-                while Kb >= 2 and sw >= sg * S[i, Kb - 1]:
-                    Kb -= 2
-                sb = S[i, Kb if Kb >= 0 else 0]
-                fast = (Kb >= 0) & (sg * sb < 0.0)
-                if fast:
-                    pw, fw = _cell(w, u_min, inv_du, n)
-                    pb, fb = _cell(sb, u_min, inv_du, n)
-                    K = Kb + 1
-                    S[i, K] = w
-                    P[i, K] = P[i, Kb] + 2.0 * _interp(T, pw, fw, pb, fb)
-                    y = P[i, K] + 2.0 * _interp(T, pz, fz, pw, fw)
-                    have_y = True
-            if not fast:
+                top = t if noop else w
+                pw, fw = _cell(top, u_min, inv_du, n)
+                pb, fb = _cell(sb, u_min, inv_du, n)
+                pn = P[i, Kb] + 2.0 * _interp(T, pw, fw, pb, fb)
+                K = Kb + 1
+                S[i, K] = top
+                P[i, K] = P[i, K] if noop else pn
+                y = P[i, K] + 2.0 * _interp(T, pz, fz, pw, fw)
+            else:
                 K = _pulse_general(S, P, i, K, w, zero, pz, fz, T, u_min, inv_du, n, drops)
                 pb, fb = _cell(S[i, K], u_min, inv_du, n)
                 y = P[i, K] + 2.0 * _interp(T, pz, fz, pb, fb)
-                have_y = True
             out[r, k] = g * y + off
         depth[i] = K
         last[i] = zero

@@ -60,49 +60,58 @@ def bench():
 @bench.command("engine")
 @click.option("--count", type=click.IntRange(1), default=16384, show_default=True, help="Actuators.")
 @click.option("--levels", type=click.IntRange(2), default=128, show_default=True, help="Preisach levels n.")
-@click.option("--repeats", type=click.IntRange(1), default=5, show_default=True, help="Repeats of every mode.")
+@click.option("--repeats", type=click.IntRange(1), default=5, show_default=True,
+              help="Repeats of every mode (figures are their medians).")
 @click.option("--quick", is_flag=True, help="Tiny sizes, to check that it runs (numbers mean nothing).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of the table.")
 def bench_engine_cmd(count, levels, repeats, quick, as_json):
-    """Throughput of ActuatorBank.apply/pulse on 1 and 2 threads, against a NumPy relay grid.
+    """Throughput of ActuatorBank.apply/pulse on 1 and 2 threads, against the b60b5c0 engine and a NumPy relay grid.
 
     \b
     Workload: triangular pulse trains of 50 samples per pulse, streamed
     through apply() in blocks of 100 samples after one warm block; the same
     pulses through pulse() (one call per pulse) and pulse_train().
+    Figures are medians (min-max) of the repeats; a warning goes to stderr
+    when they spread over 20 % or the host is busy.
     Example:
       remnant bench engine --repeats 7
     """
     from .scale.bench import bench_engine, format_engine
 
     if quick:
-        count, levels, repeats = min(count, 256), min(levels, 16), 1
-    result = bench_engine(count=count, n=levels, repeats=repeats,
-                          baseline_count=min(64, count), blocks=2 if quick else 10)
-    if as_json:
-        _dump_json(result)
-    else:
-        click.echo(format_engine(result))
+        count, levels = min(count, 1024), min(levels, 16)
+    result = bench_engine(count=count, n=levels, repeats=repeats, baseline_count=min(64, count),
+                          blocks=2 if quick else 10, min_seconds=0.005 if quick else 0.05)
+    _dump_json(result) if as_json else click.echo(format_engine(result))
+    _bench_warnings(result)
+
+
+def _bench_warnings(result: dict) -> None:
+    for w in result.get("warnings", ()):
+        click.echo(f"warning: {w}", err=True)
 
 
 @bench.command("shaping")
 @click.option("--array", default="giant-1024", show_default=True, help="Array file or shipped array.")
 @click.option("--target", default="remnant=300", show_default=True, help="Target of the run.")
+@click.option("--repeats", type=click.IntRange(1), default=5, show_default=True, help="Shaping runs (and replays).")
 @click.option("--quick", is_flag=True, help="A tiny array, to check that it runs (numbers mean nothing).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of the table.")
-def bench_shaping_cmd(array, target, quick, as_json):
+def bench_shaping_cmd(array, target, repeats, quick, as_json):
     """A shaping run's wall time against the engine alone on the same pulses (target: 3x or less).
 
     \b
     Every pulse of the run (driver pulses and the crosstalk pulses they cause)
-    is replayed through ActuatorBank.pulse_train on a freshly reset bank.
+    is replayed through the pulse kernel from a copy of the run's reset bank,
+    warm and with nothing allocated in the timing. Medians (min-max) of the repeats.
     Example:
       remnant bench shaping --json
     """
     from .scale.bench import bench_shaping, format_shaping
 
-    result = bench_shaping(array="dm-32x32" if quick else array, target=target)
+    result = bench_shaping(array="dm-32x32" if quick else array, target=target, repeats=repeats)
     _dump_json(result) if as_json else click.echo(format_shaping(result))
+    _bench_warnings(result)
 
 
 @bench.command("scaling")

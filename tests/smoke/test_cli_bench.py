@@ -8,12 +8,15 @@ from remnant.cli import cli
 def test_bench_engine_quick_json():
     res = CliRunner().invoke(cli, ["bench", "engine", "--quick", "--json"])
     assert res.exit_code == 0, res.output
-    out = json.loads(res.output)
+    out = json.loads(res.stdout)  # warnings, if any, go to stderr
     assert {"config", "machine", "timings", "speedup", "baseline", "ratio_vs_baseline",
-            "state_bytes_per_actuator"} <= set(out)
-    modes = {(t["mode"], t["threads"]) for t in out["timings"]}
-    assert {("apply", 1), ("apply", 2), ("pulse", 1), ("pulse_train", 2)} <= modes
-    assert all(t["best_per_s"] > 0 for t in out["timings"])
+            "state_bytes_per_actuator", "new_over_old", "warnings"} <= set(out)
+    modes = {(t["mode"], t["engine"], t["threads"]) for t in out["timings"]}
+    assert {("apply", "new", 1), ("apply", "b60b5c0", 2), ("pulse", "new", 1), ("pulse_train", "new", 2)} <= modes
+    for t in out["timings"]:  # every figure: the median of >= 5 repeats, with min, max and the repeats
+        assert t["repeats"] >= 5 and len(t["seconds"]) == t["repeats"]
+        assert 0 < t["min_per_s"] <= t["median_per_s"] <= t["max_per_s"]
+    assert all(r["min"] > 0 for r in out["new_over_old"])
 
 
 def test_bench_engine_table_and_bad_option():

@@ -7,6 +7,7 @@ from typing import Sequence, Union
 
 import numpy as np
 
+from .._jit import set_threads
 from . import kernels as K
 from .material import Material
 
@@ -134,6 +135,29 @@ def _real_array(name: str, value, shape: tuple) -> np.ndarray:
     if arr.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
     return np.ascontiguousarray(arr, dtype=np.float64)
+
+
+# Calls with less work than this (in sample-equivalents: a pulse counts 4) run on the calling
+# thread alone: waking the other threads costs tens of microseconds on a quiet host, and on a
+# busy one the call waits for a descheduled worker at the closing barrier (measured here, load
+# 8 on 2 cores: a 1024-actuator pulse took 21 us on 1 thread and a median 9 ms on 2).
+_SERIAL_WORK = 1 << 15
+
+
+def _launch(kernel, work: int, *args) -> None:
+    """Call the parallel ``kernel(*args)``, on one thread when ``work`` is below ``_SERIAL_WORK``."""
+    if work >= _SERIAL_WORK:
+        kernel(*args)
+        return
+    threads = set_threads(None)
+    if threads == 1:
+        kernel(*args)
+        return
+    set_threads(1)
+    try:
+        kernel(*args)
+    finally:
+        set_threads(threads)
 
 
 # Below this many entries a NumPy reduction beats launching the parallel
@@ -281,8 +305,8 @@ class ActuatorBank:
     def _run_apply(self, U, out):
         T, lo, hi, inv, n = self._grid()
         s = self.state
-        self._kernels._apply(U, T, lo, hi, inv, n, s.stack, s.psum, s.depth, s.last, self.gain, self.offset,
-                             s.drops, out)
+        _launch(self._kernels._apply, U.size, U, T, lo, hi, inv, n, s.stack, s.psum, s.depth, s.last, self.gain,
+                self.offset, s.drops, out)
 
     def apply(self, U, out=None) -> np.ndarray:
         """Apply input samples and advance the state.
@@ -341,7 +365,7 @@ class ActuatorBank:
         w = np.asarray(w)
         return self.pulse_train(w.reshape(-1, 1) if w.ndim == 1 else w, channels)[:, 0]
 
-    def pulse_train(self, W, channels=None) -> np.ndarray:
+    def pulse_train(self, W, channels=None, out=None) -> np.ndarray:
         """Apply ``W.shape[1]`` pulses per actuator in order; return every remnant.
 
         Parameters
@@ -352,6 +376,8 @@ class ActuatorBank:
             ``rows == count``).
         channels : array_like of int, optional
             Distinct actuator indices.
+        out : ndarray, float64, C-contiguous, shape (rows, P), optional
+            Where to write the remnants; reusing one avoids allocating per call.
 
         Returns
         -------
@@ -364,12 +390,20 @@ class ActuatorBank:
             raise ValueError(f"pulse amplitudes must have shape ({idx.shape[0]}, P), got {arr.shape}")
         arr = _real_array("pulse amplitudes", arr, arr.shape)
         _check_finite("pulse amplitudes", arr)
-        out = np.empty(arr.shape)
+        if out is None:
+            out = np.empty(arr.shape)
+        elif not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.shape == arr.shape
+                  and out.flags.c_contiguous and out.flags.writeable):
+            raise ValueError(f"out must be a writeable C-contiguous float64 array of shape {arr.shape}")
+        self._pulse_into(idx, arr, out)
+        return out
+
+    def _pulse_into(self, idx, W, out) -> None:
+        """:meth:`pulse_train` without checks: ``idx`` distinct int64, ``W`` and ``out`` C-contiguous float64."""
         T, lo, hi, inv, n = self._grid()
         s = self.state
-        self._kernels._pulse(idx, arr, T, lo, hi, inv, n, s.stack, s.psum, s.depth, s.last, self.gain, self.offset,
-                 s.drops, out)
-        return out
+        _launch(self._kernels._pulse, 4 * W.size, idx, W, T, lo, hi, inv, n, s.stack, s.psum, s.depth, s.last,
+                self.gain, self.offset, s.drops, out)
 
     def _channels(self, channels) -> np.ndarray:
         if channels is None:
@@ -397,7 +431,7 @@ class ActuatorBank:
         out = np.empty(self.count)
         T, lo, hi, inv, n = self._grid()
         s = self.state
-        K._output(T, lo, inv, n, s.stack, s.psum, s.depth, s.last, self.gain, self.offset, out)
+        _launch(K._output, 4 * self.count, T, lo, inv, n, s.stack, s.psum, s.depth, s.last, self.gain, self.offset, out)
         return out
 
     @property

@@ -17,6 +17,8 @@ import numpy as np
 
 from .._jit import set_threads
 from ..preisach import ActuatorBank, Material
+from ..preisach.bank import BankState
+from . import _engine_b60b5c0
 
 
 # -- the NumPy baseline -------------------------------------------------------
@@ -89,89 +91,185 @@ def triangle_blocks(W: np.ndarray, samples_per_pulse: int, block: int) -> np.nda
 
 
 # -- results ------------------------------------------------------------------
+SPREAD_WARN = 0.20  # (max - min) / median of the repeats above which a figure is flagged
+
+
 @dataclass
 class Timing:
-    """Throughput of one mode at one thread count: min/median over repeats."""
+    """Throughput of one mode, engine and thread count over repeats: median, min and max."""
 
     mode: str
     threads: int
     items: int  # actuator-samples or actuator-pulses per repeat
+    engine: str = "new"
     seconds: list = field(default_factory=list)
 
     @property
-    def best_rate(self) -> float:
-        return self.items / min(self.seconds)
+    def rates(self) -> np.ndarray:
+        return self.items / np.asarray(self.seconds, dtype=float)
 
     @property
     def median_rate(self) -> float:
-        return self.items / float(np.median(self.seconds))
+        return float(np.median(self.rates))
+
+    @property
+    def best_rate(self) -> float:
+        return float(self.rates.max())
+
+    @property
+    def spread(self) -> float:
+        r = self.rates
+        return float((r.max() - r.min()) / np.median(r))
 
     def as_dict(self) -> dict:
-        return {"mode": self.mode, "threads": self.threads, "items": self.items,
-                "best_per_s": self.best_rate, "median_per_s": self.median_rate,
-                "repeats": len(self.seconds)}
+        r = self.rates
+        return {"mode": self.mode, "engine": self.engine, "threads": self.threads, "items": self.items,
+                "median_per_s": self.median_rate, "min_per_s": float(r.min()), "max_per_s": float(r.max()),
+                "best_per_s": self.best_rate, "spread": self.spread, "repeats": len(self.seconds),
+                "seconds": list(self.seconds)}
+
+
+def summary(values) -> dict:
+    """Median, min and max of repeated values (and the values)."""
+    v = np.asarray(values, dtype=float)
+    return {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max()), "repeats": v.tolist()}
+
+
+def spread_of(stat: dict) -> float:
+    """``(max - min) / median`` of a :func:`summary`."""
+    return (stat["max"] - stat["min"]) / abs(stat["median"]) if stat["median"] else float("inf")
+
+
+def load_warning() -> str | None:
+    """A warning when the 1-minute load average passes half the core count (the figures are then noisy)."""
+    cores = os.cpu_count() or 1
+    try:
+        load = os.getloadavg()[0]
+    except OSError:  # not available on this platform
+        return None
+    if load > cores / 2:
+        return (f"the 1-minute load average is {load:.1f} on {cores} cores (above half the cores): "
+                "other work shares the CPUs, so the figures are noisy")
+    return None
 
 
 def machine() -> dict:
-    """What machine the numbers came from."""
+    """What machine the numbers came from (and how busy it was)."""
     import numba
+    try:
+        load = list(os.getloadavg())
+    except OSError:
+        load = None
     return {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
             "python": platform.python_version(), "numba": numba.__version__, "numpy": np.__version__,
-            "date": time.strftime("%Y-%m-%d")}
+            "date": time.strftime("%Y-%m-%d %H:%M"), "load_average": load}
+
+
+class _BaselineState(BankState):
+    """:class:`BankState` in the row-major layout of b60b5c0 (one contiguous stack per actuator)."""
+
+    def __post_init__(self):
+        self.stack = np.ascontiguousarray(self.stack)
+        self.psum = np.ascontiguousarray(self.psum)
+
+
+class BaselineBank(ActuatorBank):
+    """The engine as of b60b5c0: its kernels (frozen in :mod:`._engine_b60b5c0`) on its state layout."""
+
+    _kernels = _engine_b60b5c0
+
+    def _saturated(self, positive):
+        return _BaselineState(**vars(super()._saturated(positive)))
+
+
+ENGINES = {"new": ActuatorBank, "b60b5c0": BaselineBank}
+
+
+def _timed(fn, inner: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(inner):
+        fn()
+    return time.perf_counter() - t0
 
 
 def bench_engine(count: int = 16384, n: int = 128, samples_per_pulse: int = 50, block: int = 100,
                  blocks: int = 10, repeats: int = 5, threads=(1, 2), baseline_count: int = 64,
-                 seed: int = 0, progress=None) -> dict:
-    """The engine benchmark of ``remnant bench engine``.
+                 seed: int = 0, min_seconds: float = 0.05, progress=None) -> dict:
+    """The engine benchmark of ``remnant bench engine``: today's engine against b60b5c0, same run.
 
     Streams triangular pulse trains (``samples_per_pulse`` samples per pulse)
     through :meth:`ActuatorBank.apply` in blocks of ``block`` samples after
     one warm block, and the same pulses through :meth:`ActuatorBank.pulse`
-    (one call per pulse) and :meth:`ActuatorBank.pulse_train` (one call per
-    train). Each repeat runs every mode and thread count in turn. The NumPy
+    (one call per pulse over all actuators) and :meth:`ActuatorBank.pulse_train`
+    (one call per train, into a preallocated output). Every mode runs on
+    today's engine and on the frozen b60b5c0 engine (:class:`BaselineBank`),
+    alternating, in every repeat and at every thread count; each repeat
+    times at least ``min_seconds`` of work (the rounds are repeated), so
+    that a thread wake-up on a busy host cannot decide a figure. The NumPy
     relay-grid baseline runs the same kind of workload on ``baseline_count``
     actuators.
 
-    Returns a dict with ``config``, ``machine``, ``timings`` (list of
-    per-mode dicts), ``speedup`` (2-thread over 1-thread per mode),
-    ``baseline`` and ``ratio_vs_baseline``, and ``state_bytes_per_actuator``.
+    Returns a dict with ``config``, ``machine``, ``timings`` (per mode, engine
+    and thread count: median, min and max rates and every repeat),
+    ``speedup`` (max over min threads, medians, today's engine),
+    ``new_over_old`` (per mode and thread count: median, min and max of the
+    per-repeat ratios), ``baseline``, ``ratio_vs_baseline``,
+    ``state_bytes_per_actuator`` and ``warnings`` (spread over 20 %, a busy host).
     """
+    if repeats < 1:
+        raise ValueError(f"repeats must be at least 1, got {repeats}")
     material = bench_material(n)
     pulses_total = (blocks + 1) * block // samples_per_pulse + 1
     W = pulse_amplitudes(count, pulses_total, seed)
     Ublocks = triangle_blocks(W, samples_per_pulse, block)[: blocks + 1]
-    n_pulses = blocks * block // samples_per_pulse  # pulses in the timed part
+    n_pulses = max(blocks * block // samples_per_pulse, 1)  # pulses in the timed part
     Wp = np.ascontiguousarray(W[:, :n_pulses])
+    WT = np.ascontiguousarray(Wp.T)  # one contiguous amplitude vector per pulse() call
     out = np.empty((count, block))
+    out_train = np.zeros(Wp.shape)
     timings: dict[tuple, Timing] = {}
 
-    def timing(mode, th, items):
-        return timings.setdefault((mode, th), Timing(mode, th, items))
+    def rounds(bank):
+        """The timed work of each mode on a fresh, warm bank (one round each)."""
+        bank.apply(Ublocks[0], out=out)  # warm block (and JIT on first use)
+
+        def apply():
+            for b in range(1, blocks + 1):
+                bank.apply(Ublocks[b], out=out)
+
+        pbank = type(bank)(material, count)
+        pbank.pulse(W[:, -1])
+
+        def pulse():
+            for k in range(n_pulses):
+                pbank.pulse(WT[k])
+
+        tbank = type(bank)(material, count)
+        tbank.pulse_train(W[:, -1:])
+
+        def train():
+            tbank.pulse_train(Wp, out=out_train)
+
+        return {"apply": (apply, count * blocks * block), "pulse": (pulse, count * n_pulses),
+                "pulse_train": (train, count * n_pulses)}
 
     saved = set_threads(None)
     try:
+        # calibrate: how many rounds make ``min_seconds`` on one thread (JIT and first touch happen here)
+        set_threads(min(threads))
+        inner = {}
+        for engine in ENGINES.values():
+            for mode, (fn, _) in rounds(engine(material, count)).items():
+                fn()
+                inner[mode] = max(inner.get(mode, 1), int(np.ceil(min_seconds / max(_timed(fn, 1), 1e-9))))
         for rep in range(repeats):
             for th in (threads if rep % 2 == 0 else tuple(reversed(threads))):
                 set_threads(th)
-                bank = ActuatorBank(material, count)
-                bank.apply(Ublocks[0], out=out)  # warm block (and JIT on first use)
-                t_apply = timing("apply", th, count * block)
-                for b in range(1, blocks + 1):
-                    t0 = time.perf_counter()
-                    bank.apply(Ublocks[b], out=out)
-                    t_apply.seconds.append(time.perf_counter() - t0)
-                bank = ActuatorBank(material, count)
-                bank.pulse(W[:, -1])  # warm
-                t0 = time.perf_counter()
-                for k in range(n_pulses):
-                    bank.pulse(Wp[:, k])
-                timing("pulse", th, count * n_pulses).seconds.append(time.perf_counter() - t0)
-                bank = ActuatorBank(material, count)
-                bank.pulse_train(W[:, -1:])  # warm
-                t0 = time.perf_counter()
-                bank.pulse_train(Wp)
-                timing("pulse_train", th, count * n_pulses).seconds.append(time.perf_counter() - t0)
+                names = list(ENGINES) if (rep + th) % 2 == 0 else list(reversed(ENGINES))
+                for name in names:
+                    for mode, (fn, items) in rounds(ENGINES[name](material, count)).items():
+                        t = timings.setdefault((mode, name, th), Timing(mode, th, items * inner[mode], name))
+                        t.seconds.append(_timed(fn, inner[mode]))
                 if progress:
                     progress(rep, th)
         # baseline: same kind of workload on a few actuators, one thread (NumPy)
@@ -179,58 +277,81 @@ def bench_engine(count: int = 16384, n: int = 128, samples_per_pulse: int = 50, 
         base = RelayGridBaseline(material, baseline_count)
         Ub = np.ascontiguousarray(Ublocks[1][:baseline_count, :20])
         ob = np.empty(Ub.shape)
-        t0 = time.perf_counter()
-        base.apply(Ub, ob)
-        base_apply = Ub.size / (time.perf_counter() - t0)
-        t0 = time.perf_counter()
         nb = min(5, n_pulses)
-        for k in range(nb):
-            base.pulse(Wp[:baseline_count, k])
-        base_pulse = baseline_count * nb / (time.perf_counter() - t0)
+        base_apply, base_pulse = [], []
+        for _ in range(repeats):
+            base_apply.append(Ub.size / _timed(lambda: base.apply(Ub, ob), 1))
+            base_pulse.append(baseline_count * nb / _timed(lambda: [base.pulse(Wp[:baseline_count, k])
+                                                                   for k in range(nb)], 1))
     finally:
         set_threads(saved)
 
     rows = [t.as_dict() for t in timings.values()]
-    rate = {(t.mode, t.threads): t.best_rate for t in timings.values()}
+    med = {key: t.median_rate for key, t in timings.items()}
     speedup = {}
     if len(threads) > 1:
         lo, hi = min(threads), max(threads)
         for mode in ("apply", "pulse", "pulse_train"):
-            speedup[mode] = rate[(mode, hi)] / rate[(mode, lo)]
+            speedup[mode] = med[(mode, "new", hi)] / med[(mode, "new", lo)]
+    ratios = []
+    for mode in ("apply", "pulse", "pulse_train"):
+        for th in threads:
+            new, old = timings[(mode, "new", th)], timings[(mode, "b60b5c0", th)]
+            r = summary(new.rates / old.rates)  # paired: the two ran back to back in each repeat
+            ratios.append({"mode": mode, "threads": th, **r})
     top = max(threads)
+    base_a, base_p = summary(base_apply), summary(base_pulse)
+    warnings = [f"{t.mode} ({t.engine}, {t.threads} thread{'s' if t.threads > 1 else ''}): the repeats spread "
+                f"{100 * t.spread:.0f} % (max - min over median)"
+                for t in timings.values() if len(t.seconds) > 1 and t.spread > SPREAD_WARN]
+    if repeats < 5:
+        warnings.append(f"only {repeats} repeats: figures are medians of fewer than 5")
+    lw = load_warning()
+    if lw:
+        warnings.append(lw)
     return {
         "config": {"count": count, "levels": n, "samples_per_pulse": samples_per_pulse, "block": block,
-                   "blocks": blocks, "repeats": repeats, "threads": list(threads),
-                   "baseline_count": baseline_count, "capacity": ActuatorBank(material, 1).capacity},
+                   "blocks": blocks, "repeats": repeats, "threads": list(threads), "rounds_per_repeat": inner,
+                   "min_seconds": min_seconds, "baseline_count": baseline_count,
+                   "capacity": ActuatorBank(material, 1).capacity, "old_engine": "b60b5c0"},
         "machine": machine(),
         "timings": rows,
         "speedup": speedup,
-        "baseline": {"apply_per_s": base_apply, "pulse_per_s": base_pulse, "threads": 1},
-        "ratio_vs_baseline": {"apply": rate[("apply", top)] / base_apply,
-                              "pulse": rate[("pulse", top)] / base_pulse,
-                              "pulse_train": rate[("pulse_train", top)] / base_pulse},
+        "new_over_old": ratios,
+        "baseline": {"apply_per_s": base_a["median"], "pulse_per_s": base_p["median"], "threads": 1,
+                     "apply_repeats": base_a["repeats"], "pulse_repeats": base_p["repeats"]},
+        "ratio_vs_baseline": {"apply": med[("apply", "new", top)] / base_a["median"],
+                              "pulse": med[("pulse", "new", top)] / base_p["median"],
+                              "pulse_train": med[("pulse_train", "new", top)] / base_p["median"]},
         "state_bytes_per_actuator": ActuatorBank(material, count).state.nbytes_per_actuator,
+        "warnings": warnings,
     }
 
 
 def format_engine(result: dict) -> str:
-    """A plain-text table of :func:`bench_engine`'s result."""
+    """A plain-text table of :func:`bench_engine`'s result (warnings are not included)."""
     c, m = result["config"], result["machine"]
+    load = m.get("load_average")
     lines = [f"engine benchmark: {c['count']} actuators, n = {c['levels']} levels, "
              f"{c['samples_per_pulse']} samples/pulse, blocks of {c['block']} samples, {c['repeats']} repeats",
-             f"machine: {m['cpu']}, {m['cores']} cores, numba {m['numba']}, {m['date']}",
+             f"machine: {m['cpu']}, {m['cores']} cores, numba {m['numba']}, {m['date']}"
+             + (f", load average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}" if load else ""),
+             f"engines: new (this tree) and {c['old_engine']} (frozen copy), alternated in every repeat",
              "",
-             f"{'mode':<12} {'threads':>7} {'best /s':>12} {'median /s':>12}"]
+             f"{'mode':<12} {'engine':<8} {'threads':>7} {'median /s':>11} {'min /s':>10} {'max /s':>10}"]
     for t in result["timings"]:
         unit = "samples" if t["mode"] == "apply" else "pulses"
-        lines.append(f"{t['mode']:<12} {t['threads']:>7} {t['best_per_s']:>12.3e} {t['median_per_s']:>12.3e}"
-                     f"  actuator-{unit}")
+        lines.append(f"{t['mode']:<12} {t['engine']:<8} {t['threads']:>7} {t['median_per_s']:>11.3e} "
+                     f"{t['min_per_s']:>10.2e} {t['max_per_s']:>10.2e}  actuator-{unit}")
     lines.append("")
+    for r in result["new_over_old"]:
+        lines.append(f"new / {c['old_engine']} {r['mode']:<12} {r['threads']} thread{'s' if r['threads'] > 1 else ' '}"
+                     f" {r['median']:5.2f}x  ({r['min']:.2f}-{r['max']:.2f}, per-repeat ratios)")
     for mode, s in result["speedup"].items():
-        lines.append(f"speedup {mode:<12} {s:5.2f}x  (max threads / 1 thread, best runs)")
+        lines.append(f"speedup {mode:<12} {s:5.2f}x  (max threads / 1 thread, medians, new engine)")
     b = result["baseline"]
     lines.append(f"NumPy relay-grid baseline ({c['baseline_count']} actuators, 1 thread): "
-                 f"{b['apply_per_s']:.3e} samples/s, {b['pulse_per_s']:.3e} pulses/s")
+                 f"{b['apply_per_s']:.3e} samples/s, {b['pulse_per_s']:.3e} pulses/s (medians)")
     for mode, r in result["ratio_vs_baseline"].items():
         lines.append(f"engine / baseline {mode:<12} {r:10.0f}x")
     lines.append(f"state: {result['state_bytes_per_actuator']:.0f} bytes per actuator")
@@ -270,76 +391,126 @@ def _engine_only_pulses(mirror, blocks):
 
 
 def bench_shaping(array: str = "giant-1024", target: str = "remnant=300", seed: int = 0, threads: int | None = None,
-                  chunk: int = 256) -> dict:
+                  chunk: int = 256, repeats: int = 5) -> dict:
     """``remnant bench shaping``: a shaping run's wall time against the engine alone on the same pulses.
 
-    The run is timed by phase (mirror build, plan and reset, control loop). The
-    engine-only time replays every pulse of the run (driver pulses and the
-    crosstalk pulses they cause, each channel's in order) through
-    :meth:`ActuatorBank.pulse_train` on a freshly reset bank, grouped by pulse count.
+    The mirror is built once (timed, not counted). Each repeat times one
+    shaping run by phase (plan and reset, control loop, result) and then the
+    engine-only replay of every pulse of that run (driver pulses and the
+    crosstalk pulses they cause, each channel's in order, grouped by pulse
+    count) through the engine's pulse kernel. The replay is made fair: it
+    starts from a copy of the run's own reset bank (the same state and memory
+    layout), its channel lists, amplitudes and outputs are prepared and
+    touched before the timing (no allocation or validation inside it), and
+    the kernels are warm (an untimed first run and an untimed replay compile
+    or load them).
+    Figures are medians with min and max over the repeats;
+    the ratios are per repeat (run and replay back to back).
     """
     from ..mirror.arrayfile import load_array
     from ..mirror.model import build_mirror
     from ..shaping import plan_run, start_run
 
+    if repeats < 1:
+        raise ValueError(f"repeats must be at least 1, got {repeats}")
     saved = set_threads(None)
+    phases = {k: [] for k in ("plan_s", "loop_s", "result_s", "shaping_s", "engine_only_s", "ratio", "loop_ratio")}
     try:
         set_threads(threads)
         spec = load_array(array)
         t0 = time.perf_counter()
         mirror = build_mirror(spec)
         t_build = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        plan, bank = plan_run(mirror, target)
-        run = start_run(mirror, plan, bank, seed)
-        t_plan = time.perf_counter() - t0
-        blocks = []
-        t0 = time.perf_counter()
-        while not run.done and run.state.slot < run.slot_limit:
-            block, _ = run.step(chunk)
-            if block.slot.size == 0:
-                break
-            blocks.append((block.channel, block.w))
-        t_loop = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        result = run.result(0.0)
-        t_result = time.perf_counter() - t0
-        groups, n_pulses = _engine_only_pulses(mirror, blocks)
-        del blocks
-        _, fresh = plan_run(mirror, target)  # the same reset state
-        t0 = time.perf_counter()
-        for idx, W in groups:
-            fresh.pulse_train(W, channels=idx)
-        t_engine = time.perf_counter() - t0
+        plan, bank = plan_run(mirror, target)  # warm-up, not timed: compile or load every kernel the run uses
+        warm = start_run(mirror, plan, bank, seed)
+        warm.step(chunk)
+        warm.result(0.0)
+        del warm, plan, bank
+        replay = None
+        for _rep in range(repeats):
+            t0 = time.perf_counter()
+            plan, bank = plan_run(mirror, target)
+            t_plan = time.perf_counter() - t0
+            reset = bank.copy() if replay is None else None  # not timed: where the replay starts
+            t0 = time.perf_counter()
+            run = start_run(mirror, plan, bank, seed)
+            t_plan += time.perf_counter() - t0
+            blocks = [] if replay is None else None
+            t0 = time.perf_counter()
+            while not run.done and run.state.slot < run.slot_limit:
+                block, _ = run.step(chunk)
+                if block.slot.size == 0:
+                    break
+                if blocks is not None:
+                    blocks.append((block.channel, block.w))
+            t_loop = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            result = run.result(0.0)
+            t_result = time.perf_counter() - t0
+            if replay is None:
+                groups, n_pulses = _engine_only_pulses(mirror, blocks)
+                del blocks
+                outs = [np.zeros(W.shape) for _, W in groups]  # allocated and touched before any timing
+                replay = (reset, groups, outs)
+                warm = reset.copy()  # an untimed replay: compiles or loads the kernel for these argument types
+                for (idx, W), o in zip(groups, outs, strict=True):
+                    warm._pulse_into(idx, W, o)
+                del warm
+                first = result
+            elif (result.slots, result.pulses) != (first.slots, first.pulses):
+                raise RuntimeError("shaping runs of the same seed differ between repeats")
+            reset, groups, outs = replay
+            fresh = reset.copy()
+            t0 = time.perf_counter()
+            for (idx, W), o in zip(groups, outs, strict=True):
+                fresh._pulse_into(idx, W, o)
+            t_engine = time.perf_counter() - t0
+            shaping = t_plan + t_loop + t_result
+            for k, v in (("plan_s", t_plan), ("loop_s", t_loop), ("result_s", t_result), ("shaping_s", shaping),
+                         ("engine_only_s", t_engine), ("ratio", shaping / t_engine if t_engine > 0 else np.inf),
+                         ("loop_ratio", t_loop / t_engine if t_engine > 0 else np.inf)):
+                phases[k].append(v)
         th = set_threads(None)
     finally:
         set_threads(saved)
-    shaping = t_plan + t_loop + t_result
+    stats = {k: summary(v) for k, v in phases.items()}
+    warnings = [f"{k}: the repeats spread {100 * spread_of(st):.0f} % (max - min over median)"
+                for k, st in stats.items() if repeats > 1 and spread_of(st) > SPREAD_WARN]
+    if repeats < 5:
+        warnings.append(f"only {repeats} repeats: figures are medians of fewer than 5")
+    lw = load_warning()
+    if lw:
+        warnings.append(lw)
     return {"config": {"array": spec.name, "target": target, "seed": seed, "channels": mirror.channels,
-                       "drivers": mirror.drivers, "segments": mirror.segments, "threads": th, "chunk": chunk},
+                       "drivers": mirror.drivers, "segments": mirror.segments, "threads": th, "chunk": chunk,
+                       "repeats": repeats},
             "machine": machine(),
-            "slots": result.slots, "driver_pulses": result.pulses, "actuator_pulses": n_pulses,
-            "converged": result.converged,
-            "build_s": t_build, "plan_s": t_plan, "loop_s": t_loop, "result_s": t_result,
-            "shaping_s": shaping, "engine_only_s": t_engine,
-            "ratio": shaping / t_engine if t_engine > 0 else float("inf"),
-            "loop_ratio": t_loop / t_engine if t_engine > 0 else float("inf"), "target_ratio": 3.0}
+            "slots": first.slots, "driver_pulses": first.pulses, "actuator_pulses": n_pulses,
+            "converged": first.converged, "build_s": t_build,
+            **{k: stats[k]["median"] for k in phases}, "stats": stats, "target_ratio": 3.0,
+            "warnings": warnings}
 
 
 def format_shaping(r: dict) -> str:
-    c, m = r["config"], r["machine"]
+    c, m, st = r["config"], r["machine"], r["stats"]
+
+    def f(k, unit=" s"):
+        return f"{st[k]['median']:.2f}{unit} ({st[k]['min']:.2f}-{st[k]['max']:.2f})"
+
+    load = m.get("load_average")
     return "\n".join([
         f"shaping benchmark: {c['array']} ({c['channels']} channels, {c['drivers']} drivers, {c['segments']} "
-        f"segments), target {c['target']}, {c['threads']} threads",
-        f"machine: {m['cpu']}, {m['cores']} cores, numba {m['numba']}, {m['date']}",
+        f"segments), target {c['target']}, {c['threads']} threads, {c['repeats']} repeats (median (min-max))",
+        f"machine: {m['cpu']}, {m['cores']} cores, numba {m['numba']}, {m['date']}"
+        + (f", load average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}" if load else ""),
         f"{r['slots']} slots, {r['driver_pulses']} driver pulses, {r['actuator_pulses']} actuator pulses "
         f"(with crosstalk); converged: {r['converged']}",
-        f"mirror build (pixels, influence) {r['build_s']:.2f} s  (not counted)",
-        f"shaping: plan + reset {r['plan_s']:.2f} s, control loop {r['loop_s']:.2f} s, result {r['result_s']:.2f} s"
-        f" = {r['shaping_s']:.2f} s",
-        f"engine only, the same pulses (pulse_train): {r['engine_only_s']:.2f} s",
-        f"shaping / engine-only: {r['ratio']:.2f}x (loop alone {r['loop_ratio']:.2f}x; target <= "
-        f"{r['target_ratio']:.0f}x)"])
+        f"mirror build (pixels, influence) {r['build_s']:.2f} s  (once, not counted)",
+        f"shaping: plan + reset {f('plan_s')}, control loop {f('loop_s')}, result {f('result_s')}",
+        f"         total {f('shaping_s')}",
+        f"engine only, the same pulses (warm pulse kernel, the run's reset state, no allocation): {f('engine_only_s')}",
+        f"shaping / engine-only: {f('ratio', 'x')}; loop alone {f('loop_ratio', 'x')}; target <= "
+        f"{r['target_ratio']:.0f}x"])
 
 
 # -- scaling: throughput against actuators and threads ---------------------------------------

@@ -1,6 +1,7 @@
 """The one place where numba's compilation flags are set.
 
-Every kernel in the package is decorated with :func:`kernel` (serial) or
+Every kernel in the package is decorated with :func:`kernel` (serial),
+:func:`inline_kernel` (a helper inlined into its callers) or
 :func:`parallel_kernel` (``prange`` over actuators). Nothing else calls
 ``numba.njit`` directly.
 
@@ -37,13 +38,42 @@ def kernel(fn):
 
 
 def inline_kernel(fn):
-    """Compile ``fn`` as a small serial helper that numba inlines into its callers."""
+    """Compile ``fn`` as a small serial helper that numba inlines into its callers (``inline="always"``).
+
+    Numba inlines at the level of its own IR: every call site re-types and
+    re-optimises a copy, so a large helper called from many kernels costs
+    compile time at each of them. Such helpers are better compiled once with
+    :func:`kernel` and called (``_move`` of the engine: the first run's
+    compile time fell from 51 to 27 CPU seconds).
+    """
     return numba.njit(cache=CACHE, fastmath=set(FASTMATH), error_model="numpy", inline="always")(fn)
 
 
 def parallel_kernel(fn):
     """Compile ``fn`` as a parallel kernel (its ``prange`` loops run on threads)."""
     return numba.njit(cache=CACHE, fastmath=set(FASTMATH), error_model="numpy", parallel=True)(fn)
+
+
+def uncached(*dispatchers) -> list[str]:
+    """Names of the kernels among ``dispatchers`` that numba's on-disk cache cannot serve yet.
+
+    A kernel counts as cached when its index file exists and matches its
+    source file (numba drops an index whose source stamp changed), so a fresh
+    ``NUMBA_CACHE_DIR``, a new install or an edited kernel module all count
+    as cold. With caching switched off nothing is reported.
+    """
+    cold = []
+    for d in dispatchers:
+        index = getattr(getattr(d, "_cache", None), "_cache_file", None)
+        if index is None:  # caching off (numba's NullCache)
+            continue
+        try:
+            warm = bool(index._load_index())
+        except Exception:  # an unreadable index: numba will recompile
+            warm = False
+        if not warm:
+            cold.append(d.py_func.__qualname__)
+    return cold
 
 
 def set_threads(n: int | None) -> int:

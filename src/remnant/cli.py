@@ -345,6 +345,16 @@ def _run_dask(spec, target, seed, clamp, address, segments_per_task, out_path, o
         raise UserError(f"cannot use the Dask scheduler {address}: {exc}") from None
 
 
+def _cold_cache_note() -> None:
+    """One line on stderr when numba's cache cannot serve a run's kernels yet (the first run compiles them)."""
+    from ._jit import uncached
+    from .control.scheduler import _run_slots
+    from .preisach import kernels as K
+
+    if uncached(_run_slots, K._pulse, K._apply):
+        click.echo("compiling kernels (first run only, about 20 s)", err=True)
+
+
 @cli.command("run")
 @click.argument("array", required=False)
 @click.option("--target", default=None, help="Zernike terms like Z4=100,Z7=-30 (nm RMS), remnant=NM, "
@@ -415,6 +425,7 @@ def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, conne
         spec = spec.with_changes(controller=changes, faults=faults, sensor=sensor)
     if out_path is None and not no_store:
         out_path = "run.zarr"
+    _cold_cache_note()
     if dask_address is not None:
         if rrd_path or spawn or connect or trace:
             raise UserError("--dask writes the run store only: drop --rrd/--view/--connect/--trace "

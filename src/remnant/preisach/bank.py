@@ -90,10 +90,10 @@ class BankState:
 
     Attributes
     ----------
-    stack : ndarray, float64, shape (count, capacity), Fortran order
+    stack : ndarray, float64, shape (count, capacity)
         Alternating dominant extrema; ``stack[i, 0] = u_max``, even slots are
         maxima, odd slots minima; entries above ``depth[i]`` are unused.
-    psum : ndarray, float64, shape (count, capacity), Fortran order
+    psum : ndarray, float64, shape (count, capacity)
         Cached partial sums: ``psum[i, k] = E_tot + 2 sum_{j<=k} E(stack[i, j], stack[i, j-1])``.
     depth : ndarray, int64, shape (count,)
         Index ``K`` of the top of each stack (the start of the current segment).
@@ -109,15 +109,8 @@ class BankState:
     last: np.ndarray
     drops: np.ndarray
 
-    def __post_init__(self):
-        # Level-major storage: ``stack[:, k]`` is contiguous, so a call that steps many actuators
-        # once (``pulse``) streams the few levels in use instead of reading a cache line per
-        # actuator and array (measured: 4 against 15 ns per actuator, 16384 actuators).
-        self.stack = np.asfortranarray(self.stack)
-        self.psum = np.asfortranarray(self.psum)
-
     def copy(self) -> "BankState":
-        return BankState(*(getattr(self, f.name).copy(order="K") for f in fields(self)))
+        return BankState(*(getattr(self, f.name).copy() for f in fields(self)))
 
     @property
     def nbytes_per_actuator(self) -> float:
@@ -237,8 +230,8 @@ class ActuatorBank:
 
     def _saturated(self, positive: np.ndarray) -> BankState:
         m = self.material
-        stack = np.zeros((self.count, self.capacity), order="F")
-        psum = np.zeros((self.count, self.capacity), order="F")
+        stack = np.zeros((self.count, self.capacity))
+        psum = np.zeros((self.count, self.capacity))
         etot = m.total_weight
         stack[:, 0], psum[:, 0] = m.u_max, etot
         stack[:, 1], psum[:, 1] = m.u_min, -etot

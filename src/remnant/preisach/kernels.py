@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._jit import inline_kernel, parallel_kernel, prange
+from .._jit import inline_kernel, kernel, parallel_kernel, prange
 
 
 @inline_kernel
@@ -98,7 +98,7 @@ def _push(S, P, i, K, x, T, u_min, inv_du, n, drops):
     return K
 
 
-@inline_kernel
+@kernel
 def _push_cell(S, P, i, K, x, px, fx, T, u_min, inv_du, n, drops):
     """:func:`_push` for an ``x`` whose cell ``(px, fx)`` is already known (same arithmetic)."""
     cap = S.shape[1]
@@ -112,8 +112,7 @@ def _push_cell(S, P, i, K, x, px, fx, T, u_min, inv_du, n, drops):
     return K
 
 
-@inline_kernel
-def _move(S, P, i, K, last, u, T, u_min, inv_du, n, drops):
+def _move_py(S, P, i, K, last, u, T, u_min, inv_du, n, drops):
     """Advance actuator ``i`` from input ``last`` to ``u`` (one monotone move).
 
     Handles a reversal at ``last`` and every wipe-out that ``u`` causes.
@@ -142,6 +141,14 @@ def _move(S, P, i, K, last, u, T, u_min, inv_du, n, drops):
             while K >= 2 and u <= S[i, K - 1]:
                 K -= 2
     return K
+
+
+# One source, two compilations: a called function for the pulse kernels and the scheduler (each
+# caller would otherwise re-type and re-optimise an inlined copy, most of the first run's compile
+# time), and an inlined copy for the event branch of :func:`_apply`, where a call per event costs
+# about a fifth of the sampled throughput.
+_move = kernel(_move_py)
+_move_inlined = inline_kernel(_move_py)
 
 
 @inline_kernel
@@ -192,7 +199,7 @@ def _apply(U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops
             u = _clip(U[i, t], u_min, u_max)
             su = sg * u
             if (su < sup) | (su >= sthr):
-                K = _move(S, P, i, K, up, u, T, u_min, inv_du, n, drops)
+                K = _move_inlined(S, P, i, K, up, u, T, u_min, inv_du, n, drops)
                 Y[i, t] = g * (P[i, K] + 2.0 * _everett(T, u_min, inv_du, n, u, S[i, K])) + off
                 sg = 1.0 if K & 1 == 1 else -1.0
                 sthr = sg * _threshold(S, i, K)
@@ -208,7 +215,7 @@ def _apply(U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops
         last[i] = up
 
 
-@inline_kernel
+@kernel
 def _pulse_general(S, P, i, K, w, zero, pz, fz, T, u_min, inv_du, n, drops):
     """One pulse ``zero -> w -> zero`` on actuator ``i`` (at ``zero``) in full generality; return the new depth.
 

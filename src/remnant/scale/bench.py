@@ -17,7 +17,6 @@ import numpy as np
 
 from .._jit import set_threads
 from ..preisach import ActuatorBank, Material
-from ..preisach.bank import BankState
 from . import _engine_b60b5c0
 
 
@@ -165,21 +164,10 @@ def machine() -> dict:
             "date": time.strftime("%Y-%m-%d %H:%M"), "load_average": load}
 
 
-class _BaselineState(BankState):
-    """:class:`BankState` in the row-major layout of b60b5c0 (one contiguous stack per actuator)."""
-
-    def __post_init__(self):
-        self.stack = np.ascontiguousarray(self.stack)
-        self.psum = np.ascontiguousarray(self.psum)
-
-
 class BaselineBank(ActuatorBank):
-    """The engine as of b60b5c0: its kernels (frozen in :mod:`._engine_b60b5c0`) on its state layout."""
+    """The engine as of b60b5c0: its kernels, frozen in :mod:`._engine_b60b5c0`, on the same state."""
 
     _kernels = _engine_b60b5c0
-
-    def _saturated(self, positive):
-        return _BaselineState(**vars(super()._saturated(positive)))
 
 
 ENGINES = {"new": ActuatorBank, "b60b5c0": BaselineBank}

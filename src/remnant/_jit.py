@@ -42,9 +42,10 @@ def inline_kernel(fn):
 
     Numba inlines at the level of its own IR: every call site re-types and
     re-optimises a copy, so a large helper called from many kernels costs
-    compile time at each of them. Such helpers are better compiled once with
-    :func:`kernel` and called (``_move`` of the engine: the first run's
-    compile time fell from 51 to 27 CPU seconds).
+    compile time at each of them; compiled once with :func:`kernel` and
+    called, they cost a call instead. Measured on a cold default ``remnant
+    run``: 54 CPU s with the engine's ``_move`` inlined everywhere, 30 s with
+    it called, but then giant-1024's shaping loop took 1.27x the CPU time.
     """
     return numba.njit(cache=CACHE, fastmath=set(FASTMATH), error_model="numpy", inline="always")(fn)
 

@@ -143,12 +143,13 @@ def _move_py(S, P, i, K, last, u, T, u_min, inv_du, n, drops):
     return K
 
 
-# One source, two compilations: a called function for the pulse kernels and the scheduler (each
-# caller would otherwise re-type and re-optimise an inlined copy, most of the first run's compile
-# time), and an inlined copy for the event branch of :func:`_apply`, where a call per event costs
-# about a fifth of the sampled throughput.
-_move = kernel(_move_py)
-_move_inlined = inline_kernel(_move_py)
+# One source, two compilations: an inlined copy for the event branch of :func:`_apply` and for
+# the scheduler, where a call per move costs throughput (measured: a fifth of the sampled rate;
+# a called move, or a called push inside it, made giant-1024's shaping loop 1.2-1.3x slower in
+# CPU time, for 16-23 CPU s less compile on a cold first run), and a called one for the rare
+# moves of the pulse kernel, which need not cost it compile time.
+_move = inline_kernel(_move_py)
+_move_called = kernel(_move_py)
 
 
 @inline_kernel
@@ -199,7 +200,7 @@ def _apply(U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops
             u = _clip(U[i, t], u_min, u_max)
             su = sg * u
             if (su < sup) | (su >= sthr):
-                K = _move_inlined(S, P, i, K, up, u, T, u_min, inv_du, n, drops)
+                K = _move(S, P, i, K, up, u, T, u_min, inv_du, n, drops)
                 Y[i, t] = g * (P[i, K] + 2.0 * _everett(T, u_min, inv_du, n, u, S[i, K])) + off
                 sg = 1.0 if K & 1 == 1 else -1.0
                 sthr = sg * _threshold(S, i, K)
@@ -294,7 +295,7 @@ def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, 
         g = gain[i]
         off = offset[i]
         if up != zero:
-            K = _move(S, P, i, K, up, zero, T, u_min, inv_du, n, drops)
+            K = _move_called(S, P, i, K, up, zero, T, u_min, inv_du, n, drops)
         for k in range(pulses):
             w = _clip(W[r, k], u_min, u_max)
             t = S[i, K]

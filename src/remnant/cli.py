@@ -352,7 +352,7 @@ def _cold_cache_note() -> None:
     from .preisach import kernels as K
 
     if uncached(_run_slots, K._pulse, K._apply):
-        click.echo("compiling kernels (first run only, about 20 s)", err=True)
+        click.echo("compiling kernels (first run only, about 40 s)", err=True)
 
 
 @cli.command("run")

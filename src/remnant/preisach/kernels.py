@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._jit import inline_kernel, parallel_kernel, prange
+from .._jit import inline_kernel, kernel, parallel_kernel, prange
 
 
 @inline_kernel
@@ -55,6 +55,25 @@ def _interp(T, pa, fa, pb, fb):
     """Bilinear interpolation of the antisymmetric Everett table."""
     lo = T[pa, pb] + fb * (T[pa, pb + 1] - T[pa, pb])
     hi = T[pa + 1, pb] + fb * (T[pa + 1, pb + 1] - T[pa + 1, pb])
+    return lo + fa * (hi - lo)
+
+
+@inline_kernel
+def _interp_rows(T, pa, fa, pb, fb):
+    """:func:`_interp` read along rows ``pb`` and ``pb + 1`` (bit for bit the same value).
+
+    The table is antisymmetric, ``T[p, q] = -T[q, p]`` exactly, so the four
+    corners can be read as ``-T[pb, pa]`` and so on. Along a monotone segment
+    ``pb`` is fixed and ``pa`` moves by a cell or so per sample, so these reads
+    stay in two rows of the table (a few cache lines) instead of walking
+    down two columns.
+    """
+    x00 = -T[pb, pa]
+    x01 = -T[pb + 1, pa]
+    x10 = -T[pb, pa + 1]
+    x11 = -T[pb + 1, pa + 1]
+    lo = x00 + fb * (x01 - x00)
+    hi = x10 + fb * (x11 - x10)
     return lo + fa * (hi - lo)
 
 
@@ -79,7 +98,7 @@ def _push(S, P, i, K, x, T, u_min, inv_du, n, drops):
     return K
 
 
-@inline_kernel
+@kernel
 def _push_cell(S, P, i, K, x, px, fx, T, u_min, inv_du, n, drops):
     """:func:`_push` for an ``x`` whose cell ``(px, fx)`` is already known (same arithmetic)."""
     cap = S.shape[1]
@@ -93,8 +112,7 @@ def _push_cell(S, P, i, K, x, px, fx, T, u_min, inv_du, n, drops):
     return K
 
 
-@inline_kernel
-def _move(S, P, i, K, last, u, T, u_min, inv_du, n, drops):
+def _move_py(S, P, i, K, last, u, T, u_min, inv_du, n, drops):
     """Advance actuator ``i`` from input ``last`` to ``u`` (one monotone move).
 
     Handles a reversal at ``last`` and every wipe-out that ``u`` causes.
@@ -123,6 +141,15 @@ def _move(S, P, i, K, last, u, T, u_min, inv_du, n, drops):
             while K >= 2 and u <= S[i, K - 1]:
                 K -= 2
     return K
+
+
+# One source, two compilations: an inlined copy for the event branch of :func:`_apply` and for
+# the scheduler, where a call per move costs throughput (measured: a fifth of the sampled rate;
+# a called move, or a called push inside it, made giant-1024's shaping loop 1.2-1.3x slower in
+# CPU time, for 16-23 CPU s less compile on a cold first run), and a called one for the rare
+# moves of the pulse kernel, which need not cost it compile time.
+_move = inline_kernel(_move_py)
+_move_called = kernel(_move_py)
 
 
 @inline_kernel
@@ -182,11 +209,55 @@ def _apply(U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops
                 su = sg * u
             else:
                 pa, fa = _cell(u, u_min, inv_du, n)
-                Y[i, t] = base + g2 * _interp(T, pa, fa, pb, fb)
+                Y[i, t] = base + g2 * _interp_rows(T, pa, fa, pb, fb)
             up = u
             sup = su
         depth[i] = K
         last[i] = up
+
+
+@kernel
+def _pulse_general(S, P, i, K, w, zero, pz, fz, T, u_min, inv_du, n, drops):
+    """One pulse ``zero -> w -> zero`` on actuator ``i`` (at ``zero``) in full generality; return the new depth.
+
+    The two moves ``0 -> w`` and ``w -> 0`` are :func:`_move` specialised to a
+    start at zero and written sign-normalised (``s = +1`` on an ascending
+    segment, ``-1`` on a descending one), so the ascending and descending
+    cases share one code path. Stack, sums and drop counts come out exactly
+    as two :func:`_move` calls leave them.
+    """
+    s = 1.0 if K & 1 == 1 else -1.0
+    zs = s * zero
+    ws = s * w
+    if ws >= zs:  # 0 -> w continues the current segment
+        while K >= 2 and ws >= s * S[i, K - 1]:
+            K -= 2
+        if zs < ws:  # turning point at w
+            if ws > s * S[i, K] or K == 0:
+                pw, fw = _cell(w, u_min, inv_du, n)
+                K = _push_cell(S, P, i, K, w, pw, fw, T, u_min, inv_du, n, drops)
+            else:
+                K -= 1
+            while K >= 2 and zs <= s * S[i, K - 1]:
+                K -= 2
+        else:  # w == 0: no move
+            while K >= 2 and zs >= s * S[i, K - 1]:
+                K -= 2
+    else:  # turning points at 0 and at w
+        if zs > s * S[i, K] or K == 0:
+            K = _push_cell(S, P, i, K, zero, pz, fz, T, u_min, inv_du, n, drops)
+        else:
+            K -= 1
+        while K >= 2 and ws <= s * S[i, K - 1]:
+            K -= 2
+        if ws < s * S[i, K] or K == 0:
+            pw, fw = _cell(w, u_min, inv_du, n)
+            K = _push_cell(S, P, i, K, w, pw, fw, T, u_min, inv_du, n, drops)
+        else:
+            K -= 1
+        while K >= 2 and zs >= s * S[i, K - 1]:
+            K -= 2
+    return K
 
 
 @parallel_kernel
@@ -198,16 +269,25 @@ def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, 
     remnant, the output back at zero input, after pulse ``k``. The entries of
     ``idx`` must be distinct.
 
-    The two moves ``0 -> w`` and ``w -> 0`` are :func:`_move` specialised to a
-    start at zero and written sign-normalised (``s = +1`` on an ascending
-    segment, ``-1`` on a descending one), so the ascending and descending
-    cases share one code path; the cell of zero is computed once and that of
-    ``w`` once per pulse. Stack, sums and drop counts come out exactly as two
-    :func:`_move` calls leave them.
+    Fast path. At rest at zero the top ``t = S[K]`` of the stack is the last
+    dominant pulse. With ``sg`` the sign of ``w`` and everything multiplied
+    by ``sg`` (so the pulse rises), a pulse with ``t`` on its own side and
+    ``|w| < |t|`` is a closed minor loop and changes nothing; otherwise the
+    pulse wipes out ``t`` (when on its side) and every further pair whose
+    maximum it reaches, and ``w`` becomes the new top: one Everett value for
+    its partial sum and one for the remnant ``P[K] + 2 E(0, w)``, both with
+    the cell of ``w``. The remnant is kept in a register between pulses.
+    Whenever a precondition of this reasoning fails (zero not strictly
+    inside the input range, ``w`` or ``t`` exactly at zero, a stack within
+    two slots of its capacity, a saturating pulse from ``K = 0``), the
+    pulse goes through :func:`_pulse_general`. Both give the same stack,
+    sums, drop counts and remnants bit for bit.
     """
     rows, pulses = W.shape
+    cap = S.shape[1]
     zero = _clip(0.0, u_min, u_max)
     pz, fz = _cell(zero, u_min, inv_du, n)
+    inside = (u_min < 0.0) & (0.0 < u_max)
     for r in prange(rows):
         i = idx[r]
         K = depth[i]
@@ -215,42 +295,33 @@ def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, 
         g = gain[i]
         off = offset[i]
         if up != zero:
-            K = _move(S, P, i, K, up, zero, T, u_min, inv_du, n, drops)
+            K = _move_called(S, P, i, K, up, zero, T, u_min, inv_du, n, drops)
         for k in range(pulses):
             w = _clip(W[r, k], u_min, u_max)
-            s = 1.0 if K & 1 == 1 else -1.0
-            zs = s * zero
-            ws = s * w
-            if ws >= zs:  # 0 -> w continues the current segment
-                while K >= 2 and ws >= s * S[i, K - 1]:
-                    K -= 2
-                if zs < ws:  # turning point at w
-                    if ws > s * S[i, K] or K == 0:
-                        pw, fw = _cell(w, u_min, inv_du, n)
-                        K = _push_cell(S, P, i, K, w, pw, fw, T, u_min, inv_du, n, drops)
-                    else:
-                        K -= 1
-                    while K >= 2 and zs <= s * S[i, K - 1]:
-                        K -= 2
-                else:  # w == 0: no move
-                    while K >= 2 and zs >= s * S[i, K - 1]:
-                        K -= 2
-            else:  # turning points at 0 and at w
-                if zs > s * S[i, K] or K == 0:
-                    K = _push_cell(S, P, i, K, zero, pz, fz, T, u_min, inv_du, n, drops)
-                else:
-                    K -= 1
-                while K >= 2 and ws <= s * S[i, K - 1]:
-                    K -= 2
-                if ws < s * S[i, K] or K == 0:
-                    pw, fw = _cell(w, u_min, inv_du, n)
-                    K = _push_cell(S, P, i, K, w, pw, fw, T, u_min, inv_du, n, drops)
-                else:
-                    K -= 1
-                while K >= 2 and zs >= s * S[i, K - 1]:
-                    K -= 2
-            pb, fb = _cell(S[i, K], u_min, inv_du, n)
-            y = P[i, K] + 2.0 * _interp(T, pz, fz, pb, fb)
+            t = S[i, K]
+            sg = 1.0 if w > 0.0 else -1.0
+            sw = sg * w
+            st = sg * t
+            same = st > 0.0
+            noop = same & (sw < st)  # a closed minor loop: nothing changes
+            Kb = K - 1 if same else K
+            while Kb >= 2 and sw >= sg * S[i, Kb - 1]:
+                Kb -= 2
+            sb = S[i, Kb if Kb >= 0 else 0]
+            fast = inside & (w != 0.0) & (t != 0.0) & (K + 2 < cap) & (Kb >= 0) & (sg * sb < 0.0)
+            if fast:
+                top = t if noop else w
+                pw, fw = _cell(top, u_min, inv_du, n)
+                pb, fb = _cell(sb, u_min, inv_du, n)
+                pn = P[i, Kb] + 2.0 * _interp(T, pw, fw, pb, fb)
+                K = Kb + 1
+                S[i, K] = top
+                P[i, K] = P[i, K] if noop else pn
+                y = P[i, K] + 2.0 * _interp(T, pz, fz, pw, fw)
+            else:
+                K = _pulse_general(S, P, i, K, w, zero, pz, fz, T, u_min, inv_du, n, drops)
+                pb, fb = _cell(S[i, K], u_min, inv_du, n)
+                y = P[i, K] + 2.0 * _interp(T, pz, fz, pb, fb)
             out[r, k] = g * y + off
         depth[i] = K
         last[i] = zero

@@ -2,15 +2,22 @@
 
     python examples/paper_loop.py
 
-Start from the paper's I0, pulse, measure the remnant, update the amplitude with
-w[k+1] = w[k] - lambda * e[k]. remnant's compiled controller does the same per
-channel (remnant.control.run_control); here each step is visible.
+Index convention (the paper's Fig. 3, used everywhere in remnant):
+
+    e_0      the error of I0, before any pulse;
+    e_k      (k >= 1) the error after pulse k - 1, the pulse of amplitude w_{k-1};
+    w_{k+1} = w_k - lambda * e_{k+1},   w_0 = 500 V.
+
+Start from the paper's I0, pulse, measure the remnant, update the amplitude.
+remnant's compiled controller does the same per channel (remnant.control.run_control);
+here each step is visible, next to the digitised Fig. 3 (remnant.paper.FIG3_E, FIG3_W_*).
 """
 
 import numpy as np
 
 import remnant
 from remnant import materials
+from remnant.paper import FIG3_E, FIG3_W_HI, FIG3_W_LO
 
 material = materials.paper()              # the calibrated butterfly PZT, [-1400, 1400] V, nm
 I0 = materials.PAPER_I0                   # history 1400 -> -800 -> 0 from negative saturation
@@ -24,9 +31,13 @@ print(f"reachable remnants from I0: [{reach.gamma_min:.2f}, {reach.gamma_max:.2f
 
 bank = remnant.ActuatorBank(material, count=1, initial=I0)
 lam, gamma_d, w = 0.28, 250.0, 500.0
-print(f"k= 0  remnant {bank.output[0]:9.3f} nm  (I0)")
-for k in range(20):
-    remnant_k = bank.pulse(np.array([w]))[0]      # one triangular pulse 0 -> w -> 0
-    e = remnant_k - gamma_d
-    print(f"k={k + 1:2d}  w = {w:8.2f} V  remnant {remnant_k:9.3f} nm  e = {e:8.3f} nm")
-    w = float(np.clip(w - lam * e, beta2, alpha2))
+e = bank.output[0] - gamma_d                      # e_0: the error of I0
+print(f"{'':4} {'w_k [V]':>9} {'Fig. 3':>9}   {'e_k [nm]':>9} {'Fig. 3':>7}")
+for k in range(21):
+    fig_w = f"{FIG3_W_LO[k]:.0f}" if FIG3_W_LO[k] == FIG3_W_HI[k] else f"{FIG3_W_LO[k]:.0f}-{FIG3_W_HI[k]:.0f}"
+    print(f"k={k:2d} {w:9.2f} {fig_w:>9}   {e:9.3f} {FIG3_E[k]:7.0f}")
+    if k == 20:
+        break
+    remnant_k = bank.pulse(np.array([w]))[0]      # pulse k: one triangle 0 -> w_k -> 0
+    e = remnant_k - gamma_d                       # e_{k+1}: the error after pulse k
+    w = float(np.clip(w - lam * e, beta2, alpha2))   # w_{k+1} = w_k - lambda e_{k+1}

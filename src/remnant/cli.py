@@ -40,6 +40,9 @@ class _Group(click.Group):
 def cli():
     """remnant: simulate hysteretic deformable mirrors and their remnant control.
 
+    It exits 1 when |e_k| never reaches --tol (1 nm): so does the paper's own
+    20-pulse run of Fig. 3, which ends near -7 nm; --pulses 40 reaches 1 nm.
+
     \b
     Examples:
       remnant paper --plot paper.png
@@ -218,8 +221,10 @@ def _number_or(value, word: str, option: str):
 @click.option("--w0", type=float, default=None, help="First amplitude w_0 in V  [paper: 500]")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False, writable=True), default=None,
               help="Write a Fig. 3-like PNG here.")
+@click.option("--tol", type=click.FloatRange(min=0, min_open=True), default=1.0, show_default=True,
+              help="Success: |e_k| <= tol nm at some pulse; otherwise the command exits 1.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def paper_cmd(material, rule, lam, target, pulses, w0, plot_path, as_json):
+def paper_cmd(material, rule, lam, target, pulses, w0, plot_path, tol, as_json):
     """Run the paper's simulation: recursive remnant control of a butterfly PZT actuator.
 
     \b
@@ -228,6 +233,9 @@ def paper_cmd(material, rule, lam, target, pulses, w0, plot_path, as_json):
     With --material pnzt the material identified from the measured PNZT loops
     runs with its own I0, Q and defaults (target -1026.7 nm, lambda auto,
     w0 800 V, 100 pulses).
+
+    It exits 1 when |e_k| never reaches --tol (1 nm): so does the paper's own
+    20-pulse run of Fig. 3, which ends near -7 nm; --pulses 40 reaches 1 nm.
 
     \b
     Examples:
@@ -246,8 +254,11 @@ def paper_cmd(material, rule, lam, target, pulses, w0, plot_path, as_json):
         click.echo(f"warning: {w}", err=True)
     if plot_path:
         plot_paper(result, plot_path)
+    n_tol = 0 if abs(result.error[0]) <= tol else result.pulses_to(tol)
     if as_json:
         _dump_json(result.as_json())
+        if n_tol < 0:
+            sys.exit(1)
         return
     click.echo(f"material {result.material.name}: Gamma2+^Q = {result.gamma_2plus:.3f}, "
                f"Gamma1-^Q = {result.gamma_1minus:.3f}, gamma in [{result.gamma_min:.2f}, {result.gamma_max:.2f}] nm")
@@ -257,10 +268,14 @@ def paper_cmd(material, rule, lam, target, pulses, w0, plot_path, as_json):
     for k in range(sc.pulses + 1):
         wk = f"{result.w[k]:10.2f}" if k < sc.pulses else " " * 10
         click.echo(f"{k:>3} {wk} {result.remnant[k]:13.3f} {result.error[k]:10.3f}")
-    n1 = result.pulses_to(1.0)
-    click.echo(f"|e| <= 1 nm after {n1} pulses" if n1 > 0 else "|e| never reached 1 nm")
     if plot_path:
         click.echo(f"figure written to {plot_path}")
+    if n_tol >= 0:
+        click.echo(f"|e| <= {tol:g} nm after {n_tol} pulses")
+    else:
+        click.echo(f"|e| never reached {tol:g} nm in {sc.pulses} pulses (|e_{sc.pulses}| = "
+                   f"{abs(result.error[-1]):.3g} nm)")
+        sys.exit(1)
 
 
 class _Progress:

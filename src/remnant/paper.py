@@ -17,6 +17,46 @@ from .preisach import materials as _materials
 from .preisach.theory import check_conditions, lambda_bound, remnant_range, sector_bounds
 
 
+#: The paper's Fig. 3, digitised pulse by pulse from the authors' published image (see
+#: ``NOTES-paper.md``), index k = 0..20. ``FIG3_E[0]`` is the error of ``I0`` before any pulse;
+#: ``FIG3_E[k]`` (k >= 1) is the error after pulse k - 1; ``FIG3_W[k]`` is the amplitude of pulse
+#: k, ``w_{k+1} = w_k - lambda e_{k+1}``. For k = 16..20 the figure gives only the band 1132..1147 V,
+#: so ``FIG3_W_LO`` and ``FIG3_W_HI`` bound it (they are equal elsewhere).
+FIG3_E = np.array([-403.0, -376, -362, -341, -292, -230, -181, -132, -90, -77, -49, -42, -28, -28, -21, -21,
+                   -7, -7, -7, -7, -7])
+FIG3_W_LO = np.array([500.0, 605, 713, 806, 884, 946, 1008, 1039, 1070, 1085, 1101, 1116, 1116, 1132, 1132, 1132,
+                      1132, 1132, 1132, 1132, 1132])
+FIG3_W_HI = np.concatenate([FIG3_W_LO[:16], np.full(5, 1147.0)])
+#: How close a simulated trace must come to the digitised one (issue 12): |e_k - FIG3_E[k]| <= 25 nm
+#: and w_k within 30 V of ``[FIG3_W_LO[k], FIG3_W_HI[k]]``.
+FIG3_E_TOL = 25.0
+FIG3_W_TOL = 30.0
+#: The constants the paper prints for its material (Sec. V), with the 5 % tolerance we hold them to:
+#: ``Gamma_2+^Q``, ``Gamma_1-^Q`` (Prop. 3.3), ``gamma_max``, ``gamma_min`` (Lemma 4.1).
+PAPER_CONSTANTS = {"gamma_2plus": 6.83, "gamma_1minus": 5.50, "gamma_max": 433.83, "gamma_min": -141.96}
+PAPER_CONSTANTS_RTOL = 0.05
+
+
+def fig3_amplitudes(w: np.ndarray, error: np.ndarray, lam: float) -> np.ndarray:
+    """``w_0 .. w_K`` of a run with ``K`` pulses: the applied ``w`` and the next one, ``w_K = w_{K-1} - lambda e_K``."""
+    w = np.asarray(w, dtype=float)
+    return np.concatenate([w, [w[-1] - lam * float(error[len(w)])]])
+
+
+def fig3_misfit(w: np.ndarray, error: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray]:
+    """Signed misfits of a 20-pulse trace against :data:`FIG3_E` and the ``FIG3_W`` bands, k = 0..20.
+
+    Returns ``(de, dw)``: ``de[k] = e_k - FIG3_E[k]`` (nm) and ``dw[k]`` the distance of ``w_k`` from
+    ``[FIG3_W_LO[k], FIG3_W_HI[k]]`` (V, signed, 0 inside).
+    """
+    e = np.asarray(error, dtype=float)[: FIG3_E.size]
+    wk = fig3_amplitudes(w, error, lam)[: FIG3_E.size]
+    if e.size != FIG3_E.size or wk.size != FIG3_E.size:
+        raise ValueError(f"a Fig. 3 comparison needs at least {FIG3_E.size - 1} pulses")
+    dw = np.where(wk < FIG3_W_LO, wk - FIG3_W_LO, np.where(wk > FIG3_W_HI, wk - FIG3_W_HI, 0.0))
+    return e - FIG3_E, dw
+
+
 @dataclass(frozen=True)
 class PaperScenario:
     """The scenario of the paper's Fig. 3, with the values it used as defaults.

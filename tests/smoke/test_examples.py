@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
@@ -20,8 +21,19 @@ def run(script, *args, cwd):
 
 def test_paper_loop(tmp_path):
     out = run("paper_loop.py", cwd=tmp_path)
-    last = [ln for ln in out.splitlines() if ln.startswith("k=20")][0]
-    assert abs(float(last.split("e =")[1].split()[0])) <= 2.0
+    from remnant.paper import FIG3_E, FIG3_E_TOL, run_paper
+
+    rows = [ln.split() for ln in out.splitlines() if ln.startswith("k=")]
+    assert len(rows) == 21
+    e = np.array([float(r[-2]) for r in rows])
+    assert np.abs(e - FIG3_E).max() <= FIG3_E_TOL
+    assert np.allclose(e, run_paper().error, atol=5e-3)      # the same run as `remnant paper`
+
+
+def test_calibrate_paper_reports_every_point_within_tolerance(tmp_path):
+    out = run("calibrate_paper.py", cwd=tmp_path)
+    assert "result: all within tolerance" in out and "MISSED" not in out
+    assert sum(1 for ln in out.splitlines() if ln.strip().split(" ")[0].isdigit()) >= 21
 
 
 def test_custom_array_and_read_store(tmp_path):

@@ -6,6 +6,7 @@ import numpy as np
 from click.testing import CliRunner
 
 from remnant.cli import cli
+from remnant.paper import FIG3_E_TOL, FIG3_W_TOL, PAPER_CONSTANTS, PAPER_CONSTANTS_RTOL, fig3_misfit
 
 
 def run(*args):
@@ -13,9 +14,10 @@ def run(*args):
     return res
 
 
-def test_paper_json_matches_fig3():
+def test_paper_json_is_the_fig3_run():
     res = run("--json")
-    assert res.exit_code == 0, res.output
+    # like the paper's own Fig. 3, the 20-pulse run ends near e_20 = -7 nm: short of 1 nm, so exit 1
+    assert res.exit_code == 1, res.output
     out = json.loads(res.output)
     for key in ("gamma_2plus", "gamma_1minus", "gamma_max", "gamma_min", "lambda", "lambda_bound", "rule",
                 "remnant", "error", "w"):
@@ -23,19 +25,31 @@ def test_paper_json_matches_fig3():
     rem, err, w = np.array(out["remnant"]), np.array(out["error"]), np.array(out["w"])
     assert rem.size == 21 and err.size == 21 and w.size == 20
     assert w[0] == 500.0 and out["lambda"] == 0.28 and out["rule"] == "fixed"
-    # error[0] ~ -400 with remnant[0] just above gamma_min (~ -140)
-    assert -420 < err[0] < -380 and out["gamma_min"] < rem[0] < out["gamma_min"] + 10
+    # the digitised Fig. 3, point by point (tests/unit/preisach/test_paper_fidelity.py has one test per point)
+    de, dw = fig3_misfit(w, err, out["lambda"])
+    assert np.abs(de).max() <= FIG3_E_TOL and np.abs(dw).max() <= FIG3_W_TOL
+    assert out["gamma_min"] <= rem[0] < out["gamma_min"] + 10
     assert np.all(np.diff(np.abs(err)) <= 1e-9)          # |e_k| never grows
-    assert 1100 < w[-1] < 1160 and np.all(np.diff(w) >= 0)  # w rises from 500 to ~1130
-    assert abs(err[20]) <= 2.0
-    # the four calibration constants, within 5 % of the paper's
-    for key, want in (("gamma_2plus", 6.83), ("gamma_1minus", 5.50), ("gamma_max", 433.83), ("gamma_min", -141.96)):
-        assert abs(out[key] - want) <= 0.05 * abs(want), key
+    assert np.all(np.diff(w) >= 0)                       # w rises from 500 to ~1150
+    for key, want in PAPER_CONSTANTS.items():
+        assert abs(out[key] - want) <= PAPER_CONSTANTS_RTOL * abs(want), key
     assert out["lambda"] < out["lambda_bound"]
+    assert out["pulses_to_1nm"] == -1
+
+
+def test_exit_1_with_summary_when_1nm_is_not_reached():
+    res = run("--lambda", "2")                  # far above the bound 2 / max Gamma ~ 0.29: it oscillates
+    assert res.exit_code == 1
+    assert "|e| never reached 1 nm in 20 pulses" in res.output and " 20 " in res.output
+    res = run()
+    assert res.exit_code == 1 and "|e| never reached 1 nm in 20 pulses" in res.output
+    ok = run("--pulses", "60")
+    assert ok.exit_code == 0 and "|e| <= 1 nm after" in ok.output
+    assert run("--tol", "10").exit_code == 0
 
 
 def test_secant_needs_fewer_pulses_to_one_nm():
-    fixed = json.loads(run("--json").output)
+    fixed = json.loads(run("--json", "--pulses", "60").output)
     secant = json.loads(run("--json", "--rule", "secant").output)
     assert secant["rule"] == "secant"
     assert 0 < secant["pulses_to_1nm"] < fixed["pulses_to_1nm"]
@@ -43,7 +57,7 @@ def test_secant_needs_fewer_pulses_to_one_nm():
 
 def test_overrides_plot_and_warnings(tmp_path):
     png = tmp_path / "fig3.png"
-    res = run("--lambda", "auto", "--target", "100", "--pulses", "12", "--plot", str(png))
+    res = run("--lambda", "auto", "--target", "100", "--pulses", "12", "--tol", "200", "--plot", str(png))
     assert res.exit_code == 0, res.output
     assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
     far = run("--target", "900", "--json")
@@ -55,7 +69,7 @@ def test_overrides_plot_and_warnings(tmp_path):
 
 def test_bad_input_is_one_line_exit_2(tmp_path):
     for args in (["--lambda", "fast"], ["--lambda", "-1"], ["--pulses", "0"], ["--material", "unobtanium"],
-                 ["--target", "nan"], ["--plot", str(tmp_path / "no" / "such" / "dir.png")]):
+                 ["--target", "nan"], ["--tol", "0"], ["--plot", str(tmp_path / "no" / "such" / "dir.png")]):
         res = run(*args)
         assert res.exit_code == 2, (args, res.output)
         assert "Traceback" not in res.output

@@ -3,14 +3,16 @@
 The paper's law (Prop. 4.2) updates the amplitude of the next triangular pulse
 from the remnant error left by the last one:
 
-    w_{k+1} = w_k - lambda * e_k,    e_k = gamma(w_k, I_k) - gamma_d,
+    w_{k+1} = w_k - lambda * e_{k+1},    e_{k+1} = gamma(w_k, I_k) - gamma_d,
 
-with ``w`` clamped to ``[beta2, alpha2]``. When mu is negative on Q the
+with ``w`` clamped to ``[beta2, alpha2]``. Index convention (the paper's Fig. 3):
+``e_0`` is the error of ``I_0`` before any pulse, ``e_k`` (``k >= 1``) the error
+after pulse ``k - 1`` (amplitude ``w_{k-1}``), ``w_0`` the first amplitude. When mu is negative on Q the
 remnant falls as ``w`` rises, and the sign of the step flips (the paper's
-remark): ``w_{k+1} = w_k + lambda * e_k``.
+remark): ``w_{k+1} = w_k + lambda * e_{k+1}``.
 
 The safeguarded secant rule uses the last two pairs ``(w, gamma)``:
-``w_{k+1} = w_k - e_k / s_k`` with ``s_k = (gamma_k - gamma_{k-1}) / (w_k -
+``w_{k+1} = w_k - e_{k+1} / s_k`` with ``s_k = (gamma(w_k) - gamma(w_{k-1})) / (w_k -
 w_{k-1})``. It falls back to the paper's step when the slope is unusable (no
 earlier pulse, equal amplitudes, the two pulses on different branches, a
 slope of the wrong sign or zero, which is what a pulse inside the last loop
@@ -62,7 +64,7 @@ def _next_amplitude(rule, w, e, w_prev, g_prev, g, lam, sign, slope_max, lo, hi,
 
     The step has the size ``lambda |e|`` (or ``|e / s|`` for a usable secant
     slope ``s``) and the direction that moves the remnant towards the target.
-    ``aware`` off is the paper's law as written, ``w_{k+1} = w_k - lambda e_k``.
+    ``aware`` off is the paper's law as written, ``w_{k+1} = w_k - lambda e_{k+1}``.
 
     With ``aware`` on, the step starts from ``w_k`` or from the edge of the
     dead zone ``[m, M]`` of actuator ``i`` (stack depth ``K``) on its side,
@@ -175,11 +177,12 @@ class ControlTrace:
         ``w[c, k]`` is the amplitude ``w_k`` of pulse ``k`` on channel ``c``
         (NaN after the channel stopped).
     remnant : ndarray, shape (channels, max_pulses + 1)
-        ``remnant[c, 0]`` is ``gamma(I_0)`` before any pulse, ``remnant[c, k]``
-        the remnant after pulse ``k`` (``gamma(w_{k-1}, I_{k-1})``); NaN after
-        the channel stopped.
+        ``remnant[c, 0]`` is ``gamma(I_0)`` before any pulse; ``remnant[c, k]``
+        (``k >= 1``) the remnant after pulse ``k - 1``, ``gamma(w_{k-1}, I_{k-1})``;
+        NaN after the channel stopped.
     error : ndarray, shape (channels, max_pulses + 1)
-        ``e = remnant - gamma_d``.
+        ``e_k = remnant[:, k] - gamma_d``: ``e_0`` is the error of ``I_0``, ``e_k`` the
+        error after pulse ``k - 1``, and ``w_{k+1} = w_k - lambda e_{k+1}``.
     pulses : ndarray of int, shape (channels,)
         Pulses applied to each channel.
     converged : ndarray of bool, shape (channels,)

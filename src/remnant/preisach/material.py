@@ -189,6 +189,16 @@ class Material:
         hi = T[pa + 1, pb] + fb * (T[pa + 1, pb + 1] - T[pa + 1, pb])
         return lo + fa * (hi - lo)
 
+    def major_loop(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The major loop at the nodes, exact: ``(nodes, y_desc, y_asc)``.
+
+        ``y_desc[p]`` is the output on the way down from positive saturation at
+        ``nodes[p]`` (``W - 2 E(u_max, x_p)``), ``y_asc[p]`` on the way up from
+        negative saturation (``-W + 2 E(x_p, u_min)``), ``W`` the total weight.
+        """
+        T, W = self.everett, self.total_weight
+        return self.nodes, W - 2.0 * T[self.n, :], -W + 2.0 * T[:, 0]
+
     def sector_bounds(self, alpha2: float | None = None, beta2: float | None = None):
         """Sector bounds ``Gamma`` of the paper's Prop. 3.2 (or ``Gamma^Q`` of Prop. 3.3).
 

@@ -6,14 +6,16 @@
   negative domains, whose major loop is a butterfly.
 * :func:`paper` -- a butterfly material standing in for the PZT actuator of
   the remnant-control paper (input in V on ``[-1400, 1400]``, output in nm),
-  calibrated so that the paper's printed numbers come out of
-  :mod:`remnant.preisach.theory` (see ``examples/calibrate_paper.py``), with
+  calibrated so that the paper's four printed constants come out of
+  :mod:`remnant.preisach.theory` and its Fig. 3 run comes out pulse by pulse
+  (see ``examples/calibrate_paper.py``), with
   :data:`PAPER_I0`, :data:`PAPER_ALPHA2` and :data:`PAPER_BETA2`.
 * :func:`pnzt` -- the PNZT material identified from measured loops.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -27,6 +29,8 @@ __all__ = [
     "butterfly",
     "paper",
     "paper_density",
+    "paper_row_integral",
+    "paper_beta_profile",
     "pnzt",
     "PaperParameters",
     "PAPER_PARAMETERS",
@@ -194,22 +198,26 @@ class PaperParameters:
     """Parameters of :func:`paper_density` (input in V, density in nm / V^2, weights in nm).
 
     The density is a sum of components, each confined to a part of the
-    Preisach plane so that ``mu >= 0`` on the paper's ``Q = {0 <= alpha <=
+    Preisach plane, so that ``mu >= 0`` on the paper's ``Q = {0 <= alpha <=
     1400, -850 <= beta <= 0}`` by construction (the negative component is
-    exactly zero for ``beta >= beta_neg_edge``):
+    exactly zero for ``beta >= beta_neg_edge``).
 
-    ``Q`` part (``alpha >= 0``, ``-q_edge <= beta <= 0``, faded in over ``q_ramp`` V above ``-q_edge``;
-    the fit made the fade a sharp edge):
-        ``q_floor`` (a uniform floor) ``+ q_band * exp(-(alpha - q_centre)^2 / 2 q_width^2)``
-        (the broad positive band near alpha ~ 1100 V that sets the remnant
-        slope the controller sees); and ``q_strip`` on ``-850 <= beta <
-        -q_edge``, a thin strip whose small weight puts ``gamma(I0)`` just
-        above ``gamma_min``.
-    ``ridge`` (``alpha >= 0 >= beta`` only):
-        ``ridge * exp(-alpha^2 / 2 ridge_alpha^2 - beta^2 / 2 ridge_beta^2)``:
-        a ridge at the origin end of the diagonal; it carries the largest
-        row and column integrals (``Gamma_2+^Q``, ``Gamma_1-^Q``) with
-        little weight.
+    ``Q'`` = ``{0 <= alpha <= 1400, -q_edge <= beta <= 0}`` (the relays that the
+    paper's pulses from ``I0`` switch), a product ``A(alpha) B(beta)``:
+        ``A(alpha) = q_floor + q_band * g(alpha) + q_top * T(alpha)`` (nm / V) is
+        the row integral ``int mu d beta``, so a pulse to ``w`` from ``I0``
+        raises the remnant by ``2 int_0^w A``: the Fig. 3 curve. ``g`` is a
+        broad band, a Gaussian centred at ``q_centre`` with width ``q_rise``
+        below and ``q_fall`` above it; ``T`` is the top-edge band, 1 on
+        ``[1400 - q_top_width + q_top_ramp / 2, 1400]`` and a smooth step of
+        width ``q_top_ramp`` below: the narrow rows that give ``Gamma_2+^Q``,
+        above every amplitude of Fig. 3.
+        ``B(beta) = (1 - focus) / q_edge + focus * N(beta; focus_beta, focus_width)``
+        (1 / V; ``N`` a Gaussian normalised on ``[-q_edge, 0]``, so ``int B d beta = 1`` there): a uniform part and a
+        Gaussian concentration in beta, whose column integral gives
+        ``Gamma_1-^Q``. The trace of Fig. 3 does not see ``B``.
+    ``q_strip`` on ``-850 <= beta < -q_edge``, ``alpha >= 0``:
+        a thin strip; ``gamma(I0) - gamma_min = 2 W(strip)``.
     positive quadrant (``0 <= beta <= alpha``):
         ``up_floor + up_corner * exp(-((alpha - 1400)^2 + (beta - 1400)^2) / 2 up_width^2)``
         (the fall of the descending branch from +1400 V to the remnant).
@@ -219,8 +227,8 @@ class PaperParameters:
         ``R(beta) * (lobe_pos * exp(-(alpha - lobe_pos_alpha)^2 / 2 lobe_pos_width^2)
         - lobe_neg * exp(-(alpha - lobe_neg_alpha)^2 / 2 lobe_neg_alpha_width^2
         - (beta - lobe_neg_beta)^2 / 2 lobe_neg_beta_width^2))``: the negative
-        domain that makes the second lobe of the butterfly near -1300 V, and
-        a positive band near alpha ~ 1000 V.
+        domain along the left edge that makes the second lobe of the butterfly
+        near -1300 V, and a positive band near alpha ~ 700 V.
     ``corner`` (nm):
         weight of the lowest diagonal cell, relays that switch only between
         ``-1400`` and ``-1400 + du``: it plays the part of an output offset
@@ -228,36 +236,39 @@ class PaperParameters:
     """
 
     q_edge: float = 800.0
-    q_strip: float = 1.4e-05
-    q_ramp: float = 0.023246
-    q_floor: float = 8.544e-05
-    q_band: float = 0.001497
-    q_centre: float = 1128.6
-    q_width: float = 50.712
-    ridge: float = 0.76475
-    ridge_alpha: float = 3.9891
-    ridge_beta: float = 11.888
-    up_floor: float = 0.00025145
-    up_corner: float = 0.0021956
-    up_width: float = 114.31
-    down_floor: float = 1.6837e-06
+    q_strip: float = 5.225e-07
+    q_floor: float = 0.0044029
+    q_band: float = 0.49031
+    q_centre: float = 1057.8
+    q_rise: float = 247.92
+    q_fall: float = 71.37
+    q_top: float = 3.4088
+    q_top_width: float = 25.051
+    q_top_ramp: float = 15.0
+    focus: float = 0.31548
+    focus_beta: float = -802.33
+    focus_width: float = 30.007
+    up_floor: float = 0.00013117
+    up_corner: float = 0.00068078
+    up_width: float = 525.41
+    down_floor: float = 6.656e-05
     beta_neg_edge: float = -850.0
     neg_ramp: float = 100.0
-    lobe_pos: float = 0.0030126
-    lobe_pos_alpha: float = 865.51
-    lobe_pos_width: float = 73.9
-    lobe_neg: float = 0.00205
-    lobe_neg_alpha: float = 306.83
-    lobe_neg_alpha_width: float = 481.91
-    lobe_neg_beta: float = -1149.8
-    lobe_neg_beta_width: float = 78.702
-    corner: float = 619.77
+    lobe_pos: float = 0.0042202
+    lobe_pos_alpha: float = 696.62
+    lobe_pos_width: float = 42.168
+    lobe_neg: float = 0.0023152
+    lobe_neg_alpha: float = 409.43
+    lobe_neg_alpha_width: float = 462.38
+    lobe_neg_beta: float = -1097.4
+    lobe_neg_beta_width: float = 63.59
+    corner: float = 594.92
 
 
 #: The calibrated parameters of :func:`paper` (see ``examples/calibrate_paper.py``).
 PAPER_PARAMETERS = PaperParameters()
-#: Cells per axis of :func:`paper`: du = 12.5 V, so 0, -800 and -850 V are nodes.
-PAPER_N = 224
+#: Cells per axis of :func:`paper`: du = 6.25 V, so 0, -800 and -850 V are nodes.
+PAPER_N = 448
 #: Input range of the paper's actuator, ``[-PAPER_U_MAX, PAPER_U_MAX]`` in V.
 PAPER_U_MAX = 1400.0
 #: The paper's initial interface: 1400 -> -800 -> 0 from negative saturation.
@@ -271,6 +282,31 @@ PAPER_GAMMA_D = 250.0
 PAPER_W0 = 500.0
 
 
+def paper_row_integral(alpha, params: PaperParameters = PAPER_PARAMETERS):
+    """``A(alpha)`` (nm / V): the row integral of the ``Q'`` part of :func:`paper_density`.
+
+    A pulse ``0 -> w -> 0`` from ``I0`` raises the remnant by ``2 int_0^w A(alpha) d alpha``
+    (for ``0 <= w <= 1400``).
+    """
+    p = params
+    a = np.asarray(alpha, dtype=np.float64)
+    width = np.where(a < p.q_centre, p.q_rise, p.q_fall)
+    band = np.exp(-0.5 * ((a - p.q_centre) / width) ** 2)
+    top = _smoothstep((a - (PAPER_U_MAX - p.q_top_width)) / p.q_top_ramp + 0.5)
+    return p.q_floor + p.q_band * band + p.q_top * top
+
+
+def paper_beta_profile(beta, params: PaperParameters = PAPER_PARAMETERS):
+    """``B(beta)`` (1 / V): how the ``Q'`` part of :func:`paper_density` spreads along beta."""
+    p = params
+    b = np.asarray(beta, dtype=np.float64)
+    # the Gaussian's mass inside [-q_edge, 0], so that int B d beta = 1 there and A is the row integral
+    s = p.focus_width * math.sqrt(2.0)
+    mass = 0.5 * (math.erf((0.0 - p.focus_beta) / s) - math.erf((-p.q_edge - p.focus_beta) / s))
+    peak = np.exp(-0.5 * ((b - p.focus_beta) / p.focus_width) ** 2) / (p.focus_width * math.sqrt(2.0 * math.pi) * mass)
+    return (1.0 - p.focus) / p.q_edge + p.focus * peak
+
+
 def paper_density(alpha, beta, params: PaperParameters = PAPER_PARAMETERS):
     """The density of :func:`paper` (nm / V^2) at ``(alpha, beta)``, without the corner weight.
 
@@ -281,14 +317,9 @@ def paper_density(alpha, beta, params: PaperParameters = PAPER_PARAMETERS):
     a = np.asarray(alpha, dtype=np.float64)
     b = np.asarray(beta, dtype=np.float64)
     f = np.zeros(np.broadcast(a, b).shape)
-    gamma_quadrant = (a >= 0.0) & (b <= 0.0)
-    # Q part: floor + band, faded in above beta = -q_edge
-    wq = _smoothstep((b + p.q_edge) / p.q_ramp) * gamma_quadrant
-    f += wq * (p.q_floor + p.q_band * np.exp(-0.5 * ((a - p.q_centre) / p.q_width) ** 2))
+    f += paper_row_integral(a, p) * paper_beta_profile(b, p) * ((a >= 0.0) & (b >= -p.q_edge) & (b <= 0.0))
     # the thin strip between -850 V (Q's edge) and -q_edge: gamma(I0) - gamma_min = 2 W(strip)
     f += p.q_strip * ((b >= p.beta_neg_edge) & (b < -p.q_edge) & (a >= 0.0))
-    # origin ridge
-    f += gamma_quadrant * p.ridge * np.exp(-0.5 * (a / p.ridge_alpha) ** 2 - 0.5 * (b / p.ridge_beta) ** 2)
     # positive quadrant
     up = (b >= 0.0) & (b <= a)
     f += up * (p.up_floor + p.up_corner * np.exp(-0.5 * ((a - PAPER_U_MAX) ** 2 + (b - PAPER_U_MAX) ** 2)
@@ -307,16 +338,32 @@ def paper_density(alpha, beta, params: PaperParameters = PAPER_PARAMETERS):
 def paper(n: int = PAPER_N, params: PaperParameters = PAPER_PARAMETERS, name: str = "paper-pzt") -> Material:
     """A butterfly material standing in for the paper's PZT actuator (V -> nm).
 
-    On ``[-1400, 1400]`` V with ``n`` cells (default :data:`PAPER_N` = 224,
-    du = 12.5 V; 0, -800 and -850 V are nodes for any multiple of 56). The
-    default parameters (:data:`PAPER_PARAMETERS`) are calibrated so that,
-    computed with :mod:`remnant.preisach.theory` on ``Q = {-850 <= beta <= 0,
-    0 <= alpha <= 1400}`` and ``I0 = PAPER_I0``: ``mu >= 0`` on ``Q``,
-    ``Gamma_2+^Q ≈ 6.83``, ``Gamma_1-^Q ≈ 5.50``, ``gamma_max ≈ 433.83`` and
-    ``gamma_min ≈ -141.96``, and the paper's controller run (``w0 = 500``,
-    ``lambda = 0.28``, ``gamma_d = 250``) behaves as in its Fig. 3. The
-    calibration holds at the shipped ``n`` only: the origin ridge is a few
-    cells wide, so other grids give other Gammas.
+    On ``[-1400, 1400]`` V with ``n`` cells (default :data:`PAPER_N` = 448,
+    du = 6.25 V; 0, -800 and -850 V are nodes for any multiple of 56). The
+    paper does not publish its weight function; the default parameters
+    (:data:`PAPER_PARAMETERS`, fitted by ``examples/calibrate_paper.py``)
+    reproduce, on this grid and on ``2 n`` (and on ``n = 224``):
+
+    * with :mod:`remnant.preisach.theory` on ``Q = {-850 <= beta <= 0,
+      0 <= alpha <= 1400}`` and ``I0 = PAPER_I0``: ``mu >= 0`` on ``Q``,
+      ``Gamma_2+^Q = 6.83``, ``Gamma_1-^Q = 5.56``, ``gamma_max = 433.3``,
+      ``gamma_min = -142.3`` (published: 6.83, 5.50, 433.83, -141.96);
+    * the paper's Fig. 3 run (``w0 = 500``, ``lambda = 0.28``, ``gamma_d =
+      250``) pulse by pulse, as digitised in ``remnant.paper.FIG3_E`` /
+      ``FIG3_W_*``: every ``e_k`` within 11 nm and every ``w_k`` within 7 V
+      (k = 0..20; the figure is read to about 7 nm and 16 V);
+    * a butterfly major loop like its Fig. 1 (980 nm at +1400 V, -230 nm near
+      -975 V, a second lobe of 347 nm near -1220 V, branches crossing near
+      (-460 V, 190 nm)).
+
+    The remnant curve from ``I0`` is gentle near 0 V (0.009 nm/V: a 1 V pulse
+    moves it by 0.01 nm). The narrow parts the Gammas need lie where Fig. 3
+    never goes: the rows of ``Gamma_2+^Q`` at alpha ~ 1370..1400 V (above its
+    largest amplitude, ~1150 V; they are ~28 V wide because only
+    ``gamma_max - gamma(1150) ~ 190`` nm is left there), and the column of
+    ``Gamma_1-^Q`` is a concentration in beta just above -800 V, which the
+    trace does not see. The paper's own run, like ours, ends near
+    ``e_20 = -7`` nm: it does not reach 1 nm in 20 pulses.
 
     Parameters
     ----------

@@ -4,22 +4,14 @@ import numpy as np
 import pytest
 
 import remnant
-from remnant import ActuatorBank, materials as M
-from remnant.preisach import theory as T
-
+from remnant import materials as M
 
 pytestmark = pytest.mark.usefixtures("one_numba_thread")
 
 
 def branches(mat):
     """Descending and ascending branches of the major loop at the nodes."""
-    Tb, W = mat.everett, mat.total_weight
-    return W - 2.0 * Tb[mat.n, :], -W + 2.0 * Tb[:, 0]
-
-
-@pytest.fixture(scope="module")
-def paper():
-    return M.paper()
+    return mat.major_loop()[1:]
 
 
 def test_exported():
@@ -27,57 +19,19 @@ def test_exported():
     assert (M.PAPER_ALPHA2, M.PAPER_BETA2) == (1400.0, -850.0)
 
 
-def test_paper_meets_the_four_constants(paper):
-    b = T.sector_bounds(paper, M.PAPER_ALPHA2, M.PAPER_BETA2)
-    rr = T.remnant_range(paper, M.PAPER_I0, M.PAPER_ALPHA2, M.PAPER_BETA2)
-    assert b.gamma2_plus == pytest.approx(6.83, rel=0.05)
-    assert b.gamma1_minus == pytest.approx(5.50, rel=0.05)
-    assert rr.gamma_max == pytest.approx(433.83, rel=0.05)
-    assert rr.gamma_min == pytest.approx(-141.96, rel=0.05)
-    assert rr.gamma_min < rr.gamma_I0 < rr.gamma_min + 5   # I0 sits just above gamma_min
+# the paper material against the published numbers: test_paper_fidelity.py
+
+
+def test_paper_nodes_and_density_parts():
+    m = M.paper()
     for v in (0.0, -800.0, -850.0):
-        assert np.isclose(paper.nodes, v).any()
-
-
-def test_paper_is_positive_on_q_and_meets_the_conditions(paper):
-    rep = T.check_conditions(paper, M.PAPER_I0, M.PAPER_ALPHA2, M.PAPER_BETA2,
-                             gamma_d=M.PAPER_GAMMA_D, w0=M.PAPER_W0, gain=M.PAPER_LAMBDA)
-    assert rep.ok, rep.failures
-    assert rep.sign == 1
-    q = paper.mu[np.ix_((paper.levels > 0), (paper.levels > -850) & (paper.levels < 0))]
-    assert q.min() >= 0.0
-    assert (paper.mu < 0).any()        # a butterfly: negative weights outside Q
-
-
-def test_paper_controller_run(paper):
-    bank = ActuatorBank(paper, 1, initial=M.PAPER_I0)
-    e = [bank.output[0] - M.PAPER_GAMMA_D]
-    w, ws = M.PAPER_W0, []
-    for _ in range(20):
-        ws.append(w)
-        r = bank.pulse(np.array([w]))[0]
-        e.append(r - M.PAPER_GAMMA_D)
-        w -= M.PAPER_LAMBDA * (r - M.PAPER_GAMMA_D)
-    e = np.abs(e)
-    assert 380 <= e[0] <= 410
-    assert np.all(np.diff(e) <= 1e-9)
-    assert e[-1] <= 2.0
-    assert ws[-1] == pytest.approx(1130, abs=30)
-
-
-def test_paper_major_loop_is_the_papers_butterfly(paper):
-    yd, ya = branches(paper)
-    x = paper.nodes
-    inner = x > x[0] + 1e-9      # the lowest cell holds the offset-like corner relays
-    assert paper.total_weight == pytest.approx(980, rel=0.05)
-    k = np.argmin(np.where(inner, yd, np.inf))
-    assert yd[k] == pytest.approx(-230, abs=25) and -1100 <= x[k] <= -850
-    assert ya[inner].min() >= -250
-    lobe = inner & (x <= -1000)
-    assert yd[lobe].max() == pytest.approx(350, abs=40)
-    d = yd - ya
-    k = np.flatnonzero((x >= -800) & (x < 0) & (np.sign(d) != np.sign(np.roll(d, -1))))[0]
-    assert x[k] == pytest.approx(-350, abs=100) and yd[k] == pytest.approx(180, abs=40)
+        assert np.isclose(m.nodes, v).any()
+    # A is the row integral of the Q' part: int_{-800}^0 mu(alpha, beta) d beta = A(alpha)
+    beta = np.linspace(-800, 0, 16001)
+    for alpha in (100.0, 700.0, 1100.0, 1390.0):
+        row = M.paper_density(alpha, beta)
+        integral = float(np.sum(0.5 * (row[1:] + row[:-1]) * np.diff(beta)))
+        assert integral == pytest.approx(float(M.paper_row_integral(alpha)), rel=1e-3)
 
 
 def test_paper_rejects_bad_n():

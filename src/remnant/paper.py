@@ -12,10 +12,9 @@ import numpy as np
 
 from .control import ControlTrace, RemnantController
 from .preisach import ActuatorBank, Interface, Material
-from .preisach.signals import triangle_phase, triangle_train
 from .preisach import materials as _materials
+from .preisach.signals import triangle_phase, triangle_train
 from .preisach.theory import check_conditions, lambda_bound, remnant_range, sector_bounds
-
 
 #: The paper's Fig. 3, digitised pulse by pulse from the authors' published image (see
 #: ``NOTES-paper.md``), index k = 0..20. ``FIG3_E[0]`` is the error of ``I0`` before any pulse;
@@ -196,7 +195,7 @@ def paper_setup(name: str):
     return material, Interface(list(st["I0"])), st["alpha2"], st["beta2"]
 
 
-def scenario_for(material: str, **overrides) -> "PaperScenario":
+def scenario_for(material: str, **overrides) -> PaperScenario:
     """The scenario for a material: its defaults (the paper's for ``"paper"``), then ``overrides``."""
     if material not in SETUPS:
         raise ValueError(f"unknown material {material!r} for the paper scenario; choose one of {', '.join(SETUPS)}")
@@ -267,8 +266,19 @@ def run_paper(scenario: PaperScenario = PaperScenario()) -> PaperResult:
                        warnings=warnings)
 
 
+def is_fig3_scenario(sc: PaperScenario) -> bool:
+    """True when ``sc`` is the paper's Fig. 3 run (paper material, fixed gain 0.28, w0 = 500 V, gamma_d = 250 nm)."""
+    return (sc.material == "paper" and sc.rule == "fixed" and sc.lam == _materials.PAPER_LAMBDA
+            and sc.w0 == _materials.PAPER_W0 and sc.target == _materials.PAPER_GAMMA_D)
+
+
 def plot_paper(result: PaperResult, path) -> None:
-    """Write a three-panel figure like the paper's Fig. 3 to ``path`` (PNG)."""
+    """Write a three-panel figure like the paper's Fig. 3 to ``path`` (PNG).
+
+    For the Fig. 3 scenario (:func:`is_fig3_scenario`) the digitised points of the
+    published figure (:data:`FIG3_E`, :data:`FIG3_W_LO`, :data:`FIG3_W_HI`) are drawn
+    over the simulated ones, with the tolerances of the fidelity tests as bars.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -276,24 +286,44 @@ def plot_paper(result: PaperResult, path) -> None:
 
     sc = result.scenario
     k = np.arange(sc.pulses)
-    fig, ax = plt.subplots(3, 1, figsize=(7.5, 7.5), sharex=False)
-    ax[0].plot(result.t, result.u, lw=1)
-    ax[0].plot((k + 0.5) * sc.tau, result.w, "r.", ms=8, label="$w_k$")
-    ax[0].set_ylabel("input u(t) [V]")
-    ax[0].legend(loc="lower right")
-    ax[1].plot(result.t, result.y, lw=1)
-    ax[1].plot(np.arange(sc.pulses + 1) * sc.tau, result.remnant, "r.", ms=8, label=r"remnant $\gamma(w_k, I_k)$")
-    ax[1].axhline(result.gamma_d, color="k", ls="--", lw=1, label=r"$\gamma_d$")
-    ax[1].set_ylabel("output y(t) [nm]")
-    ax[1].legend(loc="lower right")
     kk = np.arange(sc.pulses + 1)
-    ax[2].stem(kk, result.error, basefmt="k-")
+    fig3 = is_fig3_scenario(sc)
+    pub = dict(fmt="s", mfc="none", mec="k", ecolor="0.55", ms=6, capsize=2, lw=0, elinewidth=1)
+    fig, ax = plt.subplots(3, 1, figsize=(8, 8.5), sharex=False)
+    ax[0].plot(result.t, result.u, lw=1, color="C0")
+    ax[0].plot((k + 0.5) * sc.tau, result.w, "r.", ms=8, label="$w_k$ (simulated)")
+    ax[1].plot(result.t, result.y, lw=1, color="C0")
+    ax[1].plot(kk * sc.tau, result.remnant, "r.", ms=8, label=r"remnant $\gamma_d + e_k$ (simulated)")
+    ax[1].axhline(result.gamma_d, color="k", ls="--", lw=1, label=r"$\gamma_d$")
+    ax[2].stem(kk, result.error, basefmt="k-", markerfmt="r.", linefmt="r-", label="$e_k$ (simulated)")
+    if fig3:
+        m = min(FIG3_E.size, sc.pulses + 1)
+        km = np.arange(m)
+        mw = min(FIG3_E.size, sc.pulses)
+        wmid = 0.5 * (FIG3_W_LO[:mw] + FIG3_W_HI[:mw])
+        wbar = 0.5 * (FIG3_W_HI[:mw] - FIG3_W_LO[:mw]) + FIG3_W_TOL
+        ax[0].errorbar((np.arange(mw) + 0.5) * sc.tau, wmid, yerr=wbar, label=f"Fig. 3 (digitised, ±{FIG3_W_TOL:g} V)",
+                       **pub)
+        ax[1].errorbar(km * sc.tau, result.gamma_d + FIG3_E[:m], yerr=FIG3_E_TOL,
+                       label=f"Fig. 3 (digitised, ±{FIG3_E_TOL:g} nm)", **pub)
+        ax[2].errorbar(km, FIG3_E[:m], yerr=FIG3_E_TOL, label=f"Fig. 3 (digitised, ±{FIG3_E_TOL:g} nm)", **pub)
+    ax[0].set_ylabel("input u(t) [V]")
+    ax[1].set_ylabel("output y(t) [nm]")
     ax[2].set_ylabel("$e_k$ [nm]")
-    ax[2].set_xlabel("k (pulses)")
+    ax[2].set_xlabel("k  ($e_0$: error of $I_0$; $e_k$: after pulse $k-1$)")
     for a in ax[:2]:
-        a.set_xlabel("t [s]")
-    fig.suptitle(f"Recursive remnant control, {result.material.name}: lambda = {result.lam:.3g}, "
-                 f"rule = {sc.rule}", fontsize=10)
+        a.set_xlabel("t [s]  (pulse k on [k, k + 1) s)")
+    for a in ax:
+        a.legend(loc="lower right", fontsize=8)
+        a.grid(alpha=0.3)
+    title = (f"Recursive remnant control, {result.material.name}: lambda = {result.lam:.3g}, rule = {sc.rule}, "
+             f"w0 = {sc.w0:g} V")
+    if fig3:
+        de, dw = fig3_misfit(result.w, result.error, result.lam) if sc.pulses >= FIG3_E.size - 1 else (None, None)
+        if de is not None:
+            title += f"\nagainst Fig. 3: max |e_k - e_k(fig)| = {np.abs(de).max():.1f} nm, " \
+                     f"max w_k misfit = {np.abs(dw).max():.1f} V (k = 0..20)"
+    fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -304,4 +334,6 @@ def with_overrides(scenario: PaperScenario, **kw) -> PaperScenario:
     return replace(scenario, **{k: v for k, v in kw.items() if v is not None})
 
 
-__all__ = ["PaperScenario", "PaperResult", "run_paper", "plot_paper", "sampled_train", "with_overrides"]
+__all__ = ["PaperScenario", "PaperResult", "run_paper", "plot_paper", "sampled_train", "with_overrides",
+           "is_fig3_scenario", "fig3_misfit", "fig3_amplitudes", "FIG3_E", "FIG3_W_LO", "FIG3_W_HI", "FIG3_E_TOL",
+           "FIG3_W_TOL", "PAPER_CONSTANTS", "PAPER_CONSTANTS_RTOL"]

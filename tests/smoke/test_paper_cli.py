@@ -48,6 +48,26 @@ def test_exit_1_with_summary_when_1nm_is_not_reached():
     assert run("--tol", "10").exit_code == 0
 
 
+def test_fig3_plot_is_written_even_when_the_run_exits_1(tmp_path, monkeypatch):
+    import remnant.paper as P
+
+    drawn = []
+    import matplotlib.axes
+
+    orig = matplotlib.axes.Axes.errorbar
+
+    def spy(self, *a, **kw):
+        drawn.append(kw.get("label", ""))
+        return orig(self, *a, **kw)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "errorbar", spy)
+    png = tmp_path / "fig3.png"
+    res = run("--plot", str(png))
+    assert res.exit_code == 1 and png.read_bytes()[:4] == b"\x89PNG"
+    assert sum("Fig. 3 (digitised" in d for d in drawn) == 3          # the published points on all three panels
+    assert P.is_fig3_scenario(P.PaperScenario()) and not P.is_fig3_scenario(P.PaperScenario(lam=0.2))
+
+
 def test_secant_needs_fewer_pulses_to_one_nm():
     fixed = json.loads(run("--json", "--pulses", "60").output)
     secant = json.loads(run("--json", "--rule", "secant").output)

@@ -18,9 +18,9 @@ from .control.scheduler import (ACTIVE, CHANNEL_FIELDS, CONVERGED, EXCLUDED, POL
                                  _sense_many)
 from .io.observers import ENGINE_STATE_FIELDS, Broadcast, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
 from .mirror.arrayfile import ArraySpec
-from .mirror.model import Mirror, build_mirror
+from .mirror.model import Mirror, build_mirror, first_amplitudes, initial_bank, initial_interface, remnant_curve
 from .mirror.targets import RemnantSolution, Target, parse_target, rms, solve_remnants
-from .preisach import ActuatorBank, Interface
+from .preisach import ActuatorBank
 from .preisach.signals import triangle_phase, triangle_train
 from .preisach.theory import check_conditions, sector_bounds
 
@@ -293,23 +293,19 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True) -> tup
     mat = mirror.material
     lo, hi = mirror.clamp
     N = mirror.channels
-    bank = ActuatorBank(mat, N, initial="negative", gain=mirror.gain)
-    bank.pulse(np.full(N, hi))
+    bank = initial_bank(mirror)  # controller.initial: the reset pulse, or the array's I0
     if mirror.dead.any():  # a stuck actuator keeps its reset remnant whatever it is sent
         stuck = bank.output
         bank.gain[mirror.dead] = 0.0
         bank.offset[mirror.dead] = stuck[mirror.dead]
-    # the nominal remnant curve from the reset state (gain 1): flat for w >= 0, falling to beta2
-    curve_w = np.linspace(lo, 0.0, 513)
-    probe = ActuatorBank(mat, curve_w.size, initial="negative")
-    probe.pulse(np.full(curve_w.size, hi))
-    curve_g = probe.pulse(curve_w)
+    # the nominal remnant curve from the initial state (gain 1); after the reset: flat for w >= 0
+    curve_w, curve_g = remnant_curve(mirror)
     g_lo, g_hi = float(curve_g.min()), float(curve_g.max())
     # the remnant curve flattens at its ends (near beta2 almost nothing is left to switch),
     # where a fixed gain crawls: aim a small margin inside them
     margin = REACH_MARGIN * (g_hi - g_lo)
     reachable = np.stack([mirror.gain * (g_lo + margin), mirror.gain * (g_hi - margin)], axis=1)
-    report = check_conditions(mat, Interface([hi, 0.0]), hi, lo)
+    report = check_conditions(mat, initial_interface(mirror), hi, lo)
     sign = report.sign if report.sign else (1 if curve_g[-1] >= curve_g[0] else -1)
     bounds = sector_bounds(mat, alpha2=hi, beta2=lo)
     slope_max = max(abs(bounds.gamma2_plus), abs(bounds.gamma1_minus), abs(bounds.gamma1_plus),
@@ -366,8 +362,7 @@ def start_run(mirror: Mirror, plan: Plan, bank: ActuatorBank, seed: int = 0, tra
     N = mirror.channels
     tol = float(c["tol_nm"])
     sensor = sensor_params(mirror.spec)
-    order = np.argsort(plan.curve_gamma)
-    w0 = np.interp(plan.remnant_target, plan.curve_gamma[order], plan.curve_w[order])
+    w0 = first_amplitudes(mirror, plan.remnant_target, plan.curve_w, plan.curve_gamma)  # controller.first
     y0 = np.empty(N)
     _sense_many(seed, 0, bank.output, sensor, y0)  # the same sensor as in the slots, at slot 0
     e0 = y0 - plan.remnant_target

@@ -100,3 +100,23 @@ def test_pnzt_material_converges():
     assert out["material"] == "pnzt" and out["lambda"] < out["lambda_bound"]
     assert out["gamma_min"] <= out["gamma_d"] <= out["gamma_max"]
     assert abs(out["error"][-1]) <= 1.0 and np.all(np.diff(np.abs(out["error"])) <= 1e-9)
+
+
+def test_paper_single_array_runs_the_papers_recursion(tmp_path):
+    """`remnant run paper-single --target remnant=250` is the paper's scenario: the same pulses and errors."""
+    import xarray as xr
+
+    from remnant.paper import run_paper, scenario_for
+
+    store = tmp_path / "ps.zarr"
+    res = CliRunner().invoke(cli, ["run", "paper-single", "--target", "remnant=250", "--out", str(store), "--json"])
+    assert res.exit_code == 0, res.output
+    ds = xr.open_zarr(store)
+    w = ds["w"].values[:, 0]
+    err = ds["error"].values[:, 0]                 # slot s (1, 2, ...) pulses w_{s-1} and measures e_s
+    paper = run_paper(scenario_for("paper", pulses=60))
+    n = w.size
+    assert n == paper.pulses_to(1.0) == json.loads(res.stdout)["pulses"]
+    assert np.allclose(w, paper.w[:n], rtol=0, atol=1e-9)
+    assert np.allclose(err, paper.error[1:n + 1], rtol=0, atol=1e-9)
+    assert w[0] == 500.0

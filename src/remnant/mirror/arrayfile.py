@@ -86,6 +86,18 @@ def _lambda(key, v):
     return f"{err} (or 'auto')" if err else None
 
 
+def _initial(key, v):
+    if v == "reset":
+        return None
+    if (not isinstance(v, list) or not v
+            or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) for x in v)):
+        return (f"{key} must be 'reset' or a list of turning points from negative saturation ending at 0 "
+                f"(e.g. [1400, -800, 0]), got {v!r}")
+    if v[-1] != 0:
+        return f"{key} must end at 0 (the remnant is read at zero input), got {v!r}"
+    return None
+
+
 # section -> key -> (check, default); a default of ... means required
 SCHEMA: dict[str, dict[str, tuple[Callable, Any]]] = {
     "": {"name": (_text, ...), "description": (_text, "")},
@@ -146,6 +158,9 @@ SCHEMA: dict[str, dict[str, tuple[Callable, Any]]] = {
         "max_pulses": (_num(1, integer=True), 50),
         "policy": (_choice("round-robin", "worst-first"), "round-robin"),
         "reversal": (_choice("edge", "paper"), "edge"),
+        "initial": (_initial, "reset"),
+        "first": (_choice("model", "w0"), "model"),
+        "w0": (_num(), None),
     },
 }
 
@@ -255,6 +270,7 @@ def validate(data: dict, source: Path | None = None, text: str = "") -> ArraySpe
     lo, hi = out["pulse"]["clamp_V"]
     if not lo < 0 < hi:
         raise ValueError(f"{where}pulse.clamp_V must straddle 0 ([beta2 < 0, alpha2 > 0]), got {[lo, hi]}")
+    _check_controller(out["controller"], lo, hi, where)
     spec = ArraySpec(name=out[""]["name"], description=out[""]["description"], source=source, text=text,
                      **{sec: out[sec] for sec in sections})
     for sec, key in (("material", "file"), ("crosstalk", "matrix"), ("influence", "matrix")):
@@ -262,6 +278,24 @@ def validate(data: dict, source: Path | None = None, text: str = "") -> ArraySpe
         if name and not spec.resolve(name).is_file():
             raise ValueError(f"{where}{sec}.{key}: file {spec.resolve(name)} does not exist")
     return spec
+
+
+def _check_controller(ctl: dict, lo: float, hi: float, where: str) -> None:
+    """The controller's initial state and first amplitude against each other and the clamps."""
+    if ctl["first"] == "w0" and ctl["w0"] is None:
+        raise ValueError(f"{where}controller.first = 'w0' needs controller.w0 = VOLTS (the first amplitude)")
+    if ctl["first"] != "w0" and ctl["w0"] is not None:
+        raise ValueError(f"{where}controller.w0 is used only with controller.first = 'w0' (first is "
+                         f"{ctl['first']!r}); drop w0 or set first = 'w0'")
+    if ctl["w0"] is not None and not lo <= ctl["w0"] <= hi:
+        raise ValueError(f"{where}controller.w0 = {ctl['w0']:g} must lie in pulse.clamp_V = [{lo:g}, {hi:g}]")
+    if ctl["initial"] != "reset":
+        from ..preisach.bank import Interface
+
+        try:
+            Interface(ctl["initial"]).validate(lo, hi)
+        except ValueError as err:
+            raise ValueError(f"{where}controller.initial: {err} (pulse.clamp_V = [{lo:g}, {hi:g}])") from None
 
 
 def load_array(path) -> ArraySpec:

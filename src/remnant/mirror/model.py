@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from ..preisach import Material
+from ..preisach import ActuatorBank, Interface, Material
 from ..preisach import materials as _materials
 from .arrayfile import ArraySpec
 from .geometry import Layout, make_layout
@@ -235,3 +235,66 @@ def build_mirror(spec: ArraySpec) -> Mirror:
                   drv_ch=drv_ch, xt_ptr=xt_ptr, xt_idx=xt_idx, xt_val=xt_val, c_all=float(spec.crosstalk["all_to_all"]),
                   grid=grid, influence=A, clamp=(float(lo), float(hi)), dead=dead, orphaned=orphaned,
                   failed_drivers=failed, rewired=rewired)
+
+
+# ---------------------------------------------------------------------------
+# the controller's starting point: initial state and first amplitudes
+# ---------------------------------------------------------------------------
+CURVE_POINTS = 513
+
+
+def initial_interface(mirror: Mirror) -> Interface:
+    """The interface every channel starts from (``controller.initial``).
+
+    ``"reset"``: one saturating pulse to ``alpha2`` (the top clamp) from negative
+    saturation, ``Interface([alpha2, 0])``: every relay of ``Q`` is then +1 and
+    the conditions of Prop. 3.3 hold (the paper's remark). A list: that input
+    history from negative saturation, e.g. the paper's ``I0 = [1400, -800, 0]``.
+    """
+    init = mirror.spec.controller["initial"]
+    return Interface([mirror.clamp[1], 0.0] if init == "reset" else list(init))
+
+
+def initial_bank(mirror: Mirror) -> ActuatorBank:
+    """All channels in their initial state (:func:`initial_interface`), with the mirror's gains."""
+    N = mirror.channels
+    if mirror.spec.controller["initial"] == "reset":
+        bank = ActuatorBank(mirror.material, N, initial="negative", gain=mirror.gain)
+        bank.pulse(np.full(N, mirror.clamp[1]))
+        return bank
+    return ActuatorBank(mirror.material, N, initial=initial_interface(mirror), gain=mirror.gain)
+
+
+def remnant_curve(mirror: Mirror) -> tuple[np.ndarray, np.ndarray]:
+    """The nominal remnant curve ``gamma(w)`` of one pulse from the initial state (gain 1).
+
+    After the reset it is flat for ``w >= 0``, so only ``[beta2, 0]`` is sampled;
+    from another initial state the whole clamp range ``[beta2, alpha2]`` is.
+    """
+    lo, hi = mirror.clamp
+    if mirror.spec.controller["initial"] == "reset":
+        w = np.linspace(lo, 0.0, CURVE_POINTS)
+        probe = ActuatorBank(mirror.material, w.size, initial="negative")
+        probe.pulse(np.full(w.size, hi))
+    else:
+        w = np.linspace(lo, hi, 2 * CURVE_POINTS - 1)
+        probe = ActuatorBank(mirror.material, w.size, initial=initial_interface(mirror))
+    return w, probe.pulse(w)
+
+
+def first_amplitudes(mirror: Mirror, remnant_target: np.ndarray, curve_w: np.ndarray,
+                     curve_gamma: np.ndarray) -> np.ndarray:
+    """The first pulse amplitude ``w_0`` of every channel: the controller's choice ``controller.first``.
+
+    ``"w0"``: ``controller.w0`` volts on every channel, as in the paper (500 V).
+    ``"model"``: invert the controller's model of the remnant curve,
+    ``w_0 = gamma^{-1}(gamma_d)`` on ``(curve_w, curve_gamma)`` (:func:`remnant_curve`).
+    That model is the array's nominal material with gain 1, i.e. the plant's own
+    material without its per-actuator gains, sensor noise and crosstalk.
+    """
+    c = mirror.spec.controller
+    target = np.asarray(remnant_target, dtype=np.float64)
+    if c["first"] == "w0":
+        return np.full(target.shape, float(c["w0"]))
+    order = np.argsort(curve_gamma)
+    return np.interp(target, curve_gamma[order], curve_w[order])

@@ -161,6 +161,19 @@ LOAD_CASES = {
     "pixels per pitch 0": ({"surface.pixels_per_pitch": 0}, ["surface.pixels_per_pitch must be > 0"]),
     "negative noise": ({"sensor.noise_nm": -0.1}, ["sensor.noise_nm must be >= 0"]),
     "negative seed": ({"material.seed": -1}, ["material.seed must be >= 0"]),
+    "bad first": ({"controller.first": "guess"}, ["controller.first must be one of 'model', 'w0'"]),
+    "first w0 without w0": ({"controller.first": "w0"}, ["controller.first = 'w0' needs controller.w0"]),
+    "w0 without first": ({"controller.w0": 500.0}, ["controller.w0 is used only with controller.first = 'w0'"]),
+    "w0 outside the clamps": ({"controller.first": "w0", "controller.w0": 2000.0},
+                              ["controller.w0 = 2000 must lie in pulse.clamp_V = [-850, 1400]"]),
+    "w0 a string": ({"controller.first": "w0", "controller.w0": "500"}, ["controller.w0 must be a number"]),
+    "initial a word": ({"controller.initial": "saturate"}, ["controller.initial must be 'reset' or a list"]),
+    "initial empty": ({"controller.initial": []}, ["controller.initial must be 'reset' or a list"]),
+    "initial not at 0": ({"controller.initial": [1400.0, -800.0]}, ["controller.initial must end at 0"]),
+    "initial outside the clamps": ({"controller.initial": [1400.0, -900.0, 0.0]},
+                                   ["controller.initial: Interface extrema[1] = -900 is outside the input range"]),
+    "initial not alternating": ({"controller.initial": [1000.0, 1200.0, 0.0]},
+                                ["controller.initial: Interface extrema[1] = 1200 must fall below"]),
 }
 
 
@@ -321,6 +334,34 @@ def test_target_beyond_reach_without_clamping(tiny_mirror, tmp_path):
 
 
 SHIPPED = sorted(p.stem for p in ARRAYS_DIR.glob("*.toml"))
+
+
+def test_initial_state_and_first_amplitude_choices(tmp_path):
+    """controller.initial and controller.first: the reset and the model inversion by default, or the
+    paper's I0 and a fixed w0 (arrays/paper-single.toml)."""
+    from remnant.mirror.model import first_amplitudes, initial_bank, remnant_curve
+    from remnant.preisach import materials as M
+
+    spec = load_array(_write(tmp_path, _variant({})))
+    assert (spec.controller["initial"], spec.controller["first"], spec.controller["w0"]) == ("reset", "model", None)
+    mirror = build_mirror(spec)
+    bank = initial_bank(mirror)
+    gamma_max = bank.output / mirror.gain                     # after the reset: gamma_max on every channel
+    assert np.allclose(gamma_max, gamma_max[0])
+    w, g = remnant_curve(mirror)
+    assert w[0] == -850.0 and w[-1] == 0.0
+    w0 = first_amplitudes(mirror, np.full(mirror.channels, float(g[100])), w, g)
+    assert np.allclose(w0, w[100])                                  # the model's curve, inverted
+    ps = build_mirror(load_array("paper-single"))
+    assert ps.spec.controller["initial"] == [1400.0, -800.0, 0.0] and ps.spec.controller["first"] == "w0"
+    b = initial_bank(ps)
+    ref = M.paper()
+    from remnant import ActuatorBank
+
+    assert b.output[0] == ActuatorBank(ref, 1, initial=M.PAPER_I0).output[0]
+    w, g = remnant_curve(ps)
+    assert w[0] == -850.0 and w[-1] == 1400.0 and g.max() == pytest.approx(433.3, abs=1.0)
+    assert np.all(first_amplitudes(ps, np.array([250.0]), w, g) == 500.0)
 
 
 def test_shipped_arrays_listed():

@@ -27,7 +27,9 @@ how the weight spreads in beta, so a concentration of the whole Q' weight (2 W ~
 about 100 V wide, gives it without a narrow feature.
 
 The fit is a weighted least squares (scipy.optimize.least_squares) over the free parameters, on
-the grids n and 2n at once.
+the grids n and 2n at once, each feature kept at least a couple of 12.5 V cells wide (LOWER). The
+shipped parameters came from `--fit --n 224` (grids 224 and 448, ~3 min); the check runs on the
+shipped n = 448 and on 896.
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ spec = validate({
     "name": "hex-demo",
     "description": "a small hexagonal mirror with two drivers",
     "geometry": {"layout": "hex", "nx": 12, "ny": 12, "pitch_mm": 1.5, "aperture_radius_mm": 8.0},
-    "material": {"name": "paper", "gain_spread": 0.02, "seed": 4},
+    "material": {"name": "paper_ridge", "gain_spread": 0.02, "seed": 4},
     "drivers": {"count": 2, "wiring": "blocks"},
     "pulse": {"tau_s": 0.002, "clamp_V": [-850.0, 1400.0]},
     "crosstalk": {"neighbour": 0.03},

@@ -20,7 +20,7 @@ ny = 10
 pitch_mm = 1.0
 
 [material]
-name = "paper"
+name = "paper_ridge"
 gain_spread = 0.03
 seed = 3
 

@@ -24,7 +24,7 @@ def _arrays_dir() -> Path:
 
 ARRAYS_DIR = _arrays_dir()
 
-_MATERIALS = ("paper", "classical", "butterfly", "pnzt")
+_MATERIALS = ("paper", "paper_ridge", "classical", "butterfly", "pnzt")
 
 
 def _num(lo=None, hi=None, lo_open=False, hi_open=False, integer=False):

@@ -11,6 +11,8 @@
   (see ``examples/calibrate_paper.py``), with
   :data:`PAPER_I0`, :data:`PAPER_ALPHA2` and :data:`PAPER_BETA2`.
 * :func:`pnzt` -- the PNZT material identified from measured loops.
+* :func:`paper_ridge` -- the first, frozen calibration of the paper's PZT (four constants, not Fig. 3),
+  which the shipped mirror arrays use until the mirror controller converges on :func:`paper`.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import numpy as np
 
 from .bank import Interface
 from .material import Material
-from .pnzt import pnzt
+from .shipped import paper_ridge, pnzt
 
 __all__ = [
     "classical",
@@ -32,6 +34,7 @@ __all__ = [
     "paper_row_integral",
     "paper_beta_profile",
     "pnzt",
+    "paper_ridge",
     "PaperParameters",
     "PAPER_PARAMETERS",
     "PAPER_N",

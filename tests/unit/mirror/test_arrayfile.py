@@ -133,7 +133,7 @@ LOAD_CASES = {
     "clamp with a string": ({"pulse.clamp_V": [-850.0, "max"]}, ["pulse.clamp_V[1] must be a number"]),
     "material name and file": ({"material.file": "m.npz"}, ["[material] needs exactly one of name", "or file"]),
     "material neither": ({"material.name": DELETE}, ["[material] needs exactly one of name", "paper"]),
-    "unknown material": ({"material.name": "granite"}, ["material.name must be one of 'paper', 'classical'",
+    "unknown material": ({"material.name": "granite"}, ["material.name must be one of 'paper', 'paper_ridge', 'classical'",
                                                          "'granite'"]),
     "gain spread too big": ({"material.gain_spread": 0.7}, ["material.gain_spread must be <= 0.5"]),
     "missing material file": ({"material.name": DELETE, "material.file": "nope.npz"},

@@ -12,10 +12,49 @@ import numpy as np
 
 from .control import ControlTrace, RemnantController
 from .preisach import ActuatorBank, Interface, Material
-from .preisach.signals import triangle_phase, triangle_train
 from .preisach import materials as _materials
+from .preisach.signals import triangle_phase, triangle_train
 from .preisach.theory import check_conditions, lambda_bound, remnant_range, sector_bounds
 from .errors import InputError
+
+#: The paper's Fig. 3, digitised pulse by pulse from the authors' published image (see
+#: ``NOTES-paper.md``), index k = 0..20. ``FIG3_E[0]`` is the error of ``I0`` before any pulse;
+#: ``FIG3_E[k]`` (k >= 1) is the error after pulse k - 1; ``FIG3_W[k]`` is the amplitude of pulse
+#: k, ``w_{k+1} = w_k - lambda e_{k+1}``. For k = 16..20 the figure gives only the band 1132..1147 V,
+#: so ``FIG3_W_LO`` and ``FIG3_W_HI`` bound it (they are equal elsewhere).
+FIG3_E = np.array([-403.0, -376, -362, -341, -292, -230, -181, -132, -90, -77, -49, -42, -28, -28, -21, -21,
+                   -7, -7, -7, -7, -7])
+FIG3_W_LO = np.array([500.0, 605, 713, 806, 884, 946, 1008, 1039, 1070, 1085, 1101, 1116, 1116, 1132, 1132, 1132,
+                      1132, 1132, 1132, 1132, 1132])
+FIG3_W_HI = np.concatenate([FIG3_W_LO[:16], np.full(5, 1147.0)])
+#: How close a simulated trace must come to the digitised one (issue 12): |e_k - FIG3_E[k]| <= 25 nm
+#: and w_k within 30 V of ``[FIG3_W_LO[k], FIG3_W_HI[k]]``.
+FIG3_E_TOL = 25.0
+FIG3_W_TOL = 30.0
+#: The constants the paper prints for its material (Sec. V), with the 5 % tolerance we hold them to:
+#: ``Gamma_2+^Q``, ``Gamma_1-^Q`` (Prop. 3.3), ``gamma_max``, ``gamma_min`` (Lemma 4.1).
+PAPER_CONSTANTS = {"gamma_2plus": 6.83, "gamma_1minus": 5.50, "gamma_max": 433.83, "gamma_min": -141.96}
+PAPER_CONSTANTS_RTOL = 0.05
+
+
+def fig3_amplitudes(w: np.ndarray, error: np.ndarray, lam: float) -> np.ndarray:
+    """``w_0 .. w_K`` of a run with ``K`` pulses: the applied ``w`` and the next one, ``w_K = w_{K-1} - lambda e_K``."""
+    w = np.asarray(w, dtype=float)
+    return np.concatenate([w, [w[-1] - lam * float(error[len(w)])]])
+
+
+def fig3_misfit(w: np.ndarray, error: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray]:
+    """Signed misfits of a 20-pulse trace against :data:`FIG3_E` and the ``FIG3_W`` bands, k = 0..20.
+
+    Returns ``(de, dw)``: ``de[k] = e_k - FIG3_E[k]`` (nm) and ``dw[k]`` the distance of ``w_k`` from
+    ``[FIG3_W_LO[k], FIG3_W_HI[k]]`` (V, signed, 0 inside).
+    """
+    e = np.asarray(error, dtype=float)[: FIG3_E.size]
+    wk = fig3_amplitudes(w, error, lam)[: FIG3_E.size]
+    if e.size != FIG3_E.size or wk.size != FIG3_E.size:
+        raise ValueError(f"a Fig. 3 comparison needs at least {FIG3_E.size - 1} pulses")
+    dw = np.where(wk < FIG3_W_LO, wk - FIG3_W_LO, np.where(wk > FIG3_W_HI, wk - FIG3_W_HI, 0.0))
+    return e - FIG3_E, dw
 
 
 @dataclass(frozen=True)
@@ -157,7 +196,7 @@ def paper_setup(name: str):
     return material, Interface(list(st["I0"])), st["alpha2"], st["beta2"]
 
 
-def scenario_for(material: str, **overrides) -> "PaperScenario":
+def scenario_for(material: str, **overrides) -> PaperScenario:
     """The scenario for a material: its defaults (the paper's for ``"paper"``), then ``overrides``."""
     if material not in SETUPS:
         raise InputError(f"unknown material {material!r} for the paper scenario; choose one of {', '.join(SETUPS)}")
@@ -228,8 +267,19 @@ def run_paper(scenario: PaperScenario = PaperScenario()) -> PaperResult:
                        warnings=warnings)
 
 
+def is_fig3_scenario(sc: PaperScenario) -> bool:
+    """True when ``sc`` is the paper's Fig. 3 run (paper material, fixed gain 0.28, w0 = 500 V, gamma_d = 250 nm)."""
+    return (sc.material == "paper" and sc.rule == "fixed" and sc.lam == _materials.PAPER_LAMBDA
+            and sc.w0 == _materials.PAPER_W0 and sc.target == _materials.PAPER_GAMMA_D)
+
+
 def plot_paper(result: PaperResult, path) -> None:
-    """Write a three-panel figure like the paper's Fig. 3 to ``path`` (PNG)."""
+    """Write a three-panel figure like the paper's Fig. 3 to ``path`` (PNG).
+
+    For the Fig. 3 scenario (:func:`is_fig3_scenario`) the digitised points of the
+    published figure (:data:`FIG3_E`, :data:`FIG3_W_LO`, :data:`FIG3_W_HI`) are drawn
+    over the simulated ones, with the tolerances of the fidelity tests as bars.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -237,24 +287,44 @@ def plot_paper(result: PaperResult, path) -> None:
 
     sc = result.scenario
     k = np.arange(sc.pulses)
-    fig, ax = plt.subplots(3, 1, figsize=(7.5, 7.5), sharex=False)
-    ax[0].plot(result.t, result.u, lw=1)
-    ax[0].plot((k + 0.5) * sc.tau, result.w, "r.", ms=8, label="$w_k$")
-    ax[0].set_ylabel("input u(t) [V]")
-    ax[0].legend(loc="lower right")
-    ax[1].plot(result.t, result.y, lw=1)
-    ax[1].plot(np.arange(sc.pulses + 1) * sc.tau, result.remnant, "r.", ms=8, label=r"remnant $\gamma(w_k, I_k)$")
-    ax[1].axhline(result.gamma_d, color="k", ls="--", lw=1, label=r"$\gamma_d$")
-    ax[1].set_ylabel("output y(t) [nm]")
-    ax[1].legend(loc="lower right")
     kk = np.arange(sc.pulses + 1)
-    ax[2].stem(kk, result.error, basefmt="k-")
+    fig3 = is_fig3_scenario(sc)
+    pub = dict(fmt="s", mfc="none", mec="k", ecolor="0.55", ms=6, capsize=2, lw=0, elinewidth=1)
+    fig, ax = plt.subplots(3, 1, figsize=(8, 8.5), sharex=False)
+    ax[0].plot(result.t, result.u, lw=1, color="C0")
+    ax[0].plot((k + 0.5) * sc.tau, result.w, "r.", ms=8, label="$w_k$ (simulated)")
+    ax[1].plot(result.t, result.y, lw=1, color="C0")
+    ax[1].plot(kk * sc.tau, result.remnant, "r.", ms=8, label=r"remnant $\gamma_d + e_k$ (simulated)")
+    ax[1].axhline(result.gamma_d, color="k", ls="--", lw=1, label=r"$\gamma_d$")
+    ax[2].stem(kk, result.error, basefmt="k-", markerfmt="r.", linefmt="r-", label="$e_k$ (simulated)")
+    if fig3:
+        m = min(FIG3_E.size, sc.pulses + 1)
+        km = np.arange(m)
+        mw = min(FIG3_E.size, sc.pulses)
+        wmid = 0.5 * (FIG3_W_LO[:mw] + FIG3_W_HI[:mw])
+        wbar = 0.5 * (FIG3_W_HI[:mw] - FIG3_W_LO[:mw]) + FIG3_W_TOL
+        ax[0].errorbar((np.arange(mw) + 0.5) * sc.tau, wmid, yerr=wbar, label=f"Fig. 3 (digitised, ±{FIG3_W_TOL:g} V)",
+                       **pub)
+        ax[1].errorbar(km * sc.tau, result.gamma_d + FIG3_E[:m], yerr=FIG3_E_TOL,
+                       label=f"Fig. 3 (digitised, ±{FIG3_E_TOL:g} nm)", **pub)
+        ax[2].errorbar(km, FIG3_E[:m], yerr=FIG3_E_TOL, label=f"Fig. 3 (digitised, ±{FIG3_E_TOL:g} nm)", **pub)
+    ax[0].set_ylabel("input u(t) [V]")
+    ax[1].set_ylabel("output y(t) [nm]")
     ax[2].set_ylabel("$e_k$ [nm]")
-    ax[2].set_xlabel("k (pulses)")
+    ax[2].set_xlabel("k  ($e_0$: error of $I_0$; $e_k$: after pulse $k-1$)")
     for a in ax[:2]:
-        a.set_xlabel("t [s]")
-    fig.suptitle(f"Recursive remnant control, {result.material.name}: lambda = {result.lam:.3g}, "
-                 f"rule = {sc.rule}", fontsize=10)
+        a.set_xlabel("t [s]  (pulse k on [k, k + 1) s)")
+    for a in ax:
+        a.legend(loc="lower right", fontsize=8)
+        a.grid(alpha=0.3)
+    title = (f"Recursive remnant control, {result.material.name}: lambda = {result.lam:.3g}, rule = {sc.rule}, "
+             f"w0 = {sc.w0:g} V")
+    if fig3:
+        de, dw = fig3_misfit(result.w, result.error, result.lam) if sc.pulses >= FIG3_E.size - 1 else (None, None)
+        if de is not None:
+            title += f"\nagainst Fig. 3: max |e_k - e_k(fig)| = {np.abs(de).max():.1f} nm, " \
+                     f"max w_k misfit = {np.abs(dw).max():.1f} V (k = 0..20)"
+    fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -265,4 +335,6 @@ def with_overrides(scenario: PaperScenario, **kw) -> PaperScenario:
     return replace(scenario, **{k: v for k, v in kw.items() if v is not None})
 
 
-__all__ = ["PaperScenario", "PaperResult", "run_paper", "plot_paper", "sampled_train", "with_overrides"]
+__all__ = ["PaperScenario", "PaperResult", "run_paper", "plot_paper", "sampled_train", "with_overrides",
+           "is_fig3_scenario", "fig3_misfit", "fig3_amplitudes", "FIG3_E", "FIG3_W_LO", "FIG3_W_HI", "FIG3_E_TOL",
+           "FIG3_W_TOL", "PAPER_CONSTANTS", "PAPER_CONSTANTS_RTOL"]

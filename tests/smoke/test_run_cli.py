@@ -17,7 +17,7 @@ ny = 6
 pitch_mm = 1.0
 
 [material]
-name = "paper"
+name = "paper_ridge"
 gain_spread = 0.02
 
 [drivers]

@@ -35,8 +35,8 @@ from ..io.observers import ENGINE_STATE_FIELDS, Snapshot
 from ..io.record import ZarrRecorder, default_chunk_slots, jsonable, utc_now
 from ..mirror.arrayfile import ArraySpec
 from ..mirror.geometry import Layout, make_layout
-from ..mirror.model import Mirror, build_mirror, crosstalk_of, driver_table, faults_of, material_and_gain, wiring_of
-from ..preisach import ActuatorBank
+from ..mirror.model import (Mirror, build_mirror, crosstalk_of, driver_table, faults_of, initial_bank,
+                            material_and_gain, wiring_of)
 from ..preisach.bank import BankState
 from .plan import plan_run
 from .state import Plan
@@ -209,8 +209,7 @@ def run_segment_group(task: GroupTask) -> dict:
     n, D = mirror.channels, mirror.drivers
     c1, d1 = c0 + n, d0 + D
     plan = task.plan
-    bank = ActuatorBank(mirror.material, n, initial="negative", gain=mirror.gain)
-    bank.pulse(np.full(n, mirror.clamp[1]))  # the reset of plan_run
+    bank = initial_bank(mirror)  # the initial state of plan_run (controller.initial)
     run = start_run(mirror, plan, bank, seed=noise_seed(task.seed, c0))
     t_setup = time.perf_counter() - t0
     writer = _ShardWriter(task.store, c0, d0, d1, task.shard_slots) if task.store else None

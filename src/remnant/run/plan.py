@@ -6,9 +6,9 @@ import numpy as np
 
 from ..errors import InputError
 from ..mirror.arrayfile import ArraySpec
-from ..mirror.model import Mirror
+from ..mirror.model import Mirror, initial_bank, initial_interface, remnant_curve
 from ..mirror.targets import parse_target, solve_remnants
-from ..preisach import ActuatorBank, Interface
+from ..preisach import ActuatorBank
 from ..preisach.theory import check_conditions, sector_bounds
 from .state import Plan
 
@@ -31,23 +31,19 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,
     mat = mirror.material
     lo, hi = mirror.clamp
     N = mirror.channels
-    bank = ActuatorBank(mat, N, initial="negative", gain=mirror.gain)
-    bank.pulse(np.full(N, hi))
+    bank = initial_bank(mirror)  # controller.initial: the reset pulse, or the array's I0
     if mirror.dead.any():  # a stuck actuator keeps its reset remnant whatever it is sent
         stuck = bank.output
         bank.gain[mirror.dead] = 0.0
         bank.offset[mirror.dead] = stuck[mirror.dead]
-    # the nominal remnant curve from the reset state (gain 1): flat for w >= 0, falling to beta2
-    curve_w = np.linspace(lo, 0.0, 513)
-    probe = ActuatorBank(mat, curve_w.size, initial="negative")
-    probe.pulse(np.full(curve_w.size, hi))
-    curve_g = probe.pulse(curve_w)
+    # the nominal remnant curve from the initial state (gain 1); after the reset: flat for w >= 0
+    curve_w, curve_g = remnant_curve(mirror)
     g_lo, g_hi = float(curve_g.min()), float(curve_g.max())
     # the remnant curve flattens at its ends (near beta2 almost nothing is left to switch),
     # where a fixed gain crawls: aim a small margin inside them
     margin = REACH_MARGIN * (g_hi - g_lo)
     reachable = np.stack([mirror.gain * (g_lo + margin), mirror.gain * (g_hi - margin)], axis=1)
-    report = check_conditions(mat, Interface([hi, 0.0]), hi, lo)
+    report = check_conditions(mat, initial_interface(mirror), hi, lo)
     sign = report.sign if report.sign else (1 if curve_g[-1] >= curve_g[0] else -1)
     bounds = sector_bounds(mat, alpha2=hi, beta2=lo)
     slope_max = max(abs(bounds.gamma2_plus), abs(bounds.gamma1_minus), abs(bounds.gamma1_plus),

@@ -21,7 +21,7 @@ from ..control.scheduler import (
 from ..declare import pack
 from ..errors import InputError
 from ..io.observers import SlotBlock, Traces
-from ..mirror.model import Mirror
+from ..mirror.model import Mirror, first_amplitudes
 from ..mirror.targets import rms
 from ..preisach import ActuatorBank
 from ..preisach.signals import triangle_phase, triangle_train
@@ -135,8 +135,7 @@ def start_run(mirror: Mirror, plan: Plan, bank: ActuatorBank, seed: int = 0, tra
     N = mirror.channels
     tol = float(c["tol_nm"])
     sensor = sensor_params(mirror.spec)
-    order = np.argsort(plan.curve_gamma)
-    w0 = np.interp(plan.remnant_target, plan.curve_gamma[order], plan.curve_w[order])
+    w0 = first_amplitudes(mirror, plan.remnant_target, plan.curve_w, plan.curve_gamma)  # controller.first
     y0 = np.empty(N)
     _sense_many(seed, 0, bank.output, sensor, y0)  # the same sensor as in the slots, at slot 0
     e0 = y0 - plan.remnant_target

@@ -276,8 +276,9 @@ def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, 
     pulse wipes out ``t`` (when on its side) and every further pair whose
     maximum it reaches, and ``w`` becomes the new top: one Everett value for
     its partial sum and one for the remnant ``P[K] + 2 E(0, w)``, both with
-    the cell of ``w``. The remnant is kept in a register between pulses.
-    Whenever a precondition of this reasoning fails (zero not strictly
+    the cell of ``w``. The two cases share one branch-free path (a minor
+    loop rewrites the top it keeps), so the only data-dependent branch left
+    is the wipe-out loop. Whenever a precondition of this reasoning fails (zero not strictly
     inside the input range, ``w`` or ``t`` exactly at zero, a stack within
     two slots of its capacity, a saturating pulse from ``K = 0``), the
     pulse goes through :func:`_pulse_general`. Both give the same stack,

@@ -25,6 +25,7 @@ from __future__ import annotations
 import os
 
 import numba
+
 from .errors import InputError
 
 FASTMATH = frozenset({"nsz", "arcp", "contract", "afn"})

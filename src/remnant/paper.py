@@ -11,11 +11,11 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .control import ControlTrace, RemnantController
+from .errors import InputError
 from .preisach import ActuatorBank, Interface, Material
 from .preisach import materials as _materials
 from .preisach.signals import triangle_phase, triangle_train
 from .preisach.theory import check_conditions, lambda_bound, remnant_range, sector_bounds
-from .errors import InputError
 
 #: The paper's Fig. 3, digitised pulse by pulse from the authors' published image (see
 #: ``NOTES-paper.md``), index k = 0..20. ``FIG3_E[0]`` is the error of ``I0`` before any pulse;

@@ -1,7 +1,8 @@
 """Hypothesis properties of the engine: the Preisach memory rules and API invariants."""
 
 import numpy as np
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from reference import RelayGrid
 from remnant import ActuatorBank, Material

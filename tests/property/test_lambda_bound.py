@@ -15,11 +15,11 @@ one strongly peaked row inside Q, so that the actual remnant slope reaches Gamma
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from remnant import ActuatorBank, Interface, Material
 from remnant.preisach import theory as T
-
 
 pytestmark = pytest.mark.usefixtures("one_numba_thread")
 

@@ -10,9 +10,9 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from remnant.control.scheduler import ACTIVE, CONVERGED, EXHAUSTED
 from remnant.mirror.arrayfile import validate
 from remnant.mirror.model import build_mirror
-from remnant.control.scheduler import ACTIVE, CONVERGED, EXHAUSTED
 from remnant.shaping import plan_run, shape, start_run
 
 

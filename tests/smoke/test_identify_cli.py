@@ -14,12 +14,14 @@ from remnant.preisach import ActuatorBank, Material
 def _loop_file(path):
     m = Material.from_function(lambda a, b: 0.02 * np.exp(-((a - 20) ** 2 + (b + 10) ** 2) / 2000), -100, 100, 8)
     turns = [0, 90, -90, 40, -30, 0]
-    u = np.concatenate([np.linspace(a, b, 25, endpoint=False) for a, b in zip(turns[:-1], turns[1:])]) + 0.3
+    legs = [np.linspace(a, b, 25, endpoint=False) for a, b in zip(turns[:-1], turns[1:], strict=True)]
+    u = np.concatenate(legs) + 0.3
     bank = ActuatorBank(m, 1)
     bank.apply(u[None, :])
     y = bank.apply(u[None, :])[0]
     y -= y[0]
-    path.write_text("# synthetic\nvoltage_V,displacement_nm\n" + "".join(f"{a:.6f},{b:.9f}\n" for a, b in zip(u, y)))
+    rows = "".join(f"{a:.6f},{b:.9f}\n" for a, b in zip(u, y, strict=True))
+    path.write_text("# synthetic\nvoltage_V,displacement_nm\n" + rows)
     return path
 
 

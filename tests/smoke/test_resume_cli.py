@@ -14,8 +14,7 @@ import time
 
 import pytest
 
-from resume_helpers import (TARGET, assert_same_store, cli, driver, pointer, root_attrs, wait_for,
-                            write_inputs)
+from resume_helpers import TARGET, assert_same_store, cli, driver, pointer, root_attrs, wait_for, write_inputs
 
 DELAY = 0.02  # seconds of sleep after every chunk of 8 slots: a run lasts about 2 s
 RNG_SEED = int(os.environ.get("REMNANT_TEST_SEED", time.time_ns() % 100000))
@@ -94,14 +93,16 @@ def test_resume_errors_are_one_line(work, tmp_path):
     assert r.returncode == 2 and "Error:" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
-def test_ctrl_c_marks_failed_and_prints_resume_hint(work):
-    """SIGINT to `remnant run`: store failed with the reason, one hint line, then resume completes it."""
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_marks_failed_and_prints_resume_hint(work, sig):
+    """SIGINT or SIGTERM to `remnant run`: store failed with the reason, one hint line, exit 130, then resume
+    completes it."""
     folder, _, _ = work
     args = ["run", "array.toml", "--target", TARGET, "--seed", "7", "--noise", "3", "--quiet"]
-    ref = os.path.join(folder, "cli-ref.zarr")
+    ref = os.path.join(folder, f"cli-ref-{int(sig)}.zarr")
     r = cli(folder, *args, "--out", ref)
     assert r.returncode == 1, r.stderr  # noise 3 nm > tol: it ends without converging
-    store = os.path.join(folder, "cli-int.zarr")
+    store = os.path.join(folder, f"cli-int-{int(sig)}.zarr")
     for delay in (0.05, 0.0, 0.0):
         if os.path.exists(store):
             shutil.rmtree(store)
@@ -109,16 +110,41 @@ def test_ctrl_c_marks_failed_and_prints_resume_hint(work):
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         assert wait_for(lambda: pointer(store) is not None, p, step=0.002)
         time.sleep(delay)
-        p.send_signal(signal.SIGINT)
+        p.send_signal(sig)
         out, err = p.communicate(timeout=60)
         if root_attrs(store)["status"] != "complete":
             break
     else:
         pytest.skip("the run always ended before SIGINT arrived")
     a = root_attrs(store)
-    assert p.returncode != 0
-    assert a["status"] == "failed" and "interrupted" in a["reason"], a.get("reason")
+    assert p.returncode == 130, (p.returncode, err)
+    assert a["status"] == "failed" and f"interrupted ({signal.Signals(sig).name})" in a["reason"], a.get("reason")
     assert f"remnant resume {store}" in err and err.strip().count("\n") == 0, err
     r = cli(folder, "resume", store, "--quiet")
     assert r.returncode == 1, r.stderr  # the same unconverged end as the reference
     assert_same_store(ref, store)
+
+
+def test_a_second_writer_is_refused_and_the_store_survives(work):
+    """`remnant run --overwrite` on a store another process holds: exit 2 naming the holder; nothing emptied."""
+    from remnant.io.lock import StoreLock
+
+    folder, ref, _ = work
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom remnant.io.lock import StoreLock\n"
+                               "lock = StoreLock(sys.argv[1]).acquire(); print('held', flush=True); time.sleep(60)", ref],
+                              cwd=folder, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        before = sorted(os.listdir(ref))
+        for cmd in (["run", "array.toml", "--target", TARGET, "--quiet", "--overwrite", "--out", ref],
+                    ["resume", ref]):
+            r = cli(folder, *cmd)
+            assert r.returncode == 2, (cmd, r.stdout, r.stderr)
+            assert f"pid {holder.pid}" in r.stderr and "in use by another remnant process" in r.stderr, r.stderr
+            assert r.stderr.strip().count("\n") == 0, r.stderr
+        assert sorted(os.listdir(ref)) == before and root_attrs(ref)["status"] == "complete"
+    finally:
+        holder.kill()
+        holder.wait()
+    with StoreLock(ref) as lock:  # the killed holder's lock is stale: taken over
+        assert lock.stale is not None and lock.stale["pid"] == holder.pid

@@ -1,15 +1,18 @@
 """The ``remnant`` command line. Commands stay thin; only here do errors become exit codes.
 
 Exit codes: 0 success, 1 a run that ended without converging, 2 bad usage or
-input (one line on stderr, no traceback), 3 a bug in remnant (its traceback, and a request to report it).
+input (one line on stderr, no traceback), 3 a bug in remnant (its traceback, and a request to report it),
+130 interrupted by SIGINT (Ctrl-C) or SIGTERM (every command; a run's store is marked failed and can be resumed).
 """
 
 from __future__ import annotations
 
+import os
 import sys
 
 import click
 
+from .._signals import EXIT_INTERRUPTED, interruptible
 from ..errors import RemnantError
 from .formatting import _dump_json, _format_value, _print_result
 
@@ -329,28 +332,61 @@ def _run_local(spec, target, seed, clamp, traced, out_path, no_store, overwrite,
     from ..io.observers import Broadcast
     from ..shaping import shape
 
-    observers = []
-    if out_path and not no_store:
-        from ..io.record import ZarrRecorder
+    store = out_path if out_path and not no_store else None
+    if store and rrd_path and os.path.abspath(rrd_path) == os.path.abspath(store):
+        raise UserError(f"--rrd and --out name the same path {store}: give the recording another name, "
+                        f"e.g. --rrd {os.path.splitext(store)[0]}.rrd")
+    with _store_lock(store):  # one writer per store, held for the whole run (before --overwrite empties it)
+        observers = []
+        if store:
+            from ..io.record import ZarrRecorder
 
-        observers.append(ZarrRecorder(out_path, overwrite=overwrite))
-    if rrd_path or spawn or connect:
-        if rrd_path:
-            _check_writable(rrd_path)
-        from ..io.viewer import RerunViewer
+            observers.append(ZarrRecorder(store, overwrite=overwrite))
+        if rrd_path or spawn or connect:
+            if rrd_path:
+                _check_writable(rrd_path)
+            from ..io.viewer import RerunViewer
 
-        observers.append(RerunViewer(rrd=rrd_path, spawn=spawn, connect=connect))
-    progress = _Progress(enabled=not quiet and not as_json and sys.stderr.isatty())
-    with Broadcast(observers) as obs:
-        try:
-            return shape(spec, target, seed=seed, observer=obs, progress=progress, clamp_target=clamp,
-                         traced=traced)
-        except KeyboardInterrupt:
-            progress.close()
-            raise UserError(f"interrupted; the store {out_path} is marked failed; continue it with "
-                            f"`remnant resume {out_path}`" if out_path and not no_store else "interrupted") from None
-        finally:
-            progress.close()
+            observers.append(RerunViewer(rrd=rrd_path, spawn=spawn, connect=connect))
+        progress = _Progress(enabled=not quiet and not as_json and sys.stderr.isatty())
+        with Broadcast(observers) as obs:
+            try:
+                return shape(spec, target, seed=seed, observer=obs, progress=progress, clamp_target=clamp,
+                             traced=traced)
+            except KeyboardInterrupt as exc:
+                progress.close()
+                raise _interrupted(exc, store) from None
+            finally:
+                progress.close()
+
+
+def _store_lock(store):
+    """The store's one-writer lock (:mod:`remnant.io.lock`), or nothing when there is no store."""
+    import contextlib
+
+    if not store:
+        return contextlib.nullcontext()
+    from ..io.lock import StoreLock
+
+    return StoreLock(store)
+
+
+class Interrupted(click.ClickException):
+    """A run ended by SIGINT or SIGTERM: one line, the resume hint, exit status 130 for every command."""
+
+    exit_code = EXIT_INTERRUPTED
+
+    def show(self, file=None):
+        click.echo(f"Interrupted: {self.format_message()}", err=True, file=file)
+
+
+def _interrupted(exc: KeyboardInterrupt, store) -> Interrupted:
+    from .._signals import signal_name
+
+    sig = signal_name(getattr(exc, "signum", 2))
+    if store:
+        return Interrupted(f"{sig}; the store {store} is marked failed; continue it with `remnant resume {store}`")
+    return Interrupted(sig)
 
 
 def _run_dask(spec, target, seed, clamp, address, segments_per_task, out_path, overwrite):
@@ -358,16 +394,19 @@ def _run_dask(spec, target, seed, clamp, address, segments_per_task, out_path, o
     from ..scale.distributed import dask_client, parse_dask, shape_dask
 
     parse_dask(address)  # bad address: exit 2 before any cluster starts
-    if out_path:
-        from ..io.paths import check_store_target
+    with _store_lock(out_path):
+        if out_path:
+            from ..io.paths import check_store_target
 
-        check_store_target(out_path, overwrite)
-    try:
-        with dask_client(address) as client:
-            return shape_dask(spec, target, seed, client=client, store=out_path, overwrite=overwrite,
-                              group_segments=segments_per_task, clamp_target=clamp)
-    except OSError as exc:
-        raise UserError(f"cannot use the Dask scheduler {address}: {exc}") from None
+            check_store_target(out_path, overwrite)
+        try:
+            with dask_client(address) as client:
+                return shape_dask(spec, target, seed, client=client, store=out_path, overwrite=overwrite,
+                                  group_segments=segments_per_task, clamp_target=clamp)
+        except OSError as exc:
+            raise UserError(f"cannot use the Dask scheduler {address}: {exc}") from None
+        except KeyboardInterrupt as exc:
+            raise _interrupted(exc, out_path) from None
 
 
 def _cold_cache_note() -> None:
@@ -664,16 +703,16 @@ def resume_cmd(store, as_json, quiet):
     from ..io.record import open_run
     from ..shaping import resume_run
 
-    before = open_run(store)  # missing or not a run store: exit 2
-    if before.status == "complete":
-        raise UserError(f"run store {store} is complete: there is nothing to resume")
+    open_run(store)  # missing or not a run store: exit 2
     progress = _Progress(enabled=not quiet and not as_json and sys.stderr.isatty())
     try:
-        result = resume_run(store, progress=progress)
-    except KeyboardInterrupt:
+        with _store_lock(store):  # no other run or resume may write it meanwhile
+            if open_run(store).status == "complete":
+                raise UserError(f"run store {store} is complete: there is nothing to resume")
+            result = resume_run(store, progress=progress)
+    except KeyboardInterrupt as exc:
         progress.close()
-        raise UserError(f"interrupted; the store {store} is marked failed; continue it with "
-                        f"`remnant resume {store}`") from None
+        raise _interrupted(exc, store) from None
     finally:
         progress.close()
     if result is None:
@@ -696,10 +735,11 @@ def main(argv=None):
     Anything else is a bug: its traceback, a line asking to report it, exit 3.
     """
     try:
-        cli.main(args=argv, prog_name="remnant", standalone_mode=False)
-    except click.exceptions.Abort:
-        click.echo("Aborted.", err=True)
-        sys.exit(130)
+        with interruptible():  # SIGTERM (a batch scheduler's stop) ends a run like Ctrl-C
+            cli.main(args=argv, prog_name="remnant", standalone_mode=False)
+    except (click.exceptions.Abort, KeyboardInterrupt):
+        click.echo("Interrupted.", err=True)
+        sys.exit(EXIT_INTERRUPTED)
     except click.ClickException as exc:
         exc.show()
         sys.exit(exc.exit_code)

@@ -33,8 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import InputError
 from .._jit import inline_kernel, parallel_kernel, prange
+from ..errors import InputError
 from ..preisach import ActuatorBank
 from ..preisach.kernels import _clip, _everett, _move
 

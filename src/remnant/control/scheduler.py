@@ -417,7 +417,7 @@ class SchedulerState:
     reentries: np.ndarray = array_field("int64", ("segment",), "1", "converged channels pushed out again")
     slot: int = 0
 
-    def copy(self) -> "SchedulerState":
+    def copy(self) -> SchedulerState:
         return SchedulerState(**{f.name: (getattr(self, f.name).copy() if f.name != "slot" else self.slot)
                                  for f in fields(self)})
 

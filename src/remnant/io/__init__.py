@@ -6,8 +6,17 @@ The engine and the scheduler never import this package's ``record`` or
 lazily so that importing ``remnant.io`` stays cheap.
 """
 
-from .observers import (Broadcast, CollectingObserver, NullObserver, Observer, RunInfo, RunSummary,
-                        SlotBlock, Snapshot, Traces)
+from .observers import (
+    Broadcast,
+    CollectingObserver,
+    NullObserver,
+    Observer,
+    RunInfo,
+    RunSummary,
+    SlotBlock,
+    Snapshot,
+    Traces,
+)
 
 __all__ = ["Broadcast", "CollectingObserver", "NullObserver", "Observer", "RunInfo", "RunSummary",
            "SlotBlock", "Snapshot", "Traces", "ZarrRecorder", "RunStore", "open_run",

@@ -27,7 +27,7 @@ import json
 import os
 import socket
 import sys
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 __all__ = ["StoreLock", "StoreLockedError", "lock_path"]
 
@@ -126,7 +126,7 @@ class StoreLock:
         previous = _read_holder(fd)
         self.stale = previous or None
         me = {"pid": os.getpid(), "host": socket.gethostname(),
-              "started_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+              "started_at": datetime.now(UTC).isoformat(timespec="seconds"),
               "command": " ".join(os.path.basename(a) if i == 0 else a for i, a in enumerate(sys.argv))[:500]}
         os.ftruncate(fd, 0)
         os.pwrite(fd, json.dumps(me).encode("utf-8"), 0)

@@ -20,8 +20,9 @@ exception to the run.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Iterable, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -188,7 +189,7 @@ class RunSummary:
                "reentries", "unreachable")
 
     @classmethod
-    def of(cls, result, engine_state: dict | None = None, controller_state: dict | None = None) -> "RunSummary":
+    def of(cls, result, engine_state: dict | None = None, controller_state: dict | None = None) -> RunSummary:
         """The summary of a complete run from its result (a :class:`remnant.shaping.ShapingResult`).
 
         The one builder, for threaded and segmented runs alike; ``engine_state`` and

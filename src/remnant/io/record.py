@@ -62,12 +62,10 @@ import json
 import math
 import os
 import warnings
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 import numpy as np
 
-from .observers import (SLOT_FIELDS_2D, NullObserver, RunInfo, RunSummary, SlotBlock,
-                        Snapshot, Traces)
 from ..control.scheduler import SchedulerState
 from ..declare import array_fields
 from ..errors import InputError
@@ -78,9 +76,10 @@ from .checkpoints import load_checkpoint as _load_checkpoint
 from .checkpoints import read_checkpoint_pointer
 from .checkpoints import remove_partials as _remove_partials
 from .checkpoints import write_pointer as _write_pointer
-from .layout import FINAL, SLOT_1D, SLOT_2D, FORMAT, FORMAT_VERSION
-from .reader import RunStore, open_run, read_controller_state, read_engine_state  # re-exported: the reader
+from .layout import FINAL, FORMAT, FORMAT_VERSION, SLOT_1D, SLOT_2D
+from .observers import SLOT_FIELDS_2D, NullObserver, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
 from .paths import check_store_target
+from .reader import RunStore, open_run, read_controller_state, read_engine_state  # re-exported: the reader
 
 __all__ = ["ZarrRecorder", "RunStore", "open_run", "read_engine_state", "read_controller_state",
            "read_checkpoint_pointer", "FORMAT", "FORMAT_VERSION"]
@@ -90,7 +89,7 @@ _CHUNKS_PER_SHARD = 8
 
 
 def utc_now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+    return datetime.now(UTC).isoformat(timespec="seconds")
 
 
 def _json_default(obj):
@@ -508,7 +507,7 @@ class ZarrRecorder(NullObserver):
         return out
 
     @classmethod
-    def resume_from(cls, path) -> "ZarrRecorder":
+    def resume_from(cls, path) -> ZarrRecorder:
         """A recorder that continues the run store at ``path`` from its last checkpoint.
 
         Its :attr:`resume_state` holds the checkpoint (``meta``, ``engine``, ``trace_engine``,

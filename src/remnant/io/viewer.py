@@ -48,8 +48,8 @@ from urllib.parse import urlparse
 
 import numpy as np
 
-from .observers import NullObserver, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
 from ..errors import InputError
+from .observers import NullObserver, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
 
 __all__ = ["RerunViewer", "replay", "default_blueprint", "diverging_rgba", "display_available",
            "DEFAULT_URL", "DEFAULT_TIMELINE", "MAX_DRIVER_SERIES", "MAX_CHANNEL_MARKS", "WORST_CHANNELS",

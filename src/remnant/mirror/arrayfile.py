@@ -9,10 +9,13 @@ from __future__ import annotations
 import difflib
 import math
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
+
 from ..errors import InputError
+
 
 def _arrays_dir() -> Path:
     """The shipped arrays: inside the installed package, or ``arrays/`` of a source checkout."""
@@ -202,7 +205,7 @@ class ArraySpec:
             p = self.source.parent / p
         return p
 
-    def with_changes(self, **sections) -> "ArraySpec":
+    def with_changes(self, **sections) -> ArraySpec:
         """A copy with some keys replaced, e.g. ``with_changes(controller={"rule": "secant"})``, re-validated."""
         data = self.as_dict()
         for sec, keys in sections.items():

@@ -7,13 +7,13 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from ..errors import InputError
 from ..preisach import ActuatorBank, Interface, Material
 from ..preisach import materials as _materials
 from .arrayfile import ArraySpec
 from .geometry import Layout, make_layout
 from .influence import gaussian_influence, load_influence
 from .targets import PixelGrid, pixel_grid
-from ..errors import InputError
 
 
 @dataclass(frozen=True)

@@ -11,9 +11,9 @@ import scipy.sparse as sp
 from scipy.optimize import lsq_linear
 
 from .._blas import one_blas_thread
+from ..errors import InputError
 from . import zernike
 from .geometry import Layout
-from ..errors import InputError
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from math import factorial
 
 import numpy as np
+
 from ..errors import InputError
 
 MAX_NOLL = 1000
@@ -58,7 +59,7 @@ def parse_modes(spec: str) -> dict[int, float]:
     for term in terms:
         key, sep, val = term.partition("=")
         key = key.strip()
-        if not sep or not key[:1] in ("Z", "z") or not key[1:].isdigit():
+        if not sep or key[:1] not in ("Z", "z") or not key[1:].isdigit():
             raise InputError(f"cannot read Zernike term {term!r}; write it like Z4=120 (Noll index = nm RMS)")
         j = int(key[1:])
         noll_to_nm(j)

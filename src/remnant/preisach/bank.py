@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
-from typing import Sequence
 
 import numpy as np
 
-from ..declare import array_field, pack_type
 from .._jit import set_threads
+from ..declare import array_field, pack_type
+from ..errors import InputError, InputTypeError
 from . import kernels as K
 from .material import Material
-from ..errors import InputError, InputTypeError
 
 DEFAULT_CAPACITY = 32
 
@@ -87,7 +87,7 @@ InitialState = str | Interface | Sequence[Interface]
 
 
 
-def checked_interface(name: str, value, u_min: float, u_max: float) -> "Interface":
+def checked_interface(name: str, value, u_min: float, u_max: float) -> Interface:
     """``value`` if it is an :class:`Interface` valid on ``[u_min, u_max]``; a one-line input error otherwise."""
     if not isinstance(value, Interface):
         raise InputTypeError(f"{name} must be a remnant.Interface, got {type(value).__name__}")
@@ -126,7 +126,7 @@ class BankState:
     last: np.ndarray = array_field("float64", ("channel",), "V", "last applied (clipped) input")
     drops: np.ndarray = array_field("int64", ("channel",), "1", "inner loops dropped on a full stack")
 
-    def copy(self) -> "BankState":
+    def copy(self) -> BankState:
         return BankState(*(getattr(self, f.name).copy() for f in fields(self)))
 
     @property
@@ -290,7 +290,7 @@ class ActuatorBank:
         return self.state
 
     @classmethod
-    def from_state(cls, material: Material, state: BankState, gain=None, offset=None) -> "ActuatorBank":
+    def from_state(cls, material: Material, state: BankState, gain=None, offset=None) -> ActuatorBank:
         """Rebuild a bank from a saved :class:`BankState` (validated, then copied)."""
         count, capacity = np.shape(state.stack)
         bank = cls(material, count, gain=gain, offset=offset, capacity=capacity)
@@ -450,7 +450,7 @@ class ActuatorBank:
         s = self.state
         return {"drops": int(s.drops.sum()), "max_depth": int(s.depth.max()), "capacity": self.capacity}
 
-    def subset(self, channels) -> "ActuatorBank":
+    def subset(self, channels) -> ActuatorBank:
         """An independent bank of some actuators (their state, gain and offset copied)."""
         idx = self._channels(channels)
         new = object.__new__(ActuatorBank)
@@ -461,7 +461,7 @@ class ActuatorBank:
                               s.drops[idx].copy())
         return new
 
-    def copy(self) -> "ActuatorBank":
+    def copy(self) -> ActuatorBank:
         """An independent copy (state, gain and offset are copied; the material is shared)."""
         new = object.__new__(ActuatorBank)
         new.material = self.material

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -80,7 +80,7 @@ class Material:
     name: str = ""
 
     @classmethod
-    def from_weights(cls, mu, u_min: float, u_max: float, name: str = "") -> "Material":
+    def from_weights(cls, mu, u_min: float, u_max: float, name: str = "") -> Material:
         """Material from an (n, n) weight array whose upper triangle is ignored.
 
         Raises
@@ -114,7 +114,7 @@ class Material:
     @classmethod
     def from_function(
         cls, f: Callable[[np.ndarray, np.ndarray], np.ndarray], u_min: float, u_max: float, n: int, name: str = ""
-    ) -> "Material":
+    ) -> Material:
         """Material from a density ``f(alpha, beta)`` (output per input squared).
 
         Each off-diagonal cell gets ``f`` at its centre times ``du**2``; the
@@ -225,7 +225,7 @@ class Material:
         return path
 
     @classmethod
-    def load(cls, path) -> "Material":
+    def load(cls, path) -> Material:
         """Read a material written by :meth:`save`. Raises ``ValueError`` on a bad file."""
         path = Path(path)
         if not path.is_file():

@@ -22,12 +22,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InputError, InputTypeError
+from ..validate import positive as _positive
+from ..validate import real as _real
 from .bank import Interface
 from .material import Material
 from .shipped import paper_ridge, pnzt
-from ..validate import positive as _positive
-from ..validate import real as _real
-from ..errors import InputError, InputTypeError
 
 __all__ = [
     "classical",

@@ -37,19 +37,18 @@ there and are left out. ``P_mu`` is taken as the material's input square
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Optional, Sequence
 
 import numpy as np
 
+from ..errors import InputError, InputTypeError
 from ..validate import real as _real
 from .bank import ActuatorBank, Interface, checked_interface
 from .material import Material
-from .sectors import SectorBounds
+from .sectors import SectorBounds, overlapping_cells
 from .sectors import check_box as _box
-from .sectors import overlapping_cells
 from .sectors import sector_bounds as _sector_bounds
-from ..errors import InputError, InputTypeError
 
 __all__ = [
     "SectorBounds",
@@ -77,8 +76,8 @@ def _material(material) -> Material:
 # ---------------------------------------------------------------------------
 # Prop. 3.2 / 3.3: sector bounds (computed in .sectors; checked here)
 # ---------------------------------------------------------------------------
-def sector_bounds(material: Material, alpha2: Optional[float] = None,
-                  beta2: Optional[float] = None) -> SectorBounds:
+def sector_bounds(material: Material, alpha2: float | None = None,
+                  beta2: float | None = None) -> SectorBounds:
     """Sector bounds ``Gamma`` of Prop. 3.2, or ``Gamma^Q`` of Prop. 3.3 when a box is given.
 
     The type-checked entry point of :func:`remnant.preisach.sectors.sector_bounds`, which documents
@@ -334,7 +333,7 @@ def _sign_of_bounds(b: SectorBounds) -> int:
     return 0
 
 
-def lambda_bound(bounds: SectorBounds, sign: Optional[int] = None) -> float:
+def lambda_bound(bounds: SectorBounds, sign: int | None = None) -> float:
     """Largest admissible adaptation gain of Prop. 4.2: ``lambda < 2 / max{Gamma_{2+}^Q, Gamma_{1-}^Q}``.
 
     Parameters
@@ -409,8 +408,8 @@ class ConditionReport:
     sign: int
     failures: list
     bounds: SectorBounds
-    remnant_range: Optional[RemnantRange]
-    lambda_max: Optional[float]
+    remnant_range: RemnantRange | None
+    lambda_max: float | None
     conditioning: tuple = field(default=())
 
     def __str__(self) -> str:
@@ -419,8 +418,8 @@ class ConditionReport:
 
 
 def check_conditions(material: Material, I0: Interface, alpha2: float, beta2: float, *,
-                     gamma_d: Optional[float] = None, w0: Optional[float] = None,
-                     gain: Optional[float] = None) -> ConditionReport:
+                     gamma_d: float | None = None, w0: float | None = None,
+                     gain: float | None = None) -> ConditionReport:
     """Check the hypotheses of Prop. 3.3 (and optionally Prop. 4.2) and name what fails.
 
     Checks

@@ -133,7 +133,12 @@ def drive(run: Run, obs, chunk: int, snapshot_every: int, next_snap: int, progre
             obs.finish(run_summary(run, result))
     except BaseException as exc:
         if obs is not None and hasattr(obs, "fail"):
-            reason = "interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
+            if isinstance(exc, KeyboardInterrupt):
+                from .._signals import signal_name
+
+                reason = f"interrupted ({signal_name(getattr(exc, 'signum', 2))})"
+            else:
+                reason = f"{type(exc).__name__}: {exc}"
             obs.fail(reason)
         raise
     return result

@@ -35,8 +35,16 @@ from ..io.observers import ENGINE_STATE_FIELDS, Snapshot
 from ..io.record import ZarrRecorder, default_chunk_slots, jsonable, utc_now
 from ..mirror.arrayfile import ArraySpec
 from ..mirror.geometry import Layout, make_layout
-from ..mirror.model import (Mirror, build_mirror, crosstalk_of, driver_table, faults_of, initial_bank,
-                            material_and_gain, wiring_of)
+from ..mirror.model import (
+    Mirror,
+    build_mirror,
+    crosstalk_of,
+    driver_table,
+    faults_of,
+    initial_bank,
+    material_and_gain,
+    wiring_of,
+)
 from ..preisach.bank import BankState
 from .plan import plan_run
 from .state import Plan

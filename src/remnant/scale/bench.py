@@ -62,7 +62,8 @@ class RelayGridBaseline:
 def bench_material(n: int = 128) -> Material:
     """A sign-indefinite smooth material on [-1, 1] for benchmarking."""
     def f(a, b):
-        return np.exp(-((a - 0.3) ** 2 + (b + 0.3) ** 2) / 0.2) - 0.4 * np.exp(-((a + 0.5) ** 2 + (b + 0.8) ** 2) / 0.05)
+        return (np.exp(-((a - 0.3) ** 2 + (b + 0.3) ** 2) / 0.2)
+                - 0.4 * np.exp(-((a + 0.5) ** 2 + (b + 0.8) ** 2) / 0.05))
     return Material.from_function(f, -1.0, 1.0, n, name="bench")
 
 
@@ -533,8 +534,8 @@ def bench_scaling(sizes=(100, 1000, 10_000, 100_000, 1_000_000), threads=(1, 2),
 
     Parallel efficiency = rate(max threads) / (max threads * rate(1 thread)).
     """
-    from ..shaping import plan_run, start_run
     from ..mirror.model import build_mirror
+    from ..shaping import plan_run, start_run
 
     material = bench_material(n)
     rows = []

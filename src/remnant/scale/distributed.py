@@ -28,8 +28,18 @@ from ..io.paths import check_store_target
 from ..mirror.arrayfile import ArraySpec
 from ..mirror.model import build_mirror
 from ..run.drive import run_info, scenario_of
-from ..run.parts import (GroupTask, SegmentedRecorder, assemble, default_group_size, noise_seed, part_tasks,
-                         run_segment_group, segment_groups, shape_segments, sub_mirror)
+from ..run.parts import (
+    GroupTask,
+    SegmentedRecorder,
+    assemble,
+    default_group_size,
+    noise_seed,
+    part_tasks,
+    run_segment_group,
+    segment_groups,
+    shape_segments,
+    sub_mirror,
+)
 from ..run.plan import plan_run
 from ..run.step import DEFAULT_CHUNK, start_run
 from .sweep import SWEEP_KEYS, SWEEP_METRICS, load_sweep, plot_sweep, run_sweep, sweep_point, write_sweep_table

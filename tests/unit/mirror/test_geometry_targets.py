@@ -8,7 +8,6 @@ from remnant.mirror.geometry import make_layout
 from remnant.mirror.influence import gaussian_influence, gaussian_sigma
 from remnant.mirror.targets import parse_target, pixel_grid, solve_remnants
 
-
 # -- layouts --------------------------------------------------------------------------------
 
 

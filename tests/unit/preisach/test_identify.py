@@ -18,7 +18,8 @@ GRID = (-1.0, 1.0)
 def _sweep(turns, step=0.037):
     """Piecewise-linear periodic input through ``turns`` from 0 back to (just before) 0."""
     pts = [0.0] + list(turns) + [0.0]
-    seg = [np.linspace(a, b, max(2, int(abs(b - a) / step)), endpoint=False) for a, b in zip(pts[:-1], pts[1:])]
+    seg = [np.linspace(a, b, max(2, int(abs(b - a) / step)), endpoint=False)
+           for a, b in zip(pts[:-1], pts[1:], strict=True)]
     return np.concatenate(seg) + 1e-3  # off the grid nodes
 
 
@@ -40,7 +41,7 @@ def _material(signed: bool, seed: int = 1) -> Material:
 
 
 def _loops(m):
-    return [(u, _simulate(m, u, off)) for u, off in zip(LOOPS, (0.3, -1.2, 2.0))]
+    return [(u, _simulate(m, u, off)) for u, off in zip(LOOPS, (0.3, -1.2, 2.0), strict=True)]
 
 
 def test_design_matches_engine():
@@ -58,7 +59,7 @@ def test_recovers_synthetic_material(signed, method):
     res = identify(data, levels=N, method=method, grid=GRID,
                    bounds=(-2.0, 2.0) if method == "bounded" else None)
     scale = max(np.abs(y).max() for _, y in data)
-    for lf, (_, y) in zip(res.loops, data):
+    for lf, (_, y) in zip(res.loops, data, strict=True):
         np.testing.assert_allclose(lf.fitted, y, atol=1e-6 * scale, rtol=0)
     assert res.rms_pct < 1e-6
     ident = res.identifiable
@@ -105,7 +106,7 @@ def _write(tmp_path, body, header="voltage_V,displacement_nm", name="loop.csv"):
 def _good_body(n=40):
     u = 100 * np.sin(2 * np.pi * np.arange(n) / n)
     y = 5 * np.sin(2 * np.pi * np.arange(n) / n + 0.5)
-    return "".join(f"{a:.6f},{b:.6f}\n" for a, b in zip(u, y))
+    return "".join(f"{a:.6f},{b:.6f}\n" for a, b in zip(u, y, strict=True))
 
 
 def test_good_file_loads(tmp_path):
@@ -151,7 +152,8 @@ def test_non_periodic(tmp_path):
 
 def test_voltage_outside_grid(tmp_path):
     p = _write(tmp_path, _good_body())
-    with pytest.raises(ValueError, match=r"loop.csv line \d+: voltage [\d.]+ V is outside the grid \[-50, 50\] V; widen the grid"):
+    with pytest.raises(ValueError,
+                       match=r"loop.csv line \d+: voltage [\d.]+ V is outside the grid \[-50, 50\] V; widen the grid"):
         identify([p], levels=4, method="lstsq", grid=(-50, 50))
 
 

@@ -8,7 +8,6 @@ from reference import RelayGrid
 from remnant import ActuatorBank, Interface, Material
 from remnant.preisach import theory as T
 
-
 pytestmark = pytest.mark.usefixtures("one_numba_thread")
 
 

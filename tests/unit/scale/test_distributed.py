@@ -8,8 +8,7 @@ import pytest
 from remnant.io.record import ZarrRecorder, open_run
 from remnant.mirror.arrayfile import load_array
 from remnant.mirror.model import build_mirror
-from remnant.scale.distributed import (_assemble, noise_seed, parse_dask, segment_groups, shape_segments,
-                                       sub_mirror)
+from remnant.scale.distributed import _assemble, noise_seed, parse_dask, segment_groups, shape_segments, sub_mirror
 from remnant.shaping import plan_run, shape
 
 HERE = os.path.dirname(__file__)

@@ -380,6 +380,8 @@ def start_run(mirror: Mirror, plan: Plan, bank: ActuatorBank, seed: int = 0, tra
         conv=np.bincount(seg_of[status == CONVERGED], minlength=G).astype(np.int64),
         max_e=np.zeros(G), arg_e=np.zeros(G, dtype=np.int64),
         energy_j=np.zeros(G), reentries=np.zeros(G, dtype=np.int64), slot=1)
+    if c["reversal"] == "reset":  # the last pulse was the reset: the first point of the reset curve (laws._one_sided)
+        st.w_prev[:], st.g_prev[:], st.boost[:], st.w_last[:] = mirror.clamp[1], y0, 0.0, mirror.clamp[0]
     ptr, chans = mirror.seg_ch_ptr, mirror.seg_ch
     for g in range(G):  # once per segment, at the start
         ch = chans[ptr[g]:ptr[g + 1]]

@@ -5,7 +5,6 @@ import os
 
 import pytest
 from click.testing import CliRunner
-from known_issues import PAPER_MIRROR_DOES_NOT_CONVERGE
 
 from remnant.cli import cli
 
@@ -13,7 +12,6 @@ SPEC = os.path.join(os.path.dirname(__file__), "..", "unit", "scale", "seg-2x2.t
 
 
 @pytest.mark.dask
-@PAPER_MIRROR_DOES_NOT_CONVERGE
 def test_run_dask_cli(tmp_path):
     out = str(tmp_path / "r.zarr")
     res = CliRunner().invoke(cli, ["run", SPEC, "--target", "Z4=60", "--dask", "local:2", "--out", out, "--json"])

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from known_issues import PAPER_MIRROR_DOES_NOT_CONVERGE
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
@@ -37,7 +36,6 @@ def test_calibrate_paper_reports_every_point_within_tolerance(tmp_path):
     assert sum(1 for ln in out.splitlines() if ln.strip().split(" ")[0].isdigit()) >= 21
 
 
-@PAPER_MIRROR_DOES_NOT_CONVERGE
 def test_custom_array_and_read_store(tmp_path):
     out = run("custom_array.py", tmp_path / "hex.zarr", cwd=tmp_path)
     assert "converged=True" in out

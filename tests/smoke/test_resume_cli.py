@@ -14,7 +14,6 @@ import time
 
 import pytest
 
-from known_issues import PAPER_MIRROR_DOES_NOT_CONVERGE
 from resume_helpers import (TARGET, assert_same_store, cli, driver, pointer, root_attrs, wait_for,
                             write_inputs)
 
@@ -44,7 +43,6 @@ def _kill_at(proc, seconds):
     proc.communicate(timeout=60)
 
 
-@PAPER_MIRROR_DOES_NOT_CONVERGE
 def test_sigkill_at_random_moments_then_resume_equals_uninterrupted(work):
     folder, ref, duration = work
     rng = random.Random(RNG_SEED)

@@ -4,7 +4,6 @@ import json
 
 import pytest
 from click.testing import CliRunner
-from known_issues import PAPER_MIRROR_DOES_NOT_CONVERGE
 
 from remnant.cli import cli
 
@@ -61,7 +60,6 @@ def test_arrays_lists_shipped():
     assert "actuators in a 32 mm aperture" in r.output and "(invalid" not in r.output
 
 
-@PAPER_MIRROR_DOES_NOT_CONVERGE
 def test_run_json_store_inspect_overwrite(here):
     r = _run("run", "tiny.toml", "--target", "Z4=50", "--out", "RUN.zarr", "--json")
     assert r.exit_code == 0, r.output
@@ -94,7 +92,6 @@ def test_run_json_store_inspect_overwrite(here):
     assert json.loads(_run("inspect", "RUN.zarr", "--json").stdout)["status"] == "complete"
 
 
-@PAPER_MIRROR_DOES_NOT_CONVERGE
 def test_run_text_summary(here):
     r = _run("run", "tiny.toml", "--target", "Z4=50", "--no-store", "--policy", "worst-first", "--rule", "secant")
     assert r.exit_code == 0, r.output
@@ -112,7 +109,6 @@ def test_run_that_cannot_converge_exits_1(here):
     assert "Traceback" not in r.output
 
 
-@PAPER_MIRROR_DOES_NOT_CONVERGE
 def test_run_writes_rrd(here):
     r = _run("run", "tiny.toml", "--target", "Z4=50", "--no-store", "--rrd", "F.rrd", "--quiet")
     assert r.exit_code == 0, r.output
@@ -155,7 +151,6 @@ def test_run_help_has_example():
     assert "Example" in _run("arrays", "--help").output
 
 
-@PAPER_MIRROR_DOES_NOT_CONVERGE
 def test_default_run_converges(here):
     r = _run("run", "--no-store", "--quiet", "--json")
     assert r.exit_code == 0, r.output

@@ -68,3 +68,35 @@ def test_gain_warning_and_bad_arguments():
             run_control(bank, 250, 500, **args)
     with pytest.raises(ValueError, match="gamma_d"):
         run_control(bank, np.nan, 500, lam=0.28, clamp=(-850, 1400))
+
+
+def test_reset_reversal_approaches_from_above_and_resets_on_overshoot():
+    """reversal="reset" on the paper material: an overshoot gets one pulse to alpha2, which restores
+    the reset remnant exactly; the channel then re-approaches from above and converges."""
+    mat = materials.paper()
+    bank = ActuatorBank(mat, 2, initial="negative")
+    bank.pulse(np.full(2, 1400.0))
+    g_reset = bank.output.copy()
+    # channel 0 starts too deep (its first pulse overshoots), channel 1 too shallow
+    tr = run_control(bank, [200.0, 200.0], [-600.0, -200.0], lam=2.0, clamp=(-850.0, 1400.0), tol=1.0,
+                     max_pulses=30, reversal="reset")
+    assert tr.converged.all()
+    assert tr.error[0, 1] < -1.0 and tr.w[0, 1] == 1400.0          # overshot, so reset
+    assert tr.remnant[0, 2] == g_reset[0]                          # the reset state, exactly
+    for c, start in ((0, 3), (1, 1)):  # channel 0: from its re-approach after the reset on
+        w = tr.w[c, :tr.pulses[c]]
+        assert np.all((w <= 0.0) | (w == 1400.0))                  # no upward correction but the reset
+        assert np.all(tr.error[c, start:tr.pulses[c]] > 1.0)       # approached from above: no overshoot
+    assert tr.pulses[1] <= 4 and 1400.0 not in tr.w[1]             # from above: no reset needed
+
+
+def test_reset_reversal_needs_the_reset_state():
+    from remnant.mirror.arrayfile import validate
+
+    base = {"name": "x", "geometry": {"layout": "square", "nx": 4, "ny": 4, "pitch_mm": 1.0},
+            "material": {"name": "paper"}, "drivers": {"count": 1}, "pulse": {"clamp_V": [-850.0, 1400.0]}}
+    assert validate(base).controller["reversal"] == "reset"
+    with_i0 = dict(base, controller={"initial": [1400.0, -800.0, 0.0]})
+    assert validate(with_i0).controller["reversal"] == "edge"
+    with pytest.raises(ValueError, match="reversal = 'reset'"):
+        validate(dict(base, controller={"initial": [1400.0, -800.0, 0.0], "reversal": "reset"}))

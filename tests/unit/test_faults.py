@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from known_issues import PAPER_MIRROR_DOES_NOT_CONVERGE
 
 from remnant.mirror.arrayfile import load_array, validate
 from remnant.shaping import shape
@@ -22,7 +21,6 @@ def small(**sections):
     return validate(data)
 
 
-@PAPER_MIRROR_DOES_NOT_CONVERGE
 def test_dm32_with_dead_channels_and_noisy_sensor_reports_and_reaches_best_surface():
     base = load_array("dm-32x32")
     spec = base.with_changes(faults={"dead_fraction": 0.01, "seed": 4}, sensor={"noise_nm": 5.0},
@@ -42,7 +40,6 @@ def test_dm32_with_dead_channels_and_noisy_sensor_reports_and_reaches_best_surfa
           f"control {res.control_rms_nm:.2f}); fault-free {clean.residual_rms_nm:.2f} nm; dead {dead.tolist()}")
 
 
-@PAPER_MIRROR_DOES_NOT_CONVERGE
 def test_failed_driver_rewired_or_left_unpulsed():
     rewired = shape(small(faults={"failed_drivers": [1]}), "Z4=40", seed=0)
     assert rewired.converged and rewired.faults["rewired"] == 16 and not rewired.faults["orphaned"]
@@ -54,7 +51,6 @@ def test_failed_driver_rewired_or_left_unpulsed():
     assert stranded.slots > 0 and "16 left unpulsed" in " ".join(stranded.notes)
 
 
-@PAPER_MIRROR_DOES_NOT_CONVERGE
 def test_dropouts_and_outliers():
     spec = small(sensor={"dropout": 0.1, "outliers": 0.05, "outlier_nm": 40.0, "readings": 3})
     res = shape(spec, "Z4=40", seed=3)

@@ -25,6 +25,11 @@ Hysteresis leaves a dead zone: after a pulse to ``w_k > 0``, pulses with
 monotonically and never meets it, but a correction that reverses direction,
 or a channel nudged by crosstalk, does. ``reversal="edge"`` starts each step
 at the dead zone's edge, read off the engine's memory.
+
+``reversal="reset"`` approaches every target from one side only (see
+:func:`_one_sided`): from the reset state the remnant is lowered by ever
+deeper pulses along the reset curve, and a channel that went past its target
+is reset by one pulse to ``alpha2`` and approaches again from above.
 """
 
 from __future__ import annotations
@@ -38,8 +43,14 @@ from ..preisach import ActuatorBank
 from ..preisach.kernels import _clip, _everett, _move
 
 RULES = {"fixed": 0, "secant": 1}
-REVERSALS = {"paper": False, "edge": True}
+REVERSALS = {"paper": 0, "edge": 1, "reset": 2}
 SECANT_TRUST = 2.0  # a secant step is at most this many fixed-gain steps
+#: ``reversal="reset"``: each step aims to remove only ``1 - APPROACH`` of the error (and the model's first
+#: pulse stops ``APPROACH`` of its travel short), so a slope or gain off by less than 10 % never overshoots
+APPROACH = 0.1
+#: ``reversal="reset"``: a turning point above ``RESET_LEVEL * alpha2`` is a reset; crosstalk alone stays below
+#: it on the shipped arrays (neighbour 0.05 and all-to-all 0.35 give at most 0.35 alpha2)
+RESET_LEVEL = 0.5
 
 
 @inline_kernel
@@ -114,6 +125,102 @@ def _next_amplitude(rule, w, e, w_prev, g_prev, g, lam, sign, slope_max, lo, hi,
 
 
 @inline_kernel
+def _deepest(S, i, K, w, hi):
+    """The deepest input actuator ``i`` (stack depth ``K``) saw since its last reset, and ``w``: at most 0.
+
+    After a reset (a pulse to ``alpha2``) every relay of Q is +1. A pulse to ``w < 0``
+    switches off the relays with ``beta > w`` (Prop. 3.1), and nothing shallower
+    changes them again; a small positive pulse (crosstalk) opens an inner loop
+    that the next pulse down to the deepest input wipes out. So the state is the
+    reset curve at this depth, plus such loops.
+    """
+    base = min(w, 0.0)
+    for k in range(K, 0, -1):
+        v = S[i, k]
+        if v >= RESET_LEVEL * hi:
+            break
+        base = min(base, v)
+    return base
+
+
+@inline_kernel
+def _one_sided(w, e, w_prev, g_prev, g, slope, kicks, w_over, lam, sign, slope_max, lo, hi, tol, S, i, K):
+    """The one-sided approach (``reversal="reset"``) after pulse ``w`` left error ``e``.
+
+    Returns ``(w_next, slope, w_pair, g_pair, kicks, w_over)``.
+
+    After the reset the remnant falls along the reset curve ``gamma(w)`` as the
+    pulses get deeper, at about 0.5 nm/V on the paper material, while raising it
+    again takes positive pulses of 500-1000 V (Fig. 3's gentle rising branch).
+    So every target is approached from the reset side only:
+
+    - ``e`` on the reset side (``e * sign > tol``): go deeper than the deepest
+      input since the reset (:func:`_deepest`) by ``(1 - APPROACH) e / s``,
+      with ``s`` the channel's own slope of the reset curve, so that a slope off
+      by less than ``APPROACH`` never overshoots;
+    - past the target (``e * sign < -tol``): one pulse to ``alpha2``, which
+      switches every relay of Q back on and restores the reset state exactly;
+    - after that reset pulse: interpolate from the overshoot ``(w_prev, g_prev)``
+      with the slope learnt on the way down (the bracket between the last pulse
+      that stayed above and the one that overshot), aiming ``APPROACH |e_b| + tol / 4``
+      short of the target, instead of starting again from 0 V. Near ``beta2`` the
+      reset curve has a steep knee (up to ~6 nm/V) above a flat floor, where that
+      slope can be far off: every re-approach in a row that overshoots again
+      doubles the way back up;
+    - on the way down, never as deep as ``w_over``, the shallowest depth seen to
+      overshoot (``beta2`` while none): a step that would get there stops halfway
+      (the reset curve steepens towards ``beta2``, so a secant from above
+      underestimates the slope and overshoots);
+    - within ``tol``: a pulse to the deepest input since the reset, which wipes
+      out the loop of a positive crosstalk pulse that lifted the channel.
+
+    ``slope`` is the estimate carried from pulse to pulse (the scheduler keeps it
+    in its ``boost`` field). Every point ``(depth, remnant)`` after an own pulse
+    lies on the channel's reset curve, before or after a reset alike, so a pair
+    of them with ``|g - g_prev| > 4 tol`` (well above sensor noise) gives the
+    local slope, the bracket's across a reset. ``(w_pair, g_pair)`` is the pair's
+    next first point: the depth this pulse reached (its own amplitude plus the
+    crosstalk of its slot) and ``g``; after a reset, the overshoot, kept for the
+    bracket. ``w_prev >= alpha2`` marks the reset point ``(0, g_prev)`` (the reset
+    curve is flat on ``[0, alpha2]``); that chord is used only while there is no
+    estimate yet, since the curve steepens towards ``beta2``. Without a usable
+    estimate the step falls back to the sector bound, ``s = 1 / lambda``.
+    ``kicks >= 0`` counts the re-approaches in a row that overshot; ``kicks < 0``
+    (``-1 - count``) says that the last pulse was a reset.
+    """
+    misses = kicks if kicks >= 0 else -1 - kicks
+    target = g - e
+    if w >= RESET_LEVEL * hi:  # a reset (alpha2, less the crosstalk the driver took off it in its slot)
+        if S[i, K] < hi - 1e-6 * abs(hi):  # (the driver's compensation can round a hair below alpha2)
+            # the neighbours' crosstalk held the pulse below alpha2 (the driver is clamped there), and
+            # relays with alpha above what it reached stay off: not the reset state, so reset again
+            return hi, slope, w_prev, g_prev, kicks, w_over
+        s = slope if slope * sign > 0.0 else sign / lam
+        if not np.isnan(w_prev) and w_prev < 0.0:  # back towards the overshoot, from the reset side
+            e_b = g_prev - target
+            nxt = w_prev + (sign * (APPROACH * abs(e_b) + 0.25 * tol) - e_b) / s * 2.0 ** min(misses, 6)
+            return min(max(nxt, w_over, lo), 0.0), slope, w_prev, g_prev, -1 - misses, w_over
+        return min(max(-(1.0 - APPROACH) * e / s, lo), 0.0), slope, hi, g, -1 - misses, w_over
+    w_eff = _deepest(S, i, K, w, hi)
+    wp = 0.0 if w_prev >= hi else w_prev
+    if w_prev >= hi and slope * sign > 0.0:
+        wp = np.nan  # the chord from the reset point is only a first guess: keep the local slope learnt since
+    if not np.isnan(wp) and wp <= 0.0 and w_eff != wp and abs(g - g_prev) > 4.0 * tol:
+        s = (g - g_prev) / (w_eff - wp)
+        if s * sign > 0.0 and abs(s) <= slope_max:
+            slope = s
+    if abs(e) <= tol:
+        return w_eff, slope, w_eff, g, 0, w_over
+    if e * sign < 0.0:  # overshot; a miss if this was the re-approach right after a reset
+        return hi, slope, w_eff, g, (misses + 1 if kicks < 0 else 0), max(w_over, w_eff)
+    s = slope if slope * sign > 0.0 else sign / lam
+    nxt = w_eff - (1.0 - APPROACH) * e / s
+    if nxt <= w_over:
+        nxt = 0.5 * (w_eff + w_over)
+    return max(nxt, lo), slope, w_eff, g, 0, w_over
+
+
+@inline_kernel
 def _weak(w, w_prev, g, g_prev, target, sign):
     """The last pulse moved the same way as the one before but changed the remnant by little."""
     if not (w_prev == w_prev) or w == w_prev:
@@ -145,6 +252,9 @@ def _control(idx, w0, gamma_d, rule, lam, sign, slope_max, lo, hi, tol, max_puls
         w = w0[r]
         w_prev = np.nan
         g_prev = np.nan
+        slope = 0.0  # reversal="reset": no estimate of the reset curve's slope yet
+        kicks = 0
+        w_over = lo
         used = 0
         for k in range(max_pulses):
             wc = _clip(w, u_min, u_max)
@@ -157,9 +267,13 @@ def _control(idx, w0, gamma_d, rule, lam, sign, slope_max, lo, hi, tol, max_puls
             e = g - gamma_d[r]
             if abs(e) <= tol:
                 break
-            nxt = _next_amplitude(rule, w, e, w_prev, g_prev, g, lam, sign, slope_max, lo, hi, aware,
-                                  S, i, K, 1.0)
-            w_prev = w
+            if aware == 2:
+                nxt, slope, w_prev, g, kicks, w_over = _one_sided(w, e, w_prev, g_prev, g, slope, kicks, w_over, lam,
+                                                                  sign, slope_max, lo, hi, max(tol, 0.0), S, i, K)
+            else:
+                nxt = _next_amplitude(rule, w, e, w_prev, g_prev, g, lam, sign, slope_max, lo, hi, aware,
+                                      S, i, K, 1.0)
+                w_prev = w
             g_prev = g
             w = nxt
         pulses_out[r] = used
@@ -232,9 +346,11 @@ def run_control(bank: ActuatorBank, gamma_d, w0, *, lam: float, clamp: tuple[flo
     slope_max : float
         Largest credible ``|d gamma / d w|`` (the sector bound); steeper secant
         slopes are not trusted.
-    reversal : {"paper", "edge"}
+    reversal : {"paper", "edge", "reset"}
         ``"paper"`` is the paper's law as written; ``"edge"`` starts each step
-        at the edge of the dead zone of Prop. 3.1 (see :func:`_next_amplitude`).
+        at the edge of the dead zone of Prop. 3.1 (see :func:`_next_amplitude`);
+        ``"reset"`` approaches from the reset side only and resets on overshoot
+        (see :func:`_one_sided`).
     channels : array_like of int, optional
         Distinct channels to control (default: all).
     """
@@ -299,7 +415,7 @@ class RemnantController:
     slope_max : float
         ``max(Gamma2+^Q, Gamma1-^Q)``: the steepest remnant slope the sector
         bounds allow (used to distrust secant slopes).
-    reversal : {"paper", "edge"}
+    reversal : {"paper", "edge", "reset"}
     """
 
     alpha2: float

@@ -27,6 +27,19 @@ between its dead zone's edge and the last pulse (the secant through the two
 known errors). A segment stops when every channel is within tolerance or
 has used its pulse limit.
 
+With ``reversal="reset"`` (the one-sided approach of ``laws._one_sided``) a
+channel only ever goes deeper along its reset curve, and resets (one pulse to
+alpha2) when it overshoots. Its per-channel fields then mean: ``boost`` its
+estimate of the reset curve's slope (nm/V, 0 for none yet), ``kicks`` its
+re-approaches in a row that overshot (``-1 - count`` right after a reset),
+``(w_prev, g_prev)`` its last point of the reset curve (depth reached,
+remnant), ``w_last`` the shallowest depth seen to overshoot (beta2 for none). A
+disturbed channel answers the error after its own last pulse when crosstalk
+lifted it (the next pulse down wipes the lift out), or the new error when
+crosstalk lowered it. The drivers of a slot take the crosstalk of the slot's
+other pulses off their own amplitudes, and a negative pulse next to a reset
+waits a slot.
+
 The slot loop runs inside one numba kernel (parallel over segments, which
 share nothing); the Python side calls it once per chunk of slots so that
 observers and progress bars see the run as it goes.
@@ -45,11 +58,12 @@ import numpy as np
 
 from .._jit import inline_kernel, parallel_kernel, prange
 from ..preisach.kernels import _clip, _everett, _move
-from .laws import _dead_zone, _next_amplitude, _weak
+from .laws import RESET_LEVEL, _dead_zone, _next_amplitude, _one_sided, _weak
 
 ACTIVE, CONVERGED, EXHAUSTED, EXCLUDED = 0, 1, 2, 3
 POLICIES = {"round-robin": 0, "worst-first": 1}
 MAX_BOOST = 64.0  # a step through a weak stretch grows at most this many times
+COMPENSATE = 4  # reversal="reset": sweeps that take the same-slot crosstalk off the drivers' amplitudes
 KICK_LOOP = 4  # after this many knock-backs past the target, a disturbed channel stops re-applying w_last
 
 _M1 = np.uint64(0x9E3779B97F4A7C15)
@@ -251,6 +265,46 @@ def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, l
                             nt += 1
                         inp[i] += xt_val[k] * w
                     seg_energy[g_idx] += cap_f * w * w
+                if aware == 2:
+                    # the drivers of a slot pulse at once, so a pulsed channel also feels the crosstalk
+                    # of the others (round-robin on interleaved drivers pulses row neighbours together:
+                    # 2 c w more on dm-32x32). The controller knows the matrix: it takes that crosstalk
+                    # off the channel's own amplitude (to first order in c) so that the channel reaches
+                    # the depth it aims at (``w_next``); the neighbours' share follows the change, and
+                    # COMPENSATE sweeps settle the chain (near beta2 the reset curve has ~6 nm/V).
+                    # A reset cannot be compensated (its driver is at alpha2 already), and a reset
+                    # held below alpha2 leaves relays off: a negative pulse next to a reset waits a slot.
+                    for d in range(d0, d1):
+                        p = rec_ch[s, d]
+                        if p < 0 or w_next[p] < RESET_LEVEL * hi:
+                            continue
+                        for k in range(xt_ptr[p], xt_ptr[p + 1]):
+                            q = xt_idx[k]
+                            if touched[q] >= 2 and rec_w[s, touched[q] - 2] < 0.0:
+                                dq = touched[q] - 2
+                                wq = rec_w[s, dq]
+                                inp[q] -= wq
+                                for k2 in range(xt_ptr[q], xt_ptr[q + 1]):
+                                    inp[xt_idx[k2]] -= xt_val[k2] * wq
+                                seg_energy[g_idx] -= cap_f * wq * wq
+                                sum_w -= wq
+                                rec_ch[s, dq] = -1
+                                rec_w[s, dq] = np.nan
+                                touched[q] = 1
+                    for d in range(COMPENSATE * (d1 - d0)):
+                        d = d0 + d % (d1 - d0)
+                        p = rec_ch[s, d]
+                        if p < 0:
+                            continue
+                        w = rec_w[s, d]
+                        dw = min(max(w + w_next[p] - inp[p], lo), hi) - w
+                        if dw != 0.0:
+                            inp[p] += dw
+                            for k in range(xt_ptr[p], xt_ptr[p + 1]):
+                                inp[xt_idx[k]] += xt_val[k] * dw
+                            seg_energy[g_idx] += cap_f * ((w + dw) * (w + dw) - w * w)
+                            sum_w += dw
+                            rec_w[s, d] = w + dw
                 if c_all != 0.0:
                     for k in range(c0, c1):
                         c = seg_ch[k]
@@ -295,18 +349,36 @@ def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, l
                         rec_meas[s, d] = e + target[c]
                         rec_err[s, d] = e
                         wk = rec_w[s, d]
-                        if aware and _weak(wk, w_prev[c], e + target[c], g_prev[c], target[c], sign):
-                            boost[c] = min(2.0 * boost[c], MAX_BOOST)
+                        if aware == 2:  # the one-sided approach: boost holds its slope estimate (nm/V), kicks
+                            # its re-approaches in a row that overshot, (w_prev, g_prev) a point of its reset
+                            # curve, w_last the shallowest depth that overshot
+                            w_next[c], boost[c], w_prev[c], g_prev[c], kicks[c], w_last[c] = _one_sided(
+                                wk, e, w_prev[c], g_prev[c], e + target[c], boost[c], kicks[c], w_last[c], lam, sign,
+                                slope_max, lo, hi, tol, S, c, depth[c])
                         else:
-                            boost[c] = 1.0
-                        w_next[c] = _next_amplitude(rule, wk, e, w_prev[c], g_prev[c], e + target[c], lam, sign,
-                                                    slope_max, lo, hi, aware, S, c, depth[c], boost[c])
-                        w_prev[c] = wk
-                        g_prev[c] = e + target[c]
-                        w_last[c] = wk
+                            if aware and _weak(wk, w_prev[c], e + target[c], g_prev[c], target[c], sign):
+                                boost[c] = min(2.0 * boost[c], MAX_BOOST)
+                            else:
+                                boost[c] = 1.0
+                            w_next[c] = _next_amplitude(rule, wk, e, w_prev[c], g_prev[c], e + target[c], lam,
+                                                        sign, slope_max, lo, hi, aware, S, c, depth[c], boost[c])
+                            w_prev[c] = wk
+                            g_prev[c] = e + target[c]
+                            w_last[c] = wk
                         if status[c] == ACTIVE and pulses[c] >= max_pulses:
                             status[c] = EXHAUSTED
                             drv_active[driver_of[c]] -= 1
+                    elif pulses[c] > 0 and aware == 2:
+                        # disturbed by crosstalk, one-sided approach: a lift (positive crosstalk) is wiped
+                        # out by the next pulse down to the deepest input, so the error that counts is
+                        # the one after its own last pulse; a fall (crosstalk deeper than that) is real.
+                        # The last pair stays: both points are still on the channel's reset curve.
+                        # Right after its reset pulse (kicks < 0) it keeps its re-approach from the overshoot.
+                        if kicks[c] >= 0:
+                            e_eff = min(e * sign, (g_prev[c] - target[c]) * sign) * sign
+                            w_next[c] = _one_sided(w_prev[c], e_eff, np.nan, np.nan, e_eff + target[c], boost[c],
+                                                   kicks[c], w_last[c], lam, sign, slope_max, lo, hi, tol, S, c,
+                                                   depth[c])[0]
                     elif pulses[c] > 0:
                         # disturbed by crosstalk: the next pulse answers the new error, and the
                         # secant's last pair no longer describes this state. A channel not pulsed
@@ -314,7 +386,7 @@ def _run_slots(slot0, nslots, seed, policy, rule, aware, lam, sign, slope_max, l
                         w_next[c] = _next_amplitude(0, w_last[c], e, np.nan, np.nan, 0.0, lam, sign, slope_max,
                                                     lo, hi, aware, S, c, depth[c], 1.0)
                         e_own = g_prev[c] - target[c]  # the error right after its last own pulse
-                        knocked = aware and e_own * e < 0.0 and abs(e_own) > abs(e)
+                        knocked = aware != 0 and e_own * e < 0.0 and abs(e_own) > abs(e)
                         if w_prev[c] == w_prev[c]:  # the first disturbance since its own pulse
                             kicks[c] = kicks[c] + 1 if knocked else 0
                         if knocked and kicks[c] >= KICK_LOOP:

@@ -157,7 +157,8 @@ SCHEMA: dict[str, dict[str, tuple[Callable, Any]]] = {
         "tol_nm": (_num(0, lo_open=True), 1.0),
         "max_pulses": (_num(1, integer=True), 50),
         "policy": (_choice("round-robin", "worst-first"), "round-robin"),
-        "reversal": (_choice("edge", "paper"), "edge"),
+        # default: "reset" from the reset state, else "edge" (see _check_controller)
+        "reversal": (_choice("edge", "paper", "reset"), None),
         "initial": (_initial, "reset"),
         "first": (_choice("model", "w0"), "model"),
         "w0": (_num(), None),
@@ -289,6 +290,11 @@ def _check_controller(ctl: dict, lo: float, hi: float, where: str) -> None:
                          f"{ctl['first']!r}); drop w0 or set first = 'w0'")
     if ctl["w0"] is not None and not lo <= ctl["w0"] <= hi:
         raise ValueError(f"{where}controller.w0 = {ctl['w0']:g} must lie in pulse.clamp_V = [{lo:g}, {hi:g}]")
+    if ctl["reversal"] is None:  # approach from one side needs the reset state to come back to
+        ctl["reversal"] = "reset" if ctl["initial"] == "reset" else "edge"
+    if ctl["reversal"] == "reset" and ctl["initial"] != "reset":
+        raise ValueError(f"{where}controller.reversal = 'reset' approaches from the reset state: it needs "
+                         f"controller.initial = 'reset' (or another reversal)")
     if ctl["initial"] != "reset":
         from ..preisach.bank import Interface
 

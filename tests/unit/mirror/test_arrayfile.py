@@ -350,8 +350,14 @@ def test_initial_state_and_first_amplitude_choices(tmp_path):
     assert np.allclose(gamma_max, gamma_max[0])
     w, g = remnant_curve(mirror)
     assert w[0] == -850.0 and w[-1] == 0.0
+    # reversal = "reset" (the default from the reset): the model's curve, inverted at a remnant
+    # APPROACH (10 %) of the way back from the target to the reset remnant g(0) = g[-1]
+    assert spec.controller["reversal"] == "reset"
+    aim = float(g[100]) + 0.1 * (float(g[-1]) - float(g[100]))
     w0 = first_amplitudes(mirror, np.full(mirror.channels, float(g[100])), w, g)
-    assert np.allclose(w0, w[100])                                  # the model's curve, inverted
+    assert np.allclose(np.interp(w0, w, g), aim) and np.all(w0 > w[100])   # short of the target, on its reset side
+    edge = build_mirror(spec.with_changes(controller={"reversal": "edge"}))
+    assert np.allclose(first_amplitudes(edge, np.full(edge.channels, float(g[100])), w, g), w[100])  # inverted
     ps = build_mirror(load_array("paper-single"))
     assert ps.spec.controller["initial"] == [1400.0, -800.0, 0.0] and ps.spec.controller["first"] == "w0"
     b = initial_bank(ps)

@@ -20,7 +20,7 @@ ny = 10
 pitch_mm = 1.0
 
 [material]
-name = "paper_ridge"
+name = "paper"
 gain_spread = 0.03
 seed = 3
 

@@ -130,9 +130,9 @@ def test_a_second_writer_is_refused_and_the_store_survives(work):
     from remnant.io.lock import StoreLock
 
     folder, ref, _ = work
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom remnant.io.lock import StoreLock\n"
-                               "lock = StoreLock(sys.argv[1]).acquire(); print('held', flush=True); time.sleep(60)", ref],
-                              cwd=folder, stdout=subprocess.PIPE, text=True)
+    code = ("import sys, time\nfrom remnant.io.lock import StoreLock\n"
+            "lock = StoreLock(sys.argv[1]).acquire(); print('held', flush=True); time.sleep(60)")
+    holder = subprocess.Popen([sys.executable, "-c", code, ref], cwd=folder, stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "held"
         before = sorted(os.listdir(ref))

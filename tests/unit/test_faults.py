@@ -8,7 +8,7 @@ from remnant.shaping import shape
 
 SMALL = {
     "name": "faulty", "geometry": {"layout": "square", "nx": 8, "ny": 8, "pitch_mm": 1.0},
-    "material": {"name": "paper_ridge", "gain_spread": 0.02, "seed": 1}, "drivers": {"count": 4},
+    "material": {"name": "paper", "gain_spread": 0.02, "seed": 1}, "drivers": {"count": 4},
     "pulse": {"clamp_V": [-850.0, 1400.0]}, "crosstalk": {"neighbour": 0.03},
     "sensor": {"noise_nm": 0.2}, "controller": {"tol_nm": 1.0, "max_pulses": 80},
 }

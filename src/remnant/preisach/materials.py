@@ -11,8 +11,6 @@
   (see ``examples/calibrate_paper.py``), with
   :data:`PAPER_I0`, :data:`PAPER_ALPHA2` and :data:`PAPER_BETA2`.
 * :func:`pnzt` -- the PNZT material identified from measured loops.
-* :func:`paper_ridge` -- the first, frozen calibration of the paper's PZT (four constants, not Fig. 3),
-  which the shipped mirror arrays use until the mirror controller converges on :func:`paper`.
 """
 
 from __future__ import annotations
@@ -27,7 +25,7 @@ from ..validate import positive as _positive
 from ..validate import real as _real
 from .bank import Interface
 from .material import Material
-from .shipped import paper_ridge, pnzt
+from .shipped import pnzt
 
 __all__ = [
     "classical",
@@ -37,7 +35,6 @@ __all__ = [
     "paper_row_integral",
     "paper_beta_profile",
     "pnzt",
-    "paper_ridge",
     "PaperParameters",
     "PAPER_PARAMETERS",
     "PAPER_N",

@@ -76,6 +76,4 @@ def test_bad_parameters_raise(call, match):
 def test_shipped_tables_are_re_exported():
     from remnant.preisach import shipped
 
-    assert M.pnzt is shipped.pnzt and M.paper_ridge is shipped.paper_ridge
-    ridge = M.paper_ridge()
-    assert ridge.n == 224 and (ridge.u_min, ridge.u_max) == (-1400.0, 1400.0)
+    assert M.pnzt is shipped.pnzt

@@ -160,3 +160,29 @@ def test_default_run_converges(here):
     assert d["converged"] is True and d["channels"] == inside and d["drivers"] == 8
     assert (here / "run.rrd").exists()  # the default run also records for Rerun
     assert not (here / "run.zarr").exists()
+
+
+def test_view_without_a_display_is_one_warning_line(here, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    r = _run("run", "tiny.toml", "--target", "Z4=50", "--no-store", "--view")
+    assert r.exit_code == 0, r.output
+    lines = [ln for ln in r.stderr.splitlines() if "display" in ln]
+    assert len(lines) == 1 and lines[0].startswith("Warning: no display"), r.stderr
+    assert "RuntimeWarning" not in r.stderr and "cli" not in lines[0]
+
+
+def test_inspect_a_recording_says_what_it_is(here):
+    (here / "r.rrd").write_bytes(b"RRF2" + bytes(32))
+    r = _run("inspect", "r.rrd")
+    assert r.exit_code == 2 and "is a Rerun recording, not a run store: open it with `rerun" in r.stderr, r.output
+    (here / "f.txt").write_text("x")
+    r = _run("inspect", "f.txt")
+    assert r.exit_code == 2 and "is a file, not a run store" in r.stderr, r.output
+
+
+def test_counts_take_their_number():
+    from remnant.cli.formatting import _count
+
+    assert _count(1, "driver") == "1 driver" and _count(8, "driver") == "8 drivers"
+    assert _count(1, "crosstalk re-entry", "crosstalk re-entries") == "1 crosstalk re-entry"

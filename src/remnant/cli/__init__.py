@@ -46,14 +46,18 @@ class _Group(click.Group):
 def cli():
     """remnant: simulate hysteretic deformable mirrors and their remnant control.
 
-    It exits 1 when |e_k| never reaches --tol (1 nm): so does the paper's own
-    20-pulse run of Fig. 3, which ends near -7 nm; --pulses 40 reaches 1 nm.
-
     \b
     Examples:
       remnant paper --plot paper.png
       remnant bench engine --quick
     """
+    import warnings
+
+    warnings.showwarning = _show_warning  # one 'Warning: ...' line, not Python's file:line and source
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    click.echo(f"Warning: {message}", err=True)
 
 
 @cli.group()
@@ -533,7 +537,7 @@ def _check_writable(path) -> None:
 
 
 @cli.command("inspect")
-@click.argument("store", type=click.Path(file_okay=False))
+@click.argument("store", type=click.Path())
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of the table.")
 def inspect_cmd(store, as_json):
     """Summarize a run store (RUN.zarr): status, array, sizes, convergence, residual.
@@ -572,7 +576,7 @@ def inspect_cmd(store, as_json):
 
 
 @cli.command("view")
-@click.argument("store", type=click.Path(file_okay=False))
+@click.argument("store", type=click.Path())
 @click.option("--rrd", type=click.Path(dir_okay=False), default=None,
               help="Save a Rerun recording here (no viewer needed); open it with `rerun FILE.rrd`.")
 @click.option("--view", "spawn", is_flag=True, help="Spawn the Rerun viewer (needs a display).")
@@ -609,7 +613,7 @@ def view_cmd(store, rrd, spawn, connect):
         finally:
             viewer.close()
     for w in caught:
-        click.echo(f"warning: {w.message}", err=True)
+        click.echo(f"Warning: {w.message}", err=True)
     click.echo(f"replayed {n} slots and {run.n_snapshots} snapshots of {store} (status {run.status})")
     if rrd and viewer.complete:
         click.echo(f"recording saved to {rrd}; open it with `rerun {rrd}`")

@@ -25,6 +25,11 @@ def _format_value(v) -> str:
     return "" if v is None else str(v)
 
 
+def _count(n: int, one: str, many: str | None = None) -> str:
+    """``1 driver``, ``8 drivers``: a count with its noun in the right number."""
+    return f"{n} {one if n == 1 else (many or one + 's')}"
+
+
 def _print_result(result, title: str, as_json: bool, store=None, rrd=None, store_in_json: bool = False) -> None:
     """The one printer of a run's (or a resumed run's) result: JSON or text; exit 1 unless it converged."""
     out = result.as_json()
@@ -34,9 +39,10 @@ def _print_result(result, title: str, as_json: bool, store=None, rrd=None, store
         _dump_json(out)
     else:
         state = "converged" if result.converged else "did NOT converge"
-        click.echo(f"{title}: {result.channels} channels, {result.drivers} drivers: {state} in {result.slots} "
-                   f"slots ({result.mirror_time_s:.3g} s of mirror time), {result.pulses} pulses, "
-                   f"{result.reentries} crosstalk re-entries")
+        click.echo(f"{title}: {_count(result.channels, 'channel')}, {_count(result.drivers, 'driver')}: {state} in "
+                   f"{_count(result.slots, 'slot')} ({result.mirror_time_s:.3g} s of mirror time), "
+                   f"{_count(result.pulses, 'pulse')}, "
+                   f"{_count(result.reentries, 'crosstalk re-entry', 'crosstalk re-entries')}")
         click.echo(f"target RMS {result.target_rms_nm:.3f} nm; residual RMS {result.residual_rms_nm:.3f} nm "
                    f"(PV {result.residual_pv_nm:.3f}) = fitting {result.fit_rms_nm:.3f} nm (grid alone "
                    f"{result.grid_fit_rms_nm:.3f}) + control {result.control_rms_nm:.3f} nm")

@@ -24,6 +24,11 @@ class RunStore:
         self.path = os.fspath(path)
         if not os.path.exists(self.path):
             raise FileNotFoundError(f"run store {self.path} does not exist")
+        if os.path.isfile(self.path):
+            with open(self.path, "rb") as f:
+                rerun = f.read(4) == b"RRF2"  # the magic of a Rerun recording
+            raise StoreError(f"{self.path} is a Rerun recording, not a run store: open it with `rerun {self.path}`"
+                             if rerun else f"{self.path} is a file, not a run store (a RUN.zarr folder)")
         try:
             self.group = zarr.open_group(self.path, mode="r")
         except Exception as exc:

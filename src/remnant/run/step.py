@@ -108,10 +108,12 @@ class Run:
     def _traces(self, slots: np.ndarray, amp: np.ndarray) -> Traces:
         spp = int(self.mirror.spec.pulse["samples_per_pulse"])
         tau = float(self.mirror.spec.pulse["tau_s"])
-        phase = triangle_phase(spp)
+        m = triangle_phase(spp).size
         u = np.ascontiguousarray(triangle_train(amp.T, spp)) if amp.size else np.zeros((self.traced.size, 0))
         y = self.trace_bank.apply(u) if u.shape[1] else u.copy()
-        t = ((slots[:, None] - 1) + phase[None, :]).ravel() * tau
+        # sample k of the pulse in slot s is at (s + (k + 1) / m) tau: strictly increasing, the last one at the
+        # slot's end, (s + 1) tau, the time the store and the viewer give that slot's per-slot values
+        t = (slots[:, None] + (np.arange(1, m + 1) / m)[None, :]).ravel() * tau
         return Traces(channels=self.traced.copy(), t_s=t, u=u, y=y)
 
     def result(self, wall_s: float) -> ShapingResult:

@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -186,3 +187,31 @@ def test_counts_take_their_number():
 
     assert _count(1, "driver") == "1 driver" and _count(8, "driver") == "8 drivers"
     assert _count(1, "crosstalk re-entry", "crosstalk re-entries") == "1 crosstalk re-entry"
+
+
+def test_tol_and_max_pulses_override_the_array(here):
+    r = _run("run", "stingy.toml", "--target", "Z4=50", "--no-store", "--json")
+    assert r.exit_code == 1  # one pulse per channel is not enough
+    r = _run("run", "stingy.toml", "--target", "Z4=50", "--no-store", "--json", "--max-pulses", "60")
+    assert r.exit_code == 0, r.output
+    loose = json.loads(_run("run", "tiny.toml", "--target", "Z4=50", "--no-store", "--json", "--tol", "15").stdout)
+    tight = json.loads(_run("run", "tiny.toml", "--target", "Z4=50", "--no-store", "--json").stdout)
+    assert loose["converged"] and loose["pulses"] < tight["pulses"]
+    assert loose["max_abs_error_nm"] <= 15.0 + 1.0  # within the loose tolerance (true error, 0.2 nm noise)
+    for bad, why in ((["--tol", "0"], "--tol"), (["--max-pulses", "0"], "--max-pulses")):
+        r = _run("run", "tiny.toml", "--no-store", *bad)
+        assert r.exit_code == 2 and why in r.output, r.output
+
+
+def test_store_opens_in_xarray_and_selects_by_time(here):
+    xr = pytest.importorskip("xarray")
+    r = _run("run", "tiny.toml", "--target", "Z4=50", "--out", "x.zarr", "--quiet")
+    assert r.exit_code == 0, r.output
+    tree = xr.open_datatree(str(here / "x.zarr"), engine="zarr")
+    ds = tree.to_dataset()
+    t = ds["time"].values
+    assert t.size > 0 and np.all(np.diff(t) > 0)
+    mid = float(t[t.size // 2])
+    got = ds["trace_u"].sel(time=mid, method="nearest")
+    assert got.sizes["trace_channel"] == ds.sizes["trace_channel"]
+    assert "engine_state" in tree.children

@@ -438,6 +438,10 @@ def _cold_cache_note() -> None:
 @click.option("--rule", type=click.Choice(["fixed", "secant"]), default=None, help="Override the array's rule.")
 @click.option("--policy", type=click.Choice(["round-robin", "worst-first"]), default=None,
               help="Override the array's scheduler policy.")
+@click.option("--tol", type=click.FloatRange(min=0, min_open=True), default=None, metavar="NM",
+              help="Override the array's tolerance controller.tol_nm: a channel converges at |e| <= NM.")
+@click.option("--max-pulses", "max_pulses", type=click.IntRange(1), default=None,
+              help="Override the array's controller.max_pulses (pulses a channel may take).")
 @click.option("--seed", type=click.IntRange(0), default=0, show_default=True, help="Sensor noise seed.")
 @click.option("--clamp", is_flag=True, help="Clamp per-channel targets beyond reach instead of failing.")
 @click.option("--dead", type=click.FloatRange(0, 0.5), default=None, metavar="FRACTION",
@@ -458,8 +462,8 @@ def _cold_cache_note() -> None:
                    "scheduler. The result equals the single-process run bit for bit.")
 @click.option("--segments-per-task", type=click.IntRange(1), default=None,
               help="With --dask: segments per task  [default: about two tasks per worker]")
-def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, connect, rule, policy, seed, clamp,
-            dead, fail_driver, dropout, outliers, noise, trace, as_json, quiet, dask_address=None,
+def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, connect, rule, policy, tol, max_pulses,
+            seed, clamp, dead, fail_driver, dropout, outliers, noise, trace, as_json, quiet, dask_address=None,
             segments_per_task=None):
     """Shape a mirror: reset, solve remnant targets, multiplexed recursive control.
 
@@ -485,7 +489,8 @@ def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, conne
     default = array is None
     spec = load_array(array or "dm-32x32")
     target = target or "Z4=100"
-    changes = {k: v for k, v in (("rule", rule), ("policy", policy)) if v}
+    changes = {k: v for k, v in (("rule", rule), ("policy", policy), ("tol_nm", tol), ("max_pulses", max_pulses))
+               if v is not None}
     faults = {k: v for k, v in (("dead_fraction", dead), ("failed_drivers", list(fail_driver) or None))
               if v is not None}
     sensor = {k: v for k, v in (("dropout", dropout), ("outliers", outliers), ("noise_nm", noise)) if v is not None}

@@ -7,7 +7,6 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from ..control.laws import APPROACH
 from ..errors import InputError
 from ..preisach import ActuatorBank, Interface, Material
 from ..preisach import materials as _materials
@@ -289,28 +288,3 @@ def remnant_curve(mirror: Mirror) -> tuple[np.ndarray, np.ndarray]:
         w = np.linspace(lo, hi, 2 * CURVE_POINTS - 1)
         probe = ActuatorBank(mirror.material, w.size, initial=initial_interface(mirror))
     return w, probe.pulse(w)
-
-
-def first_amplitudes(mirror: Mirror, remnant_target: np.ndarray, curve_w: np.ndarray,
-                     curve_gamma: np.ndarray) -> np.ndarray:
-    """The first pulse amplitude ``w_0`` of every channel: the controller's choice ``controller.first``.
-
-    ``"w0"``: ``controller.w0`` volts on every channel, as in the paper (500 V).
-    ``"model"``: invert the controller's model of the remnant curve,
-    ``w_0 = gamma^{-1}(gamma_d)`` on ``(curve_w, curve_gamma)`` (:func:`remnant_curve`).
-    That model is the array's nominal material with gain 1, i.e. the plant's own
-    material without its per-actuator gains, sensor noise and crosstalk. With
-    ``controller.reversal = "reset"`` (approach from the reset side only) the
-    first pulse stops short by ``APPROACH`` (10 %) of its travel from the reset
-    remnant, ``gamma^{-1}(gamma_d + APPROACH (gamma(0) - gamma_d))``: a channel whose
-    gain is off by less than that stays on the reset side of its target, where
-    the next, deeper pulse corrects it, instead of overshooting into a reset.
-    """
-    c = mirror.spec.controller
-    target = np.asarray(remnant_target, dtype=np.float64)
-    if c["first"] == "w0":
-        return np.full(target.shape, float(c["w0"]))
-    if c["reversal"] == "reset":
-        target = target + APPROACH * (np.interp(0.0, curve_w, curve_gamma) - target)
-    order = np.argsort(curve_gamma)
-    return np.interp(target, curve_gamma[order], curve_w[order])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..control.laws import APPROACH
 from ..errors import InputError
 from ..mirror.arrayfile import ArraySpec
 from ..mirror.model import Mirror, initial_bank, initial_interface, remnant_curve
@@ -12,7 +13,7 @@ from ..preisach import ActuatorBank
 from ..preisach.theory import check_conditions, sector_bounds
 from .state import Plan
 
-__all__ = ["REACH_MARGIN", "plan_run", "sensor_params"]
+__all__ = ["REACH_MARGIN", "first_amplitudes", "plan_run", "sensor_params"]
 
 REACH_MARGIN = 0.02  # targets stay this fraction of the remnant range inside [gamma_min, gamma_max]
 
@@ -85,3 +86,28 @@ def sensor_params(spec: ArraySpec) -> np.ndarray:
     """The sensor as the kernel takes it: ``[noise_nm, dropout, outliers, outlier_nm, readings]``."""
     se = spec.sensor
     return np.array([se["noise_nm"], se["dropout"], se["outliers"], se["outlier_nm"], se["readings"]], dtype=float)
+
+
+def first_amplitudes(mirror: Mirror, remnant_target: np.ndarray, curve_w: np.ndarray,
+                     curve_gamma: np.ndarray) -> np.ndarray:
+    """The first pulse amplitude ``w_0`` of every channel: the controller's choice ``controller.first``.
+
+    ``"w0"``: ``controller.w0`` volts on every channel, as in the paper (500 V).
+    ``"model"``: invert the controller's model of the remnant curve,
+    ``w_0 = gamma^{-1}(gamma_d)`` on ``(curve_w, curve_gamma)`` (:func:`remnant_curve`).
+    That model is the array's nominal material with gain 1, i.e. the plant's own
+    material without its per-actuator gains, sensor noise and crosstalk. With
+    ``controller.reversal = "reset"`` (approach from the reset side only) the
+    first pulse stops short by ``APPROACH`` (10 %) of its travel from the reset
+    remnant, ``gamma^{-1}(gamma_d + APPROACH (gamma(0) - gamma_d))``: a channel whose
+    gain is off by less than that stays on the reset side of its target, where
+    the next, deeper pulse corrects it, instead of overshooting into a reset.
+    """
+    c = mirror.spec.controller
+    target = np.asarray(remnant_target, dtype=np.float64)
+    if c["first"] == "w0":
+        return np.full(target.shape, float(c["w0"]))
+    if c["reversal"] == "reset":
+        target = target + APPROACH * (np.interp(0.0, curve_w, curve_gamma) - target)
+    order = np.argsort(curve_gamma)
+    return np.interp(target, curve_gamma[order], curve_w[order])

@@ -21,11 +21,11 @@ from ..control.scheduler import (
 from ..declare import pack
 from ..errors import InputError
 from ..io.observers import SlotBlock, Traces
-from ..mirror.model import Mirror, first_amplitudes
+from ..mirror.model import Mirror
 from ..mirror.targets import rms
 from ..preisach import ActuatorBank
 from ..preisach.signals import triangle_phase, triangle_train
-from .plan import sensor_params
+from .plan import first_amplitudes, sensor_params
 from .state import Plan, ShapingResult
 
 __all__ = ["DEFAULT_CHUNK", "Run", "start_run", "default_traced", "build_result"]

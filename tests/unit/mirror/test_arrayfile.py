@@ -339,8 +339,9 @@ SHIPPED = sorted(p.stem for p in ARRAYS_DIR.glob("*.toml"))
 def test_initial_state_and_first_amplitude_choices(tmp_path):
     """controller.initial and controller.first: the reset and the model inversion by default, or the
     paper's I0 and a fixed w0 (arrays/paper-single.toml)."""
-    from remnant.mirror.model import first_amplitudes, initial_bank, remnant_curve
+    from remnant.mirror.model import initial_bank, remnant_curve
     from remnant.preisach import materials as M
+    from remnant.run.plan import first_amplitudes
 
     spec = load_array(_write(tmp_path, _variant({})))
     assert (spec.controller["initial"], spec.controller["first"], spec.controller["w0"]) == ("reset", "model", None)

@@ -52,7 +52,7 @@ def fig3_misfit(w: np.ndarray, error: np.ndarray, lam: float) -> tuple[np.ndarra
     e = np.asarray(error, dtype=float)[: FIG3_E.size]
     wk = fig3_amplitudes(w, error, lam)[: FIG3_E.size]
     if e.size != FIG3_E.size or wk.size != FIG3_E.size:
-        raise ValueError(f"a Fig. 3 comparison needs at least {FIG3_E.size - 1} pulses")
+        raise InputError(f"a Fig. 3 comparison needs at least {FIG3_E.size - 1} pulses")
     dw = np.where(wk < FIG3_W_LO, wk - FIG3_W_LO, np.where(wk > FIG3_W_HI, wk - FIG3_W_HI, 0.0))
     return e - FIG3_E, dw
 

@@ -25,6 +25,32 @@ def test_library_raises_project_errors():
         theory.sector_bounds("not a material")
 
 
+def test_no_library_module_raises_a_bare_value_or_type_error():
+    """User errors are the project's types, so the CLI never has to guess from a plain ValueError."""
+    import ast
+    import pathlib
+
+    import remnant
+
+    bare = []
+    for path in pathlib.Path(remnant.__file__).parent.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Raise) and isinstance(node.exc, ast.Call):
+                name = getattr(node.exc.func, "id", "")
+                if name in ("ValueError", "TypeError"):
+                    bare.append(f"{path.name}:{node.lineno}")
+    assert not bare, bare
+
+
+def test_identify_bad_loop_is_an_input_error(tmp_path):
+    from remnant.preisach.identify import identify
+
+    bad = tmp_path / "bad.csv"
+    bad.write_text("voltage_V,displacement_nm\n0,1\nx,2\n")
+    with pytest.raises(InputError, match="is not a number"):
+        identify([str(bad), str(bad)])
+
+
 def _main(monkeypatch, capsys, exc):
     def boom(*a, **k):
         raise exc

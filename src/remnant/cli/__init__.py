@@ -671,11 +671,8 @@ def identify_cmd(loops, levels, method, prior, lam, design, umin, umax, out_path
     if (umin is None) != (umax is None):
         raise UserError("give both --umin and --umax, or neither")
     grid = None if umin is None else (umin, umax)
-    try:
-        res = identify(list(loops), levels=levels, method=method, lam=_number_or(lam, "cv", "--lam"), grid=grid,
-                       design=design, prior=prior)
-    except ValueError as exc:  # the identify package raises plain ValueError for a bad loop file
-        raise UserError(str(exc)) from None
+    res = identify(list(loops), levels=levels, method=method, lam=_number_or(lam, "cv", "--lam"), grid=grid,
+                   design=design, prior=prior)
     res.material.save(out_path)
     if plot_path:
         plot(res, plot_path)

@@ -44,6 +44,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from ..errors import InputError
+
 SET_TOL = 1e-10  # relative slack of the active-set tests (bounds and gradients)
 CG_RTOL = 1e-12  # relative residual of the normal equations at which CG stops
 CG_MAX_ITER = 200  # with method "auto", CG iterations before a block is factorised instead
@@ -109,7 +111,7 @@ def influence_blocks(A: sp.csr_matrix, labels: np.ndarray | None = None) -> Bloc
     else:
         labels = np.asarray(labels, dtype=np.int64)
         if labels.shape != (N,):
-            raise ValueError(f"labels have shape {labels.shape}, expected ({N},)")
+            raise InputError(f"labels have shape {labels.shape}, expected ({N},)")
         uniq, col_block = np.unique(labels, return_inverse=True)
         col_block = col_block.astype(np.int64)
         nz = np.flatnonzero(np.diff(A.indptr) > 0)
@@ -295,7 +297,7 @@ def _free_solver(data: BlockData, free: np.ndarray, method: str, inv_diag: np.nd
     info = {} if info is None else info
     info["direct"] = method == "lu"
     if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        raise InputError(f"method must be one of {METHODS}, got {method!r}")
     idx = np.flatnonzero(free)
     if idx.size == 0:
         return lambda rhs, x0: np.zeros_like(rhs)

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._jit import set_threads
+from ..errors import InputError
 from ..preisach import ActuatorBank, Material
 from . import _engine_b60b5c0
 
@@ -206,7 +207,7 @@ def bench_engine(count: int = 16384, n: int = 128, samples_per_pulse: int = 50, 
     ``state_bytes_per_actuator`` and ``warnings`` (spread over 20 %, a busy host).
     """
     if repeats < 1:
-        raise ValueError(f"repeats must be at least 1, got {repeats}")
+        raise InputError(f"repeats must be at least 1, got {repeats}")
     material = bench_material(n)
     pulses_total = (blocks + 1) * block // samples_per_pulse + 1
     W = pulse_amplitudes(count, pulses_total, seed)
@@ -401,7 +402,7 @@ def bench_shaping(array: str = "giant-1024", target: str = "remnant=300", seed: 
     from ..shaping import plan_run, start_run
 
     if repeats < 1:
-        raise ValueError(f"repeats must be at least 1, got {repeats}")
+        raise InputError(f"repeats must be at least 1, got {repeats}")
     saved = set_threads(None)
     phases = {k: [] for k in ("plan_s", "loop_s", "result_s", "shaping_s", "engine_only_s", "ratio", "loop_ratio")}
     try:

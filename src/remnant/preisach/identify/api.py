@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..._blas import one_blas_thread
+from ...errors import InputError
 from ..material import Material
 from .cv import between_folds, loop_folds, prior_scores, quarter_folds, summarize
 from .design import DESIGNS, _grid, design_matrix
@@ -144,32 +145,32 @@ class IdentificationResult:
 # ---------------------------------------------------------------------------
 def _check_method(method, lam, design, prior):
     if method not in METHODS:
-        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+        raise InputError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     if design not in DESIGNS:
-        raise ValueError(f"design must be one of {DESIGNS}, got {design!r}")
+        raise InputError(f"design must be one of {DESIGNS}, got {design!r}")
     if method in ("smooth", "auto") and design != "cell":
-        raise ValueError(f"the {method} method works on the engine's cells: use design='cell'")
+        raise InputError(f"the {method} method works on the engine's cells: use design='cell'")
     if prior is not None:
         if method != "auto":
-            raise ValueError("prior applies to the auto method only")
+            raise InputError("prior applies to the auto method only")
         if prior not in PRIORS:
-            raise ValueError(f"prior must be one of {', '.join(PRIORS)}, got {prior!r}")
+            raise InputError(f"prior must be one of {', '.join(PRIORS)}, got {prior!r}")
     if lam is None:
         lam = "cv" if method in ("smooth", "auto") else 0.1
     if isinstance(lam, str):
         if lam != "cv":
-            raise ValueError(f"lam must be a number or 'cv', got {lam!r}")
+            raise InputError(f"lam must be a number or 'cv', got {lam!r}")
         if method not in ("auto", "smooth", "ridge"):
-            raise ValueError("lam='cv' applies to the auto, smooth and ridge methods only")
+            raise InputError("lam='cv' applies to the auto, smooth and ridge methods only")
     else:
         try:
             lam = float(lam)
         except (TypeError, ValueError):
-            raise ValueError(f"lam must be a number or 'cv', got {lam!r}") from None
+            raise InputError(f"lam must be a number or 'cv', got {lam!r}") from None
         if not (np.isfinite(lam) and lam >= 0):
-            raise ValueError(f"lam must be finite and >= 0, got {lam}")
+            raise InputError(f"lam must be finite and >= 0, got {lam}")
         if method in ("smooth", "auto") and not lam > 0:
-            raise ValueError(f"the {method} method needs lam > 0, got {lam:g}")
+            raise InputError(f"the {method} method needs lam > 0, got {lam:g}")
     return lam
 
 
@@ -178,9 +179,9 @@ def _prepare(loops, levels, grid, design):
         loops = [loops]
     loops = [_as_loop(lp, k) for k, lp in enumerate(loops)]
     if not loops:
-        raise ValueError("give at least one loop")
+        raise InputError("give at least one loop")
     if isinstance(levels, bool) or int(levels) != levels or levels < 2:
-        raise ValueError(f"levels must be an integer >= 2, got {levels!r}")
+        raise InputError(f"levels must be an integer >= 2, got {levels!r}")
     lo, hi = _grid(loops, grid)
     Xs = [design_matrix(lp.u, (lo, hi), int(levels), design) for lp in loops]
     return loops, lo, hi, Xs
@@ -245,7 +246,7 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
     lam_arg, bounds_arg = lam, bounds
     lam = _check_method(method, lam, design, prior)
     if offsets not in ("loop", "shared"):
-        raise ValueError(f"offsets must be 'loop' or 'shared', got {offsets!r}")
+        raise InputError(f"offsets must be 'loop' or 'shared', got {offsets!r}")
     loops, lo, hi, Xs = _prepare(loops, levels, grid, design)
     n = int(levels)
     span = max(lp.span for lp in loops)
@@ -255,9 +256,9 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
         try:
             bl, bh = (float(v) for v in bounds)
         except (TypeError, ValueError):
-            raise ValueError(f"bounds must be a pair (lo, hi), got {bounds!r}") from None
+            raise InputError(f"bounds must be a pair (lo, hi), got {bounds!r}") from None
         if not bl < bh:
-            raise ValueError(f"bounds need lo < hi, got ({bl:g}, {bh:g})")
+            raise InputError(f"bounds need lo < hi, got ({bl:g}, {bh:g})")
         bounds = (bl, bh)
     cv_scores, per_prior, notes = {}, {}, []
     used_prior = None
@@ -406,7 +407,7 @@ def cross_validate(loops: Sequence[LoopLike], levels: int = 64, method: str = "a
 
     loops = [_as_loop(lp, k) for k, lp in enumerate(loops)]
     if len(loops) < 2:
-        raise ValueError("cross-validation needs at least two loops")
+        raise InputError("cross-validation needs at least two loops")
     lo, hi = _grid(loops, grid)
     inside = set(inside_folds(loops))
     out = []

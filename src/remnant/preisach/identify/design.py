@@ -7,6 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ...errors import InputError
 from .loops import Loop
 
 DESIGNS = ("cell", "relay")
@@ -29,25 +30,25 @@ def _grid(loops: Sequence[Loop], grid) -> tuple[float, float]:
         lo = min(float(lp.u.min()) for lp in loops)
         hi = max(float(lp.u.max()) for lp in loops)
         if not hi > lo:
-            raise ValueError("the loops' voltages do not span a range; a loop needs a periodic sweep")
+            raise InputError("the loops' voltages do not span a range; a loop needs a periodic sweep")
         return lo, hi
     if isinstance(grid, str):
         if grid != "symmetric":
-            raise ValueError(f"grid must be None, 'symmetric' or a pair (u_min, u_max), got {grid!r}")
+            raise InputError(f"grid must be None, 'symmetric' or a pair (u_min, u_max), got {grid!r}")
         g = _nice_ceil(max(float(np.abs(lp.u).max()) for lp in loops))
         return -g, g
     try:
         lo, hi = (float(v) for v in grid)
     except (TypeError, ValueError):
-        raise ValueError(f"grid must be a pair (u_min, u_max), got {grid!r}") from None
+        raise InputError(f"grid must be a pair (u_min, u_max), got {grid!r}") from None
     if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
-        raise ValueError(f"grid must be finite with u_min < u_max, got ({lo:g}, {hi:g})")
+        raise InputError(f"grid must be finite with u_min < u_max, got ({lo:g}, {hi:g})")
     tol = 1e-9 * (hi - lo)
     for lp in loops:
         bad = np.flatnonzero((lp.u < lo - tol) | (lp.u > hi + tol))
         if bad.size:
             k = int(bad[0])
-            raise ValueError(f"{lp.name} {lp.line_of(k)}: voltage {lp.u[k]:g} V is outside the grid "
+            raise InputError(f"{lp.name} {lp.line_of(k)}: voltage {lp.u[k]:g} V is outside the grid "
                              f"[{lo:g}, {hi:g}] V; widen the grid (--umin/--umax) to cover the data")
     return lo, hi
 
@@ -127,9 +128,9 @@ def design_matrix(u, grid: tuple, levels: int, design: str = "cell") -> np.ndarr
     output of the material (see the module doc for ``design``).
     """
     if design not in DESIGNS:
-        raise ValueError(f"design must be one of {DESIGNS}, got {design!r}")
+        raise InputError(f"design must be one of {DESIGNS}, got {design!r}")
     if isinstance(levels, bool) or int(levels) != levels or levels < 2:
-        raise ValueError(f"levels must be an integer >= 2, got {levels!r}")
+        raise InputError(f"levels must be an integer >= 2, got {levels!r}")
     lo, hi = (float(v) for v in grid)
     u = np.asarray(u, dtype=np.float64).ravel()
     f = _cell_design if design == "cell" else _relay_design

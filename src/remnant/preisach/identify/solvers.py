@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...errors import InputError
+
 #: Small ridge on the density added to the gradient and curvature priors, relative to their weight.
 SMOOTH_RIDGE = 1e-8
 #: Priors on the density of the ``auto`` method (and ``grad`` of the ``smooth`` one); see :func:`penalty`.
@@ -97,7 +99,7 @@ def penalty(n: int, du: float, prior: str = "grad", ridge: float = SMOOTH_RIDGE)
     import scipy.sparse as sp
 
     if prior not in PRIORS:
-        raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
+        raise InputError(f"prior must be one of {PRIORS}, got {prior!r}")
     ii, jj = np.tril_indices(n)
     p = ii.size
     idx = -np.ones((n + 2, n + 2), dtype=np.int64)  # padded: -1 outside the triangle
@@ -152,7 +154,7 @@ def penalty_path(Xc, yc, rw, P, lams):
     lams = [float(v) for v in lams]
     for lam in lams:
         if not lam > 0:
-            raise ValueError(f"the prior's weight must be > 0, got {lam:g}")
+            raise InputError(f"the prior's weight must be > 0, got {lam:g}")
     fac = spl.splu(P)
     sq = np.sqrt(rw)
     A = Xc * sq[:, None]

@@ -112,8 +112,8 @@ def test_paper_single_array_runs_the_papers_recursion(tmp_path):
     res = CliRunner().invoke(cli, ["run", "paper-single", "--target", "remnant=250", "--out", str(store), "--json"])
     assert res.exit_code == 0, res.output
     ds = xr.open_zarr(store)
-    w = ds["w"].values[:, 0]
-    err = ds["error"].values[:, 0]                 # slot s (1, 2, ...) pulses w_{s-1} and measures e_s
+    w = ds["driver_w"].values[:, 0]
+    err = ds["driver_error"].values[:, 0]                 # slot s (1, 2, ...) pulses w_{s-1} and measures e_s
     paper = run_paper(scenario_for("paper", pulses=60))
     n = w.size
     assert n == paper.pulses_to(1.0) == json.loads(res.stdout)["pulses"]

@@ -215,3 +215,13 @@ def test_store_opens_in_xarray_and_selects_by_time(here):
     got = ds["trace_u"].sel(time=mid, method="nearest")
     assert got.sizes["trace_channel"] == ds.sizes["trace_channel"]
     assert "engine_state" in tree.children
+    # every variable of every group has units and a long_name; every dim of the root has a coordinate
+    for node in tree.subtree:
+        for name, var in node.dataset.variables.items():
+            assert var.attrs.get("units") and var.attrs.get("long_name"), (node.path, name, var.attrs)
+    assert set(ds.sizes) <= set(ds.coords), set(ds.sizes) - set(ds.coords)
+    np.testing.assert_array_equal(ds["snapshot"].values, np.arange(ds.sizes["snapshot"]))
+    assert ds["surface"].sel(snapshot=ds.sizes["snapshot"] - 1).dims == ("y", "x")
+    for name in ("driver_w", "driver_measured", "driver_true", "driver_error"):
+        assert ds[name].dims == ("slot", "driver"), name
+    assert ds["aperture_mask"].attrs["units"] == "1" and ds["final_converged"].attrs["units"] == "1"

@@ -8,7 +8,8 @@ root group and ``xarray.open_datatree(path, engine="zarr")`` opens all groups)::
                             drivers, tau_s, chunking, started_at, finished_at, summary (scalars)
       slot            (slot)            int64   global slot index (coordinate)
       pulsed_channel  (slot, driver)    int64   channel pulsed by each driver, -1 idle
-      w, measured, true, error (slot, driver) float64   V, nm, nm, nm (measured - target)
+      driver_w, driver_measured, driver_true, driver_error (slot, driver) float64
+                                        V, nm, nm, nm (measured - target): the pulse of each driver
       rms_error, max_abs_error (slot)   float64 nm;   converged (slot) int64
       channel (channel) int64; driver (driver) int64            coordinates
       target_remnant, reachable_min, reachable_max, x_mm, y_mm (channel) float64
@@ -16,8 +17,13 @@ root group and ``xarray.open_datatree(path, engine="zarr")`` opens all groups)::
       final_remnant, final_error (channel) float64; pulse_count (channel) int64;
       final_converged (channel) bool                            written by finish()
       x (x), y (y) float64 mm; aperture_mask (y, x) bool; target_surface (y, x) float64 nm
-      snapshot_slot (snapshot) int64; remnant (snapshot, channel); surface (snapshot, y, x)
+      snapshot (snapshot) int64 coordinate; snapshot_slot (snapshot) int64;
+      remnant (snapshot, channel); surface (snapshot, y, x)
       trace_channel (trace_channel) int64; time (time) s; trace_u, trace_y (trace_channel, time)
+
+    Every array carries ``units`` ("1" when dimensionless) and a CF ``long_name``, from its
+    declaration (:class:`remnant.io.layout.RunStoreLayout`, and BankState / SchedulerState for
+    the state groups).
       engine_state/     stack, psum (channel, stack_slot) float64; depth, drops (channel) int64;
                         last (channel) float64                  written by finish()
       controller_state/ the per-channel arrays SchedulerState declares (w_next .. status)  written by finish()
@@ -67,7 +73,7 @@ from datetime import UTC, datetime
 import numpy as np
 
 from ..control.scheduler import SchedulerState
-from ..declare import array_fields
+from ..declare import FieldSpec, array_fields
 from ..errors import InputError
 from ..preisach.bank import BankState
 from .checkpoints import CK_GROUPS as _CK_GROUPS
@@ -76,7 +82,7 @@ from .checkpoints import load_checkpoint as _load_checkpoint
 from .checkpoints import read_checkpoint_pointer
 from .checkpoints import remove_partials as _remove_partials
 from .checkpoints import write_pointer as _write_pointer
-from .layout import FINAL, FORMAT, FORMAT_VERSION, SLOT_1D, SLOT_2D
+from .layout import FINAL, FORMAT, FORMAT_VERSION, SLOT_1D, SLOT_2D, STORE_FIELDS, cf_attrs
 from .observers import SLOT_FIELDS_2D, NullObserver, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
 from .paths import check_store_target
 from .reader import RunStore, open_run, read_controller_state, read_engine_state  # re-exported: the reader
@@ -196,14 +202,14 @@ class ZarrRecorder(NullObserver):
         self.channel_chunk = int(min(self._cc_arg or min(n, 65536), n))
 
     # -- helpers --------------------------------------------------------------------------------
-    def _array(self, name, shape, dtype, dims, chunks=None, shards=None, fill=None, units="", doc="",
-               group=None, data=None):
+    def _array(self, name, shape, dtype, dims, chunks=None, shards=None, fill=None, group=None, data=None,
+               spec: FieldSpec | None = None):
+        """Create an array; its ``units`` and ``long_name`` come from ``spec`` (default: the root
+        group's declaration :data:`~remnant.io.layout.STORE_FIELDS` of ``name``)."""
         g = self._group if group is None else group
-        attrs = {}
-        if units:
-            attrs["units"] = units
-        if doc:
-            attrs["description"] = doc
+        if spec is None and group is None:
+            spec = STORE_FIELDS.get(name)
+        attrs = cf_attrs(spec) if spec is not None else {}
         if fill is None:
             fill = {"bool": False}.get(str(dtype), 0)
         chunks = tuple(max(int(c), 1) for c in (chunks or shape))
@@ -247,34 +253,32 @@ class ZarrRecorder(NullObserver):
             "checkpointing": {"every": self.checkpoint_every},
         }))
         cs, ss = self.chunk_slots, self.shard_slots
-        self._array("slot", (0,), "int64", ("slot",), (cs,), (ss,), fill=-1, doc="global slot index")
-        for name, (_, dt, fill, units) in SLOT_2D.items():
-            self._array(name, (0, d), dt, ("slot", "driver"), (cs, d), (ss, d), fill, units)
-        for name, (_, dt, fill, units) in SLOT_1D.items():
-            self._array(name, (0,), dt, ("slot",), (cs,), (ss,), fill, units)
+        self._array("slot", (0,), "int64", ("slot",), (cs,), (ss,), fill=-1)
+        for name, (_, dt, fill, _) in SLOT_2D.items():
+            self._array(name, (0, d), dt, ("slot", "driver"), (cs, d), (ss, d), fill)
+        for name, (_, dt, fill, _) in SLOT_1D.items():
+            self._array(name, (0,), dt, ("slot",), (cs,), (ss,), fill)
         # per channel, known at the start
         pos = np.asarray(info.positions_mm, dtype=np.float64)
         reach = np.asarray(info.reachable, dtype=np.float64)
-        static = {"channel": (np.arange(n), "int64", ""), "target_remnant": (info.target_remnant, "float64", "nm"),
-                  "reachable_min": (reach[:, 0], "float64", "nm"), "reachable_max": (reach[:, 1], "float64", "nm"),
-                  "x_mm": (pos[:, 0], "float64", "mm"), "y_mm": (pos[:, 1], "float64", "mm"),
-                  "driver_of": (info.driver_of, "int64", ""), "segment_of": (info.segment_of, "int64", "")}
-        for name, (data, dt, units) in static.items():
-            self._array(name, (n,), dt, ("channel",), (cc,), units=units, data=data)
-        for name, (_, dt, fill, units) in FINAL.items():
-            self._array(name, (n,), dt, ("channel",), (cc,), fill=fill, units=units)
+        static = {"channel": np.arange(n), "target_remnant": info.target_remnant, "reachable_min": reach[:, 0],
+                  "reachable_max": reach[:, 1], "x_mm": pos[:, 0], "y_mm": pos[:, 1], "driver_of": info.driver_of,
+                  "segment_of": info.segment_of}
+        for name, data in static.items():
+            self._array(name, (n,), STORE_FIELDS[name].dtype, ("channel",), (cc,), data=data)
+        for name, (_, dt, fill, _) in FINAL.items():
+            self._array(name, (n,), dt, ("channel",), (cc,), fill=fill)
         self._array("driver", (d,), "int64", ("driver",), data=np.arange(d))
         # surface grid
-        self._array("x", (w,), "float64", ("x",), units="mm", data=info.pixel_x_mm)
-        self._array("y", (h,), "float64", ("y",), units="mm", data=info.pixel_y_mm)
+        self._array("x", (w,), "float64", ("x",), data=info.pixel_x_mm)
+        self._array("y", (h,), "float64", ("y",), data=info.pixel_y_mm)
         self._array("aperture_mask", (h, w), "bool", ("y", "x"), data=info.aperture_mask)
-        self._array("target_surface", (h, w), "float64", ("y", "x"), fill=np.nan, units="nm",
-                    data=info.target_surface)
-        # snapshots: one chunk per snapshot
+        self._array("target_surface", (h, w), "float64", ("y", "x"), fill=np.nan, data=info.target_surface)
+        # snapshots: one chunk per snapshot; ``snapshot`` is their coordinate (0, 1, ...)
+        self._array("snapshot", (0,), "int64", ("snapshot",), (1024,), fill=-1)
         self._array("snapshot_slot", (0,), "int64", ("snapshot",), (1024,), fill=-1)
-        self._array("remnant", (0, n), "float64", ("snapshot", "channel"), (1, cc), fill=np.nan, units="nm",
-                    doc="true remnant of every channel at the snapshot")
-        self._array("surface", (0, h, w), "float64", ("snapshot", "y", "x"), (1, h, w), fill=np.nan, units="nm")
+        self._array("remnant", (0, n), "float64", ("snapshot", "channel"), (1, cc), fill=np.nan)
+        self._array("surface", (0, h, w), "float64", ("snapshot", "y", "x"), (1, h, w), fill=np.nan)
         self._info = info
         self.status = "running"
 
@@ -334,6 +338,7 @@ class ZarrRecorder(NullObserver):
         g["remnant"].append(rem[None], axis=0)
         g["surface"].append(surf[None], axis=0)
         g["snapshot_slot"].append(np.array([int(snap.slot)], dtype=np.int64), axis=0)
+        g["snapshot"].append(np.array([self._snapshots], dtype=np.int64), axis=0)
         self._snapshots += 1
 
     def traces(self, tr: Traces) -> None:
@@ -345,11 +350,9 @@ class ZarrRecorder(NullObserver):
             c = len(ch)
             tchunk = 16384
             self._array("trace_channel", (c,), "int64", ("trace_channel",), data=ch)
-            self._array("time", (0,), "float64", ("time",), (tchunk,), fill=np.nan, units="s")
-            self._array("trace_u", (c, 0), "float64", ("trace_channel", "time"), (max(c, 1), tchunk),
-                        fill=np.nan, units="V")
-            self._array("trace_y", (c, 0), "float64", ("trace_channel", "time"), (max(c, 1), tchunk),
-                        fill=np.nan, units="nm")
+            self._array("time", (0,), "float64", ("time",), (tchunk,), fill=np.nan)
+            self._array("trace_u", (c, 0), "float64", ("trace_channel", "time"), (max(c, 1), tchunk), fill=np.nan)
+            self._array("trace_y", (c, 0), "float64", ("trace_channel", "time"), (max(c, 1), tchunk), fill=np.nan)
             self._traced = ch
         elif not np.array_equal(ch, self._traced):
             raise InputError(f"Traces.channels changed from {self._traced.tolist()} to {ch.tolist()}")
@@ -376,7 +379,8 @@ class ZarrRecorder(NullObserver):
                 grp = g.create_group(name, attributes={"fields": list(state)})
                 for key, value in state.items():
                     dims = decl[key].dims if key in decl else ()
-                    self._state_array(grp, key, np.asarray(value), n, cc, dims[1] if len(dims) > 1 else None)
+                    self._state_array(grp, key, np.asarray(value), n, cc, dims[1] if len(dims) > 1 else None,
+                                      decl.get(key))
         g.attrs.update(jsonable({"summary": summary.scalars(), "slots_written": self._written,
                                   "snapshots": self._snapshots, "finished_at": utc_now()}))
         # every final array is written: the checkpoints go (a resume of a store killed from
@@ -384,13 +388,14 @@ class ZarrRecorder(NullObserver):
         _drop_checkpoints(self.path, self._group)
         self._end(summary.status, summary.reason or "")
 
-    def _state_array(self, group, key, a, n, cc, second_dim):
+    def _state_array(self, group, key, a, n, cc, second_dim, spec=None):
         if a.ndim == 0 or a.shape[0] != n:
             raise InputError(f"state array {key!r} has shape {a.shape}; its first axis must be the {n} channels")
         dims = ("channel",) + tuple(second_dim if (second_dim and i == 1) else f"{key}_dim{i}"
                                     for i in range(1, a.ndim))
         self._array(key, a.shape, a.dtype.str if a.dtype.kind != "b" else "bool", dims,
-                    (cc,) + a.shape[1:], fill=np.nan if a.dtype.kind == "f" else None, group=group, data=a)
+                    (cc,) + a.shape[1:], fill=np.nan if a.dtype.kind == "f" else None, group=group, data=a,
+                    spec=spec)
 
     def _end(self, status: str, reason: str) -> None:
         """Consolidate once, then write the final status as the very last thing."""
@@ -563,8 +568,9 @@ class ZarrRecorder(NullObserver):
         rows, snaps = int(meta["slots_written"]), int(meta["snapshots"])
         for name in ("slot",) + tuple(SLOT_2D) + tuple(SLOT_1D):
             g[name].resize((rows,) + g[name].shape[1:])
-        for name in ("snapshot_slot", "remnant", "surface"):
-            g[name].resize((snaps,) + g[name].shape[1:])
+        for name in ("snapshot", "snapshot_slot", "remnant", "surface"):
+            if name in g:
+                g[name].resize((snaps,) + g[name].shape[1:])
         tl = meta.get("trace_len")
         if tl is None:
             for name in ("trace_channel", "time", "trace_u", "trace_y"):

@@ -299,7 +299,7 @@ class SegmentedRecorder(ZarrRecorder):
             grp = g.create_group(name, attributes={"fields": list(decl)})
             for key, a in decl.items():
                 self._array(key, a.shape, a.dtype, a.dims, (cc,) + a.shape[1:],
-                            fill=np.nan if a.dtype == "float64" else None, group=grp)
+                            fill=np.nan if a.dtype == "float64" else None, group=grp, spec=a)
 
     def finish_parts(self, slots: int, totals: dict, final: Snapshot, summary, extra: dict) -> None:
         """Write the per-slot totals, trim to ``slots`` rows, the final snapshot and summary; complete."""

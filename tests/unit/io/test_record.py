@@ -46,7 +46,9 @@ def test_round_trip(run, store_path):
     got = st.slot_arrays()
     np.testing.assert_array_equal(got["slot"], run.all_slots["slot"])
     np.testing.assert_array_equal(got["pulsed_channel"], run.all_slots["channel"])
-    for name in ("w", "measured", "true", "error", "rms_error", "max_abs_error", "converged"):
+    for name in ("w", "measured", "true", "error"):
+        np.testing.assert_array_equal(got["driver_" + name], run.all_slots[name], err_msg=name)
+    for name in ("rms_error", "max_abs_error", "converged"):
         np.testing.assert_array_equal(got[name], run.all_slots[name], err_msg=name)
     info = st.run_info()
     for f in ("positions_mm", "driver_of", "segment_of", "target_remnant", "reachable", "pixel_x_mm",
@@ -76,7 +78,7 @@ def test_every_array_has_dimension_names_and_xarray_opens_it(run, store_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # consolidated metadata is there: no fallback warning
         ds = xr.open_zarr(store_path)
-    assert ds["w"].dims == ("slot", "driver") and ds["pulsed_channel"].dims == ("slot", "driver")
+    assert ds["driver_w"].dims == ("slot", "driver") and ds["pulsed_channel"].dims == ("slot", "driver")
     assert ds["rms_error"].dims == ("slot",)
     assert ds["surface"].dims == ("snapshot", "y", "x") and ds["remnant"].dims == ("snapshot", "channel")
     assert ds["trace_u"].dims == ("trace_channel", "time")
@@ -84,7 +86,10 @@ def test_every_array_has_dimension_names_and_xarray_opens_it(run, store_path):
     assert ds.sizes["slot"] == 300 and ds.sizes["channel"] == 30
     np.testing.assert_array_equal(ds["slot"].values, run.all_slots["slot"])
     np.testing.assert_array_equal(ds["rms_error"].sel(slot=299).values, run.all_slots["rms_error"][-1])
-    assert ds.attrs["status"] == "complete" and ds["w"].attrs["units"] == "V"
+    assert ds.attrs["status"] == "complete" and ds["driver_w"].attrs["units"] == "V"
+    for name, arr in _all_arrays(g):  # units ("1" if dimensionless) and a CF long_name everywhere
+        assert arr.attrs.get("units") and arr.attrs.get("long_name"), (name, dict(arr.attrs))
+    assert ds["snapshot"].dims == ("snapshot",) and "snapshot" in ds.coords
     tree = xr.open_datatree(store_path, engine="zarr")
     assert tree["engine_state"]["stack"].dims == ("channel", "stack_slot")
     assert set(tree["controller_state"].data_vars) == {"w_next", "w_prev", "g_prev"}
@@ -95,7 +100,7 @@ def test_consolidated_metadata_is_current(run, store_path):
     root = json.load(open(os.path.join(store_path, "zarr.json")))
     assert root["attributes"]["status"] == "complete"
     meta = root["consolidated_metadata"]["metadata"]
-    assert meta["w"]["shape"] == [300, 3] and meta["remnant"]["shape"][0] == len(run.snapshots)
+    assert meta["driver_w"]["shape"] == [300, 3] and meta["remnant"]["shape"][0] == len(run.snapshots)
     assert "engine_state/stack" in meta
     ds = xr.open_zarr(store_path, consolidated=True)
     assert ds.sizes["slot"] == 300
@@ -116,17 +121,17 @@ def test_chunk_buffered_writes(run, store_path):
     rec.close()
     st = open_run(store_path)
     assert st.n_slots == 250
-    for name, field in (("slot", "slot"), ("pulsed_channel", "channel"), ("w", "w"), ("error", "error"),
+    for name, field in (("slot", "slot"), ("pulsed_channel", "channel"), ("driver_w", "w"), ("driver_error", "error"),
                         ("converged", "converged")):
         np.testing.assert_array_equal(st.array(name), small.all_slots[field], err_msg=name)
-    arr = st.group["w"]
+    arr = st.group["driver_w"]
     assert arr.chunks == (16, 3) and arr.shards == (64, 3) and arr.metadata.dimension_names == ("slot", "driver")
     assert st.attrs["chunking"] == {"chunk_slots": 16, "shard_slots": 64, "channel_chunk": 30}
 
 
 def test_default_chunking_and_channel_chunk(run, store_path):
     st = _complete_store(store_path, run, channel_chunk=8)
-    w = st.group["w"]
+    w = st.group["driver_w"]
     assert w.shards is not None and w.shards[0] % w.chunks[0] == 0 and w.shards[1] == 3
     assert st.group["target_remnant"].chunks == (8,)
     assert st.group["remnant"].chunks == (1, 8)

@@ -89,7 +89,7 @@ def test_dask_run_and_store_equal_single_process(client, tmp_path):
         np.testing.assert_array_equal(getattr(res, f), getattr(ref, f))
     a, b = open_run(ref_path), open_run(dsk_path)
     assert b.status == "complete" and a.n_slots == b.n_slots == ref.slots
-    w = b.group["w"]
+    w = b.group["driver_w"]
     assert w.shards == (8, 8) and w.chunks == (4, 8)  # shards = the drivers of one task
     for k, v in a.slot_arrays().items():
         np.testing.assert_array_equal(v, b.slot_arrays()[k], err_msg=k)

@@ -47,7 +47,9 @@ def _print_result(result, title: str, as_json: bool, store=None, rrd=None, store
                    f"(PV {result.residual_pv_nm:.3f}) = fitting {result.fit_rms_nm:.3f} nm (grid alone "
                    f"{result.grid_fit_rms_nm:.3f}) + control {result.control_rms_nm:.3f} nm")
         click.echo(f"max |e| {result.max_abs_error_nm:.3f} nm, {result.unreachable} channels at their reach limit, "
-                   f"energy {result.energy_j:.4g} J, wall {result.wall_s:.2f} s")
+                   f"energy {result.energy_j:.4g} J (reset {result.energy_reset_j:.4g}, pulses "
+                   f"{result.energy_pulses_j:.4g}, crosstalk {result.energy_crosstalk_j:.4g}), "
+                   f"wall {result.wall_s:.2f} s")
         for note in result.notes:
             click.echo(f"note: {note}")
         f = result.faults

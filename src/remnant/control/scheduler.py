@@ -231,7 +231,7 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
     kicks, e_meas, pulses, status = ctrl.kicks, ctrl.e_meas, ctrl.pulses, ctrl.status
     rr_ptr, drv_active = ctrl.rr_ptr, ctrl.drv_active
     seg_sum_e2, seg_conv, seg_maxe, seg_arg = ctrl.sum_e2, ctrl.conv, ctrl.max_e, ctrl.arg_e
-    seg_energy, seg_reentries = ctrl.energy_j, ctrl.reentries
+    drv_energy, drv_xt_energy, seg_reentries = ctrl.energy_pulses_j, ctrl.energy_crosstalk_j, ctrl.reentries
     inp, touched, stack, trace_of = work.inp, work.touched, work.stack, work.trace_of
     T, u_min, u_max, inv_du, n = grid
     S, P, depth, last, drops = bank.stack, bank.psum, bank.depth, bank.last, bank.drops
@@ -301,7 +301,7 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                             stack[c0 + nt] = i
                             nt += 1
                         inp[i] += xt_val[k] * w
-                    seg_energy[g_idx] += cap_f * w * w
+                    drv_energy[d] += cap_f * w * w
                 if aware == 2:
                     # the drivers of a slot pulse at once, so a pulsed channel also feels the crosstalk
                     # of the others (round-robin on interleaved drivers pulses row neighbours together:
@@ -323,7 +323,7 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                                 inp[q] -= wq
                                 for k2 in range(xt_ptr[q], xt_ptr[q + 1]):
                                     inp[xt_idx[k2]] -= xt_val[k2] * wq
-                                seg_energy[g_idx] -= cap_f * wq * wq
+                                drv_energy[dq] -= cap_f * wq * wq
                                 sum_w -= wq
                                 rec_ch[s, dq] = -1
                                 rec_w[s, dq] = np.nan
@@ -339,7 +339,7 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                             inp[p] += dw
                             for k in range(xt_ptr[p], xt_ptr[p + 1]):
                                 inp[xt_idx[k]] += xt_val[k] * dw
-                            seg_energy[g_idx] += cap_f * ((w + dw) * (w + dw) - w * w)
+                            drv_energy[d] += cap_f * ((w + dw) * (w + dw) - w * w)
                             sum_w += dw
                             rec_w[s, d] = w + dw
                 if c_all != 0.0:
@@ -363,6 +363,8 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                     g = _pulse_one(c, amp, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops)
                     if pulsed_here >= 0:
                         pulses[c] += 1
+                    else:  # reached only through crosstalk: C a^2 on its electrode, booked to its driver
+                        drv_xt_energy[driver_of[c]] += cap_f * amp * amp
                     e, re, ok = _measure(c, g, slot, seed, sensor, target, tol, max_pulses, e_meas, status,
                                          seg_sum_e2, seg_conv, g_idx, drv_active, driver_of, pulses)
                     seg_reentries[g_idx] += re
@@ -465,9 +467,11 @@ class SchedulerState:
     knocked back past the target), ``e_meas``
     (last measured error), ``pulses`` (driver pulses used), ``status`` (0 active,
     1 converged, 2 out of pulses). Per driver (D,): ``rr_ptr`` (round-robin
-    position), ``drv_active`` (active channels). Per segment (G,): ``sum_e2``, ``conv``, ``max_e``/``arg_e``
-    (max ``|e|`` and who holds it),
-    ``energy_j``, ``reentries``. ``slot`` is the next slot to run (not an array: it advances).
+    position), ``drv_active`` (active channels), ``energy_pulses_j`` (``C w^2`` per pulse of the
+    driver) and ``energy_crosstalk_j`` (``C a^2`` per slot on each of the driver's electrodes that a
+    pulse reached only through crosstalk, ``a`` its amplitude). Per segment (G,): ``sum_e2``,
+    ``conv``, ``max_e``/``arg_e`` (max ``|e|`` and who holds it), ``reentries``. ``slot`` is the next
+    slot to run (not an array: it advances).
     """
 
     w_next: np.ndarray = array_field("float64", ("channel",), "V", "amplitude of the next pulse")
@@ -481,11 +485,14 @@ class SchedulerState:
     status: np.ndarray = array_field("int64", ("channel",), "1", "0 active, 1 converged, 2 out of pulses, 3 excluded")
     rr_ptr: np.ndarray = array_field("int64", ("driver",), "1", "round-robin position")
     drv_active: np.ndarray = array_field("int64", ("driver",), "1", "active channels of the driver")
+    energy_pulses_j: np.ndarray = array_field("float64", ("driver",), "J",
+                                              "energy of the driver's pulses, sum of C w^2")
+    energy_crosstalk_j: np.ndarray = array_field(
+        "float64", ("driver",), "J", "energy of the crosstalk charge on the driver's electrodes, sum of C a^2")
     sum_e2: np.ndarray = array_field("float64", ("segment",), "nm2", "sum of squared errors")
     conv: np.ndarray = array_field("int64", ("segment",), "1", "channels within tolerance")
     max_e: np.ndarray = array_field("float64", ("segment",), "nm", "max |e|")
     arg_e: np.ndarray = array_field("int64", ("segment",), "1", "the channel holding max |e|")
-    energy_j: np.ndarray = array_field("float64", ("segment",), "J", "sum of C w^2 over the driver pulses")
     reentries: np.ndarray = array_field("int64", ("segment",), "1", "converged channels pushed out again")
     slot: int = 0
 

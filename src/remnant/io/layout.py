@@ -22,7 +22,7 @@ import numpy as np
 from ..declare import FieldSpec, array_field, array_fields
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "RunStoreLayout", "STORE_FIELDS", "SLOT_2D", "SLOT_1D", "FINAL",
-           "cf_attrs"]
+           "DRIVER_FINAL", "cf_attrs"]
 
 FORMAT = "remnant-run"
 FORMAT_VERSION = 1
@@ -67,6 +67,12 @@ class RunStoreLayout:
     final_error: np.ndarray = array_field("float64", _C, "nm", "final remnant error (true - target)")
     pulse_count: np.ndarray = array_field("int64", _C, "1", "number of driver pulses of the channel")
     final_converged: np.ndarray = array_field("bool", _C, "1", "channel ended within tolerance (flag)")
+    # per driver, written by finish: the energy breakdown
+    driver_energy_reset_j: np.ndarray = array_field("float64", _D, "J",
+                                                    "energy of the initial pulses on the driver's channels")
+    driver_energy_pulses_j: np.ndarray = array_field("float64", _D, "J", "energy of the driver's pulses")
+    driver_energy_crosstalk_j: np.ndarray = array_field(
+        "float64", _D, "J", "energy of the crosstalk charge on the driver's electrodes")
     # the surface grid
     aperture_mask: np.ndarray = array_field("bool", ("y", "x"), "1", "pixel inside the aperture (flag)")
     target_surface: np.ndarray = array_field("float64", ("y", "x"), "nm", "target surface height")
@@ -106,3 +112,8 @@ SLOT_1D = _table({"rms_error": "rms_error", "max_abs_error": "max_abs_error", "c
 FINAL = _table({"final_remnant": "final_remnant", "final_error": "error", "pulse_count": "pulse_count",
                 "final_converged": "converged_flag"},
                {"final_remnant": np.nan, "final_error": np.nan, "pulse_count": -1, "final_converged": False})
+#: per-driver arrays written by finish: store name -> (RunSummary field, dtype, fill, units)
+DRIVER_FINAL = _table({"driver_energy_reset_j": "energy_reset_j", "driver_energy_pulses_j": "energy_pulses_j",
+                       "driver_energy_crosstalk_j": "energy_crosstalk_j"},
+                      {"driver_energy_reset_j": np.nan, "driver_energy_pulses_j": np.nan,
+                       "driver_energy_crosstalk_j": np.nan})

@@ -183,10 +183,15 @@ class RunSummary:
     converged_flag: np.ndarray
     engine_state: dict = field(default_factory=dict)
     controller_state: dict = field(default_factory=dict)
+    energy_reset_j: float = 0.0
+    energy_pulses_j: float = 0.0
+    energy_crosstalk_j: float = 0.0
+    #: per driver (D,) arrays ``energy_reset_j``, ``energy_pulses_j``, ``energy_crosstalk_j`` (or empty)
+    energy_by_driver: dict = field(default_factory=dict)
 
     SCALARS = ("status", "reason", "converged", "slots", "pulses", "mirror_time_s", "target_rms_nm",
                "residual_rms_nm", "residual_pv_nm", "max_abs_error_nm", "energy_j", "wall_s",
-               "reentries", "unreachable")
+               "reentries", "unreachable", "energy_reset_j", "energy_pulses_j", "energy_crosstalk_j")
 
     @classmethod
     def of(cls, result, engine_state: dict | None = None, controller_state: dict | None = None) -> RunSummary:
@@ -202,7 +207,9 @@ class RunSummary:
                    max_abs_error_nm=result.max_abs_error_nm, energy_j=result.energy_j, wall_s=result.wall_s,
                    reentries=result.reentries, unreachable=result.unreachable, final_remnant=result.remnant,
                    error=result.error, pulse_count=result.pulse_count, converged_flag=result.status == 1,
-                   engine_state=dict(engine_state or {}), controller_state=dict(controller_state or {}))
+                   engine_state=dict(engine_state or {}), controller_state=dict(controller_state or {}),
+                   energy_reset_j=result.energy_reset_j, energy_pulses_j=result.energy_pulses_j,
+                   energy_crosstalk_j=result.energy_crosstalk_j, energy_by_driver=dict(result.energy_by_driver))
 
     def scalars(self) -> dict:
         """The JSON-able scalar part (no arrays)."""

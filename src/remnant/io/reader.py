@@ -8,7 +8,7 @@ import numpy as np
 
 from ..errors import InputError, StoreError
 from .checkpoints import read_checkpoint_pointer
-from .layout import FINAL, FORMAT, SLOT_1D, SLOT_2D
+from .layout import DRIVER_FINAL, FINAL, FORMAT, SLOT_1D, SLOT_2D
 from .observers import ENGINE_STATE_FIELDS, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
 
 __all__ = ["RunStore", "open_run", "read_engine_state", "read_controller_state"]
@@ -106,6 +106,10 @@ class RunStore:
         """Per-channel results of ``finish``: final_remnant, final_error, pulse_count, final_converged."""
         return {name: self.array(name) for name in FINAL}
 
+    def energy_by_driver(self) -> dict:
+        """The per-driver energy breakdown of ``finish`` (J): ``{"energy_reset_j": (D,), ...}``; {} if absent."""
+        return {f: self.array(name) for name, (f, *_) in DRIVER_FINAL.items() if name in self.group}
+
     def run_info(self) -> RunInfo:
         """The :class:`RunInfo` the run started with (used by :func:`remnant.io.viewer.replay`)."""
         tc = self.array("trace_channel") if "trace_channel" in self.group else np.zeros(0, np.int64)
@@ -150,7 +154,7 @@ class RunStore:
                           final_remnant=f["final_remnant"], error=f["final_error"],
                           pulse_count=f["pulse_count"], converged_flag=f["final_converged"],
                           engine_state=self._group_arrays("engine_state"),
-                          controller_state=self.controller_state())
+                          controller_state=self.controller_state(), energy_by_driver=self.energy_by_driver())
 
     def to_xarray(self):
         """The root group as an ``xarray.Dataset`` (lazy, dask-backed)."""
@@ -173,7 +177,8 @@ class RunStore:
             out["last_rms_error_nm"] = float(self.group["rms_error"][last])
             out["last_converged"] = int(self.group["converged"][last])
         for k in ("converged", "pulses", "mirror_time_s", "target_rms_nm", "residual_rms_nm", "residual_pv_nm",
-                  "max_abs_error_nm", "energy_j", "wall_s", "reentries", "unreachable"):
+                  "max_abs_error_nm", "energy_j", "energy_reset_j", "energy_pulses_j", "energy_crosstalk_j", "wall_s",
+                  "reentries", "unreachable"):
             if k in s:
                 out[k] = s[k]
         if "final_converged" in self.group and s:

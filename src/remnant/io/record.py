@@ -82,7 +82,7 @@ from .checkpoints import load_checkpoint as _load_checkpoint
 from .checkpoints import read_checkpoint_pointer
 from .checkpoints import remove_partials as _remove_partials
 from .checkpoints import write_pointer as _write_pointer
-from .layout import FINAL, FORMAT, FORMAT_VERSION, SLOT_1D, SLOT_2D, STORE_FIELDS, cf_attrs
+from .layout import DRIVER_FINAL, FINAL, FORMAT, FORMAT_VERSION, SLOT_1D, SLOT_2D, STORE_FIELDS, cf_attrs
 from .observers import SLOT_FIELDS_2D, NullObserver, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
 from .paths import check_store_target
 from .reader import RunStore, open_run, read_controller_state, read_engine_state  # re-exported: the reader
@@ -269,6 +269,8 @@ class ZarrRecorder(NullObserver):
         for name, (_, dt, fill, _) in FINAL.items():
             self._array(name, (n,), dt, ("channel",), (cc,), fill=fill)
         self._array("driver", (d,), "int64", ("driver",), data=np.arange(d))
+        for name, (_, dt, fill, _) in DRIVER_FINAL.items():
+            self._array(name, (d,), dt, ("driver",), fill=fill)
         # surface grid
         self._array("x", (w,), "float64", ("x",), data=info.pixel_x_mm)
         self._array("y", (h,), "float64", ("y",), data=info.pixel_y_mm)
@@ -372,6 +374,7 @@ class ZarrRecorder(NullObserver):
             if values.shape != (n,):
                 raise InputError(f"RunSummary.{field} has shape {values.shape}, expected {(n,)}")
             g[name][...] = values.astype(dt, copy=False)
+        self._write_driver_final(summary)
         # dims as BankState and SchedulerState declare them (the segmented store uses the same)
         for name, state, decl in (("engine_state", summary.engine_state, array_fields(BankState)),
                                   ("controller_state", summary.controller_state, array_fields(SchedulerState))):
@@ -387,6 +390,17 @@ class ZarrRecorder(NullObserver):
         # here on only finalizes it), then the metadata is consolidated and the status set
         _drop_checkpoints(self.path, self._group)
         self._end(summary.status, summary.reason or "")
+
+    def _write_driver_final(self, summary: RunSummary) -> None:
+        """The per-driver energy breakdown (left NaN when the summary has none)."""
+        d = int(self._info.drivers)
+        for name, (field, dt, _, _) in DRIVER_FINAL.items():
+            if field in summary.energy_by_driver and name in self._group:
+                values = np.asarray(summary.energy_by_driver[field])
+                if values.shape != (d,):
+                    raise InputError(f"RunSummary.energy_by_driver[{field!r}] has shape {values.shape}, "
+                                     f"expected {(d,)}")
+                self._group[name][...] = values.astype(dt, copy=False)
 
     def _state_array(self, group, key, a, n, cc, second_dim, spec=None):
         if a.ndim == 0 or a.shape[0] != n:

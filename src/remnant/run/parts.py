@@ -206,8 +206,8 @@ def run_segment_group(task: GroupTask) -> dict:
     """Run segments ``task.g0 .. task.g1-1`` to the end (a Dask task, or a plain call).
 
     Returns plain arrays: ``c0, c1, d0, d1, slots`` (slots this part ran),
-    per channel ``remnant, pulses, status``, per segment ``energy_j,
-    reentries`` and the per-slot, per-segment ``sum_e2, conv, maxe`` rows
+    per channel ``remnant, pulses, status``, per driver ``energy_pulses_j, energy_crosstalk_j``,
+    per segment ``reentries`` and the per-slot, per-segment ``sum_e2, conv, maxe`` rows
     with their final values (``final_sum_e2`` ...), ``drops`` and timings.
     With ``task.store`` set, it also writes its shard-aligned regions of the store.
     """
@@ -240,7 +240,8 @@ def run_segment_group(task: GroupTask) -> dict:
     out = {
         "g0": task.g0, "g1": task.g1, "c0": c0, "c1": c1, "d0": d0, "d1": d1, "slots": int(st.slot) - 1,
         "remnant": remnant, "pulses": st.pulses.copy(), "status": st.status.copy(),
-        "energy_j": st.energy_j.copy(), "reentries": st.reentries.copy(), "drops": int(bank.stats["drops"]),
+        "energy_pulses_j": st.energy_pulses_j.copy(), "energy_crosstalk_j": st.energy_crosstalk_j.copy(),
+        "reentries": st.reentries.copy(), "drops": int(bank.stats["drops"]),
         "sum_e2": np.concatenate(rows[0]) if rows[0] else np.zeros((0, G)),
         "conv": np.concatenate(rows[1]) if rows[1] else np.zeros((0, G), dtype=np.int64),
         "maxe": np.concatenate(rows[2]) if rows[2] else np.zeros((0, G)),
@@ -313,6 +314,7 @@ class SegmentedRecorder(ZarrRecorder):
                 g[name].append(values, axis=0)
         self._written = int(slots)
         self.snapshot(final)
+        self._write_driver_final(summary)
         g.attrs.update(jsonable({"summary": summary.scalars(), "slots_written": self._written,
                                   "snapshots": self._snapshots, "finished_at": utc_now(), "distributed": extra}))
         self._end(summary.status, summary.reason or "")
@@ -346,9 +348,10 @@ def assemble(mirror: Mirror, plan: Plan, parts: list[dict], wall_s: float):
     sum_e2, conv, maxe = padded("sum_e2"), padded("conv"), padded("maxe")
     totals = {"rms_error": np.sqrt(np.maximum(sum_e2.sum(axis=1), 0.0) / N),
               "max_abs_error": maxe.max(axis=1), "converged": conv.sum(axis=1).astype(np.int64)}
-    cat = {k: np.concatenate([p[k] for p in parts]) for k in ("remnant", "pulses", "status", "energy_j",
-                                                               "reentries")}
-    result = build_result(mirror, plan, cat["status"], cat["pulses"], cat["energy_j"], cat["reentries"], S + 1,
+    cat = {k: np.concatenate([p[k] for p in parts]) for k in ("remnant", "pulses", "status", "energy_pulses_j",
+                                                               "energy_crosstalk_j", "reentries")}
+    result = build_result(mirror, plan, cat["status"], cat["pulses"],
+                          (cat["energy_pulses_j"], cat["energy_crosstalk_j"]), cat["reentries"], S + 1,
                           cat["remnant"], sum(p["drops"] for p in parts), wall_s)
     return result, totals
 

@@ -154,7 +154,16 @@ class ShapingResult:
     unreachable : int
         Channels whose targets were clamped into reach.
     energy_j : float
-        Sum of ``C w^2`` over the driver pulses.
+        Total electrical energy (J): ``energy_reset_j + energy_pulses_j + energy_crosstalk_j``.
+    energy_reset_j, energy_pulses_j, energy_crosstalk_j : float
+        Its breakdown, with ``C`` the electrode capacitance (``pulse.capacitance_nF``): the initial
+        state (``C v_k^2`` per turning point ``v_k`` of ``controller.initial`` per channel: the reset
+        pulse, or the history I0), the driver pulses (``C w^2`` per pulse), and the charge put on
+        electrodes a pulse reached only through crosstalk (``C a^2`` per slot, ``a`` the amplitude
+        the electrode felt).
+    energy_by_driver : dict
+        The same three per driver: ``{"energy_reset_j": (D,), "energy_pulses_j": (D,),
+        "energy_crosstalk_j": (D,)}`` (a channel's reset and crosstalk go to its own driver).
     reentries : int
         Times crosstalk pushed a converged channel out of tolerance.
     wall_s : float
@@ -192,6 +201,10 @@ class ShapingResult:
     build_s: float = 0.0
     plan_s: float = 0.0
     loop_s: float = 0.0
+    energy_reset_j: float = 0.0
+    energy_pulses_j: float = 0.0
+    energy_crosstalk_j: float = 0.0
+    energy_by_driver: dict = field(default_factory=dict)
 
     def as_json(self) -> dict:
         return {
@@ -201,7 +214,9 @@ class ShapingResult:
             "residual_pv_nm": self.residual_pv_nm, "fit_rms_nm": self.fit_rms_nm,
             "grid_fit_rms_nm": self.grid_fit_rms_nm, "control_rms_nm": self.control_rms_nm,
             "max_abs_error_nm": self.max_abs_error_nm, "unreachable": self.unreachable,
-            "energy_j": self.energy_j, "reentries": self.reentries, "wall_s": self.wall_s,
+            "energy_j": self.energy_j, "energy_reset_j": self.energy_reset_j,
+            "energy_pulses_j": self.energy_pulses_j, "energy_crosstalk_j": self.energy_crosstalk_j,
+            "reentries": self.reentries, "wall_s": self.wall_s,
             "build_s": self.build_s, "plan_s": self.plan_s, "loop_s": self.loop_s,
             "faulty_channels": len(self.faults.get("dead", [])) + len(self.faults.get("orphaned", [])),
             "faults": self.faults,

@@ -21,7 +21,7 @@ from ..control.scheduler import (
 from ..declare import pack
 from ..errors import InputError
 from ..io.observers import SlotBlock, Traces
-from ..mirror.model import Mirror
+from ..mirror.model import Mirror, initial_interface
 from ..mirror.targets import rms
 from ..preisach import ActuatorBank
 from ..preisach.signals import triangle_phase, triangle_train
@@ -119,7 +119,8 @@ class Run:
     def result(self, wall_s: float) -> ShapingResult:
         """The run's outcome so far (see :func:`build_result`)."""
         st = self.state
-        return build_result(self.mirror, self.plan, st.status, st.pulses, st.energy_j, st.reentries, st.slot,
+        return build_result(self.mirror, self.plan, st.status, st.pulses, (st.energy_pulses_j, st.energy_crosstalk_j),
+                            st.reentries, st.slot,
                             self.bank.output, int(self.bank.stats["drops"]), wall_s, timing=self.timing)
 
 
@@ -154,7 +155,8 @@ def start_run(mirror: Mirror, plan: Plan, bank: ActuatorBank, seed: int = 0, tra
         sum_e2=np.bincount(seg_of, weights=e0 * e0, minlength=G).astype(np.float64),
         conv=np.bincount(seg_of[status == CONVERGED], minlength=G).astype(np.int64),
         max_e=np.zeros(G), arg_e=np.zeros(G, dtype=np.int64),
-        energy_j=np.zeros(G), reentries=np.zeros(G, dtype=np.int64), slot=1)
+        energy_pulses_j=np.zeros(mirror.drivers), energy_crosstalk_j=np.zeros(mirror.drivers),
+        reentries=np.zeros(G, dtype=np.int64), slot=1)
     if c["reversal"] == "reset":  # the last pulse was the reset: the first point of the reset curve (laws._one_sided)
         st.w_prev[:], st.g_prev[:], st.boost[:], st.w_last[:] = mirror.clamp[1], y0, 0.0, mirror.clamp[0]
     ptr, chans = mirror.seg_ch_ptr, mirror.seg_ch
@@ -175,11 +177,28 @@ def default_traced(mirror: Mirror, count: int = 4) -> np.ndarray:
     return np.unique(picks).astype(np.int64)
 
 
-def build_result(mirror: Mirror, plan: Plan, status: np.ndarray, pulses: np.ndarray, energy_j: np.ndarray,
+def reset_energy_by_driver(mirror: Mirror) -> np.ndarray:
+    """Energy (J) of the initial state on each driver's channels, shape (D,).
+
+    Every channel is brought to ``controller.initial`` by its driver: the reset pulse to
+    ``alpha2``, or the input history (e.g. the paper's ``I0 = [1400, -800, 0]``). Each turning
+    point ``v_k`` of that history costs ``C v_k^2``, as a driver pulse to ``w`` costs ``C w^2``
+    (``C`` the electrode capacitance): ``E_reset = C sum_k v_k^2`` per channel, so ``C alpha2^2``
+    after the reset (``hdm-5x5``: 25 x 20 nF x (1400 V)^2 = 0.98 J).
+    """
+    cap_f = float(mirror.spec.pulse["capacitance_nF"]) * 1e-9
+    v = np.asarray(initial_interface(mirror).extrema, dtype=np.float64)
+    per_channel = cap_f * float(np.dot(v, v))
+    return per_channel * np.bincount(mirror.driver_of, minlength=mirror.drivers).astype(np.float64)
+
+
+def build_result(mirror: Mirror, plan: Plan, status: np.ndarray, pulses: np.ndarray, energy: tuple,
                  reentries: np.ndarray, slot: int, remnant: np.ndarray, drops: int, wall_s: float,
                  timing: dict | None = None) -> ShapingResult:
     """The :class:`ShapingResult` of a run from its final state: per channel ``status``, ``pulses`` and
-    ``remnant``, per segment ``energy_j`` and ``reentries``, the next ``slot``, the dropped inner loops.
+    ``remnant``, per driver ``energy = (energy_pulses_j, energy_crosstalk_j)``, per segment
+    ``reentries``, the next ``slot``, the dropped inner loops. The reset energy is
+    :func:`reset_energy_by_driver`; ``energy_j`` is the sum of the three parts.
 
     One builder for a threaded run (:meth:`Run.result`) and the parts of a segmented one assembled.
     """
@@ -211,6 +230,8 @@ def build_result(mirror: Mirror, plan: Plan, status: np.ndarray, pulses: np.ndar
     if drops:
         notes.append(f"{drops} inner loops dropped on full memory stacks")
     slots_used = int(slot) - 1
+    e_reset = reset_energy_by_driver(m)
+    e_pulses, e_xt = (np.asarray(a, dtype=np.float64).copy() for a in energy)
     return ShapingResult(
         converged=bool(np.all(status[healthy] == CONVERGED)), channels=m.channels, drivers=m.drivers,
         slots=slots_used, pulses=int(pulses.sum()), mirror_time_s=slots_used * float(m.spec.pulse["tau_s"]),
@@ -220,5 +241,8 @@ def build_result(mirror: Mirror, plan: Plan, status: np.ndarray, pulses: np.ndar
         error=err, pulse_count=pulses.copy(), status=status.copy(),
         max_abs_error_nm=float(np.abs(err[healthy]).max()) if healthy.any() else 0.0,
         unreachable=int(plan.unreachable.sum()), faults=faults,
-        energy_j=float(energy_j.sum()), reentries=int(reentries.sum()), wall_s=wall_s, notes=notes,
+        energy_j=float(e_reset.sum() + e_pulses.sum() + e_xt.sum()), energy_reset_j=float(e_reset.sum()),
+        energy_pulses_j=float(e_pulses.sum()), energy_crosstalk_j=float(e_xt.sum()),
+        energy_by_driver={"energy_reset_j": e_reset, "energy_pulses_j": e_pulses, "energy_crosstalk_j": e_xt},
+        reentries=int(reentries.sum()), wall_s=wall_s, notes=notes,
         **(timing or {}))

@@ -443,7 +443,10 @@ def _cold_cache_note() -> None:
 @click.option("--max-pulses", "max_pulses", type=click.IntRange(1), default=None,
               help="Override the array's controller.max_pulses (pulses a channel may take).")
 @click.option("--seed", type=click.IntRange(0), default=0, show_default=True, help="Sensor noise seed.")
-@click.option("--clamp", is_flag=True, help="Clamp per-channel targets beyond reach instead of failing.")
+@click.option("--clamp", is_flag=True,
+              help="Run a target beyond reach anyway: clamp per-channel targets into reach, and run a surface "
+                   "target whose reach loss exceeds 50 % (without it such a target exits 2 and names the "
+                   "largest amplitude within that rule).")
 @click.option("--dead", type=click.FloatRange(0, 0.5), default=None, metavar="FRACTION",
               help="Fault injection: this fraction of stuck actuators (seeded by faults.seed).")
 @click.option("--fail-driver", "fail_driver", type=click.IntRange(0), multiple=True,
@@ -470,6 +473,13 @@ def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, conne
     With no ARRAY it runs the embedded default, dm-32x32 with a defocus
     target (Z4=100), and writes run.zarr and run.rrd. ARRAY is a TOML file or
     the name of a shipped array (see `remnant arrays`).
+
+    A surface target is fitted within each channel's reach (bounded least
+    squares); the channels held at a bound are reported ("at their reach
+    limit", `unreachable` in --json). A target whose reach loss, the share
+    of the shape the actuator grid could make that the bounds take away
+    (RMS), exceeds 50 % is refused up front (exit 2) with the largest
+    amplitude of the same shape within that rule; --clamp runs it anyway.
 
     \b
     Exit status: 0 converged, 1 ended without converging, 2 bad input.
@@ -567,7 +577,8 @@ def inspect_cmd(store, as_json):
     optional = [("pulses", "pulses"), ("converged", "converged"), ("channels converged", "channels_converged"),
                 ("target RMS [nm]", "target_rms_nm"), ("residual RMS [nm]", "residual_rms_nm"),
                 ("residual PV [nm]", "residual_pv_nm"), ("max |e| [nm]", "max_abs_error_nm"),
-                ("mirror time [s]", "mirror_time_s"), ("energy [J]", "energy_j"), ("wall [s]", "wall_s"),
+                ("mirror time [s]", "mirror_time_s"), ("energy [J]", "energy_j"), ("  reset [J]", "energy_reset_j"),
+                ("  pulses [J]", "energy_pulses_j"), ("  crosstalk [J]", "energy_crosstalk_j"), ("wall [s]", "wall_s"),
                 ("re-entries", "reentries"), ("unreachable", "unreachable"),
                 ("last slot", "last_slot"), ("RMS after last slot [nm]", "last_rms_error_nm"),
                 ("converged after last slot", "last_converged"), ("checkpoint at slot", "checkpoint_slot"),

@@ -8,14 +8,74 @@ from ..control.laws import APPROACH
 from ..errors import InputError
 from ..mirror.arrayfile import ArraySpec
 from ..mirror.model import Mirror, initial_bank, initial_interface, remnant_curve
-from ..mirror.targets import parse_target, solve_remnants
+from ..mirror.targets import parse_target, rms, solve_remnants
 from ..preisach import ActuatorBank
 from ..preisach.theory import check_conditions, sector_bounds
 from .state import Plan
 
-__all__ = ["REACH_MARGIN", "first_amplitudes", "plan_run", "sensor_params"]
+__all__ = ["REACH_MARGIN", "REACH_LOSS_LIMIT", "first_amplitudes", "plan_run", "sensor_params", "reach_loss",
+           "largest_reachable_scale"]
 
 REACH_MARGIN = 0.02  # targets stay this fraction of the remnant range inside [gamma_min, gamma_max]
+#: a surface target is refused up front (unless clamped on purpose) when the reach bounds take away more
+#: than this share of the shape the actuator grid can make (:func:`reach_loss`)
+REACH_LOSS_LIMIT = 0.5
+
+
+def reach_loss(target_rms: float, fit_rms: float, bounded_rms: float) -> float:
+    """The share of the grid-reachable shape that the channels' reach bounds take away (0 .. 1).
+
+    With ``F`` the unbounded least-squares surface (free piston), ``B`` the bounded one and ``T``
+    the target, ``T - F`` is orthogonal to every surface the grid can make, so
+    ``|T - B|^2 = |T - F|^2 + |F - B|^2`` and the loss is ``|F - B| / |F - mean F|`` =
+    ``sqrt(bounded^2 - fit^2) / sqrt(target^2 - fit^2)`` in RMS over the pixels (``target`` piston-free).
+    0: every channel follows the target; 1: nothing of it is left.
+    """
+    shape = target_rms ** 2 - fit_rms ** 2
+    if not shape > 0.0:
+        return 0.0
+    return float(min(1.0, np.sqrt(max(bounded_rms ** 2 - fit_rms ** 2, 0.0) / shape)))
+
+
+def _loss_at(A, surface, lo, hi, labels, scale: float) -> float:
+    sol = solve_remnants(A, scale * surface, lo, hi, labels=labels)
+    t = scale * surface
+    return reach_loss(rms(t - t.mean()), sol.fit_rms_nm, sol.bounded_rms_nm)
+
+
+def largest_reachable_scale(A, surface, lo, hi, labels=None, limit: float = REACH_LOSS_LIMIT,
+                            rel: float = 0.01) -> float:
+    """The largest factor ``s`` with ``reach_loss`` of ``s * surface`` at most ``limit`` (to ``rel``).
+
+    The loss grows with ``s`` (the reachable surfaces scaled by ``1/s`` shrink about the flat
+    surface when every channel can hold a common remnant): the answer is bracketed by halving
+    from 1, then bisected in ``log s``, a bounded least-squares solve per step.
+    """
+    hi_s = 1.0
+    lo_s = 0.5
+    while _loss_at(A, surface, lo, hi, labels, lo_s) > limit:
+        hi_s, lo_s = lo_s, lo_s / 16.0
+        if lo_s < 1e-30:
+            return 0.0
+    while hi_s / lo_s > 1.0 + rel:
+        mid = float(np.sqrt(lo_s * hi_s))
+        if _loss_at(A, surface, lo, hi, labels, mid) > limit:
+            hi_s = mid
+        else:
+            lo_s = mid
+    return lo_s
+
+
+def _scaled_spec(spec: str, scale: float) -> str:
+    """``Z4=100,Z7=-30`` scaled (``Z4=42,Z7=-12.6``); other targets as ``scale x (spec)``."""
+    terms = [t.strip() for t in spec.split(",") if t.strip()]
+    try:
+        parts = [(k.strip(), float(v)) for k, v in (t.split("=", 1) for t in terms)]
+    except ValueError:
+        parts = None
+    if parts and all(k.upper().startswith("Z") for k, _ in parts):
+        return ",".join(f"{k}={scale * v:.3g}" for k, v in parts)
+    return f"{scale:.3g} x ({spec})"
 
 
 def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,
@@ -67,6 +127,15 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,
         unreachable = np.zeros(N, dtype=bool)
         unreachable[ok] = solution.at_bound
         tsurf = target.surface
+        t_rms = rms(target.surface - target.surface.mean())
+        loss = reach_loss(t_rms, solution.fit_rms_nm, solution.bounded_rms_nm)
+        if loss > REACH_LOSS_LIMIT and not clamp_target:
+            s = largest_reachable_scale(A[:, ok] if excluded.any() else A, rest, reachable[ok, 0], reachable[ok, 1],
+                                        labels=mirror.layout.segment_of[ok])
+            raise InputError(f"target {target.spec} is beyond the mirror's reach: the channels' reach bounds take "
+                             f"{100 * loss:.1f} % of its shape away ({int(unreachable.sum())} of {N} channels "
+                             f"clamped); the largest target of this shape within the {100 * REACH_LOSS_LIMIT:.0f} % "
+                             f"rule is about {_scaled_spec(target.spec, s)} (pass --clamp to run it anyway)")
     else:
         gd = target.remnant.copy()
         unreachable = ((gd < reachable[:, 0]) | (gd > reachable[:, 1])) & ~excluded

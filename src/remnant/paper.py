@@ -6,6 +6,7 @@ A run is a plain function over plain data: :func:`run_paper` takes a
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -80,8 +81,10 @@ class PaperScenario:
     hold : int
         Pulse lengths of zero input shown after the train.
     material : str
-        ``"paper"`` (the calibrated butterfly of the paper) or ``"pnzt"`` (identified
-        from the measured loops; its own I0, Q and defaults, see ``SETUPS``).
+        ``"paper"`` (the calibrated butterfly of the paper), ``"pnzt"`` (identified
+        from the measured loops; its own I0, Q and defaults, see ``SETUPS``), or the path of
+        a material file (``.npz``, :meth:`Material.save`, ``remnant identify --out``), run with
+        the paper's I0 and Q and lambda ``"auto"`` (``FILE_SETUP``).
     """
 
     lam: float | str = 0.28
@@ -187,20 +190,43 @@ SETUPS = {
 }
 
 
+#: a material file (``remnant identify ... --out m.npz``) runs the paper's I0 and Q with lambda auto
+FILE_SETUP = dict(SETUPS["paper"], lam="auto")
+
+
+def _setup(name: str) -> dict:
+    if name in SETUPS:
+        return SETUPS[name]
+    if str(name).lower().endswith(".npz") or os.path.isfile(str(name)):
+        return FILE_SETUP
+    raise InputError(f"unknown material {name!r} for the paper scenario; choose one of {', '.join(SETUPS)} or a "
+                     f"material file (.npz, from `remnant identify ... --out m.npz`)")
+
+
 def paper_setup(name: str):
-    """Material, I0, alpha2 and beta2 of a named scenario material (``"paper"`` or ``"pnzt"``)."""
-    if name not in SETUPS:
-        raise InputError(f"unknown material {name!r} for the paper scenario; choose one of {', '.join(SETUPS)}")
-    st = SETUPS[name]
-    material = getattr(_materials, name)()
+    """Material, I0, alpha2 and beta2 of a scenario material: ``"paper"``, ``"pnzt"``, or a material file.
+
+    A material file (:meth:`Material.save`, e.g. from ``remnant identify``) runs with the paper's
+    I0 ``[1400, -800, 0]`` and ``Q = [0, 1400] x [-850, 0]`` (:data:`FILE_SETUP`); its input range
+    must hold them.
+    """
+    st = _setup(name)
+    if name in SETUPS:
+        material = getattr(_materials, name)()
+    else:
+        material = Material.load(name)
+        need_lo, need_hi = min(st["beta2"], *st["I0"]), max(st["alpha2"], *st["I0"])
+        if material.u_min > need_lo or material.u_max < need_hi:
+            raise InputError(f"material file {name} covers inputs [{material.u_min:g}, {material.u_max:g}] V; the "
+                             f"paper's scenario needs [{need_lo:g}, {need_hi:g}] V (its I0 and Q): identify it "
+                             f"over a range that holds them")
     return material, Interface(list(st["I0"])), st["alpha2"], st["beta2"]
 
 
 def scenario_for(material: str, **overrides) -> PaperScenario:
-    """The scenario for a material: its defaults (the paper's for ``"paper"``), then ``overrides``."""
-    if material not in SETUPS:
-        raise InputError(f"unknown material {material!r} for the paper scenario; choose one of {', '.join(SETUPS)}")
-    st = SETUPS[material]
+    """The scenario for a material: its defaults (the paper's for ``"paper"``; for a material file
+    the paper's with lambda ``"auto"``), then ``overrides``."""
+    st = _setup(material)
     base = PaperScenario(material=material, lam=st["lam"], target=st["target"], w0=st["w0"], pulses=st["pulses"])
     return with_overrides(base, **overrides)
 

@@ -230,8 +230,10 @@ def _number_or(value, word: str, option: str):
 
 
 @cli.command("paper")
-@click.option("--material", type=click.Choice(["paper", "pnzt"]), default="paper", show_default=True,
-              help="paper: the calibrated PZT of the paper; pnzt: identified from the measured loops.")
+@click.option("--material", default="paper", show_default=True, metavar="paper|pnzt|M.npz",
+              help="paper: the calibrated PZT of the paper; pnzt: identified from the measured loops; "
+                   "M.npz: a material file (from `remnant identify --out M.npz`), run with the paper's I0 "
+                   "and Q and lambda auto.")
 @click.option("--rule", type=click.Choice(["fixed", "secant"]), default="fixed", show_default=True,
               help="Update law: the paper's fixed gain, or the safeguarded secant.")
 @click.option("--lambda", "lam", default=None, help="Gain lambda, or 'auto' = 1/max(Gamma^Q)  [paper: 0.28]")
@@ -261,6 +263,7 @@ def paper_cmd(material, rule, lam, target, pulses, w0, plot_path, tol, as_json):
       remnant paper --plot paper.png
       remnant paper --rule secant --json
       remnant paper --material pnzt
+      remnant paper --material m.npz --pulses 40
     """
     from ..paper import plot_paper, run_paper, scenario_for
 

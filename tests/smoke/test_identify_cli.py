@@ -38,6 +38,7 @@ def test_identify_json_and_plot(tmp_path):
     assert v["n_folds"] == 4 and len(v["folds"]) == 4
     assert v["min_pct"] <= v["mean_pct"] <= v["max_pct"] and v["mean_rms_nm"] > 0
     assert d["method"] == "ridge" and d["levels"] == 8 and len(d["loops"]) == 1
+    assert d["lam_units"].startswith("dimensionless") and "identifiable_weights" not in d
     assert d["rms_pct"] < 1.0
     assert out.is_file() and Material.load(out).n == 8
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -47,7 +48,13 @@ def test_identify_default_text(tmp_path):
     loop = _loop_file(tmp_path / "loop.csv")
     r = CliRunner().invoke(cli, ["identify", str(loop), "--levels", "8", "--out", str(tmp_path / "m.npz")])
     assert r.exit_code == 0, r.output
-    assert "auto (" in r.output and ", 8 levels on [" in r.output
+    assert "auto (" in r.output and ", 8 levels (cells of 22.5 V) on [-89.7, 90.3] V" in r.output
+    # every number has its unit, and lam and the design line say what they are
+    assert "lam is the prior's weight against the fit residual; units: dimensionless" in r.output
+    assert "condition number" in r.output and "(dimensionless)" in r.output and "merged unknowns" in r.output
+    assert "identifiable_weights" not in r.output
+    first = r.output.splitlines()[0]
+    assert first.endswith(" nm") and "] V;" in first
     # the uncertainty, with units: one loop -> leave-one-quarter-out, four folds
     assert "held-out error (leave-one-quarter-out" in r.output and "4 fold(s)" in r.output
     held = [ln for ln in r.output.splitlines() if ln.startswith("held-out error")][0]

@@ -125,7 +125,7 @@ class IdentificationResult:
         """JSON-ready summary (the ``--json`` output of ``remnant identify``)."""
         return {
             "method": self.method, "prior": self.prior, "design": self.design, "levels": self.levels,
-            "lam": self.lam, "u_min": self.material.u_min, "u_max": self.material.u_max,
+            "lam": self.lam, "lam_units": _lam_units(self), "u_min": self.material.u_min, "u_max": self.material.u_max,
             "rms_nm": self.rms, "span_nm": self.span, "rms_pct": self.rms_pct,
             "condition": self.condition if np.isfinite(self.condition) else None,
             "rank": self.rank, "unknowns": self.unknowns,
@@ -137,6 +137,12 @@ class IdentificationResult:
             **({"validation": self.validation} if self.validation else {}),
             "notes": list(self.notes),
         }
+
+
+def _lam_units(res) -> str:
+    from .report import lam_units
+
+    return lam_units(res)
 
 
 # ---------------------------------------------------------------------------

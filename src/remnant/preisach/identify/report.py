@@ -7,13 +7,27 @@ import os
 import numpy as np
 
 
+def lam_units(res) -> str:
+    """The units of the prior (or ridge) weight ``lam`` of a result, as ``remnant identify`` prints them."""
+    if res.method == "auto":
+        return "dimensionless (outputs in loop spans, inputs in half-ranges)"
+    if res.method == "smooth":
+        return "V^4 (the grad prior on the density in nm/V^2, against residuals in nm^2)"
+    if res.method == "ridge":
+        return "dimensionless (weights in nm, residuals in nm)"
+    return ""
+
+
 def _setting(res) -> str:
     s = f"{res.method}"
+    lam = ""
+    if res.lam is not None:
+        units = lam_units(res)
+        lam = f"lam {res.lam:.3g}" + (f" {units.split(' (')[0]}" if units and not units.startswith("dim") else "")
     if res.prior:
-        s += f" ({res.prior} prior"
-        s += f", lam {res.lam:.3g})" if res.lam is not None else ")"
-    elif res.lam is not None:
-        s += f" (lam {res.lam:.3g})"
+        s += f" ({res.prior} prior" + (f", {lam})" if lam else ")")
+    elif lam:
+        s += f" ({lam})"
     return s
 
 
@@ -22,9 +36,12 @@ def text(res, out_path=None, plot_path=None) -> list:
     m = res.material
     cond = f"{res.condition:.3g}" if np.isfinite(res.condition) else "inf"
     lines = [
-        f"{_setting(res)}, {res.levels} levels on [{m.u_min:g}, {m.u_max:g}] V",
+        f"{_setting(res)}, {res.levels} levels (cells of {m.du:.4g} V) on [{m.u_min:g}, {m.u_max:g}] V; "
+        f"total relay weight {m.total_weight:.4g} nm",
         f"fit of the {len(res.loops)} loop(s): RMS {res.rms:.3g} nm = {res.rms_pct:.2f} % of span {res.span:.4g} nm",
     ]
+    if res.lam is not None and lam_units(res):
+        lines.append(f"lam is the prior's weight against the fit residual; units: {lam_units(res)}")
     v = res.validation
     if v:
         sd = f", sd {v['sd_pct']:.2f} %" if np.isfinite(v["sd_pct"]) else ""
@@ -33,8 +50,9 @@ def text(res, out_path=None, plot_path=None) -> list:
         for f in v["folds"]:
             lines.append(f"  held out {os.path.basename(f['held_out'])}: RMS {f['rms_nm']:.3g} nm = "
                          f"{f['rms_pct']:.2f} % of {f['span_nm']:.4g} nm")
-    lines.append(f"design: rank {res.rank} of {res.unknowns} merged unknowns (the prior sets the rest), "
-                 f"condition {cond}")
+    lines.append(f"design: the loops fix {res.rank} combinations of the {res.unknowns} merged unknowns (groups "
+                 f"of cells they cannot tell apart); the prior sets the rest; condition number {cond} "
+                 f"(dimensionless)")
     for lf in res.loops:
         lines.append(f"  fit {lf.name}: RMS {lf.rms:.3g} nm = {lf.rms_pct:.2f} % of {lf.span:.4g} nm, "
                      f"offset {lf.offset:.4g} nm")

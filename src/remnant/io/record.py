@@ -20,13 +20,15 @@ root group and ``xarray.open_datatree(path, engine="zarr")`` opens all groups)::
       snapshot (snapshot) int64 coordinate; snapshot_slot (snapshot) int64;
       remnant (snapshot, channel); surface (snapshot, y, x)
       trace_channel (trace_channel) int64; time (time) s; trace_u, trace_y (trace_channel, time)
-
-    Every array carries ``units`` ("1" when dimensionless) and a CF ``long_name``, from its
-    declaration (:class:`remnant.io.layout.RunStoreLayout`, and BankState / SchedulerState for
-    the state groups).
+      driver_energy_reset_j, driver_energy_pulses_j, driver_energy_crosstalk_j (driver) float64 J
+                                                                written by finish()
       engine_state/     stack, psum (channel, stack_slot) float64; depth, drops (channel) int64;
                         last (channel) float64                  written by finish()
       controller_state/ the per-channel arrays SchedulerState declares (w_next .. status)  written by finish()
+
+The root arrays are declared once, with dtype, dims, units and long_name, in
+:class:`remnant.io.layout.RunStoreLayout` (the state groups in BankState and SchedulerState); every
+array carries ``units`` ("1" when dimensionless) and a CF ``long_name`` from its declaration.
 
 The per-slot arrays are chunked ``(chunk_slots, D)`` inside shards ``(shard_slots, D)``; slot
 blocks are buffered in memory and written as whole shards (the last, partial shard at the end).
@@ -204,11 +206,8 @@ class ZarrRecorder(NullObserver):
     # -- helpers --------------------------------------------------------------------------------
     def _array(self, name, shape, dtype, dims, chunks=None, shards=None, fill=None, group=None, data=None,
                spec: FieldSpec | None = None):
-        """Create an array; its ``units`` and ``long_name`` come from ``spec`` (default: the root
-        group's declaration :data:`~remnant.io.layout.STORE_FIELDS` of ``name``)."""
+        """Create an array; its ``units`` and ``long_name`` come from its declaration ``spec``."""
         g = self._group if group is None else group
-        if spec is None and group is None:
-            spec = STORE_FIELDS.get(name)
         attrs = cf_attrs(spec) if spec is not None else {}
         if fill is None:
             fill = {"bool": False}.get(str(dtype), 0)
@@ -219,6 +218,11 @@ class ZarrRecorder(NullObserver):
         if data is not None and arr.size:
             arr[...] = np.asarray(data, dtype=dtype)
         return arr
+
+    def _declared(self, name, shape, chunks=None, shards=None, fill=None, data=None):
+        """A root array as :data:`~remnant.io.layout.STORE_FIELDS` declares it (dtype, dims, units, long_name)."""
+        spec = STORE_FIELDS[name]
+        return self._array(name, shape, spec.dtype, spec.dims, chunks, shards, fill=fill, data=data, spec=spec)
 
     def _require_started(self, what: str):
         if self._group is None:
@@ -253,11 +257,11 @@ class ZarrRecorder(NullObserver):
             "checkpointing": {"every": self.checkpoint_every},
         }))
         cs, ss = self.chunk_slots, self.shard_slots
-        self._array("slot", (0,), "int64", ("slot",), (cs,), (ss,), fill=-1)
-        for name, (_, dt, fill, _) in SLOT_2D.items():
-            self._array(name, (0, d), dt, ("slot", "driver"), (cs, d), (ss, d), fill)
-        for name, (_, dt, fill, _) in SLOT_1D.items():
-            self._array(name, (0,), dt, ("slot",), (cs,), (ss,), fill)
+        self._declared("slot", (0,), (cs,), (ss,), fill=-1)
+        for name, (_, _, fill, _) in SLOT_2D.items():
+            self._declared(name, (0, d), (cs, d), (ss, d), fill)
+        for name, (_, _, fill, _) in SLOT_1D.items():
+            self._declared(name, (0,), (cs,), (ss,), fill)
         # per channel, known at the start
         pos = np.asarray(info.positions_mm, dtype=np.float64)
         reach = np.asarray(info.reachable, dtype=np.float64)
@@ -265,22 +269,22 @@ class ZarrRecorder(NullObserver):
                   "reachable_max": reach[:, 1], "x_mm": pos[:, 0], "y_mm": pos[:, 1], "driver_of": info.driver_of,
                   "segment_of": info.segment_of}
         for name, data in static.items():
-            self._array(name, (n,), STORE_FIELDS[name].dtype, ("channel",), (cc,), data=data)
-        for name, (_, dt, fill, _) in FINAL.items():
-            self._array(name, (n,), dt, ("channel",), (cc,), fill=fill)
-        self._array("driver", (d,), "int64", ("driver",), data=np.arange(d))
-        for name, (_, dt, fill, _) in DRIVER_FINAL.items():
-            self._array(name, (d,), dt, ("driver",), fill=fill)
+            self._declared(name, (n,), (cc,), data=data)
+        for name, (_, _, fill, _) in FINAL.items():
+            self._declared(name, (n,), (cc,), fill=fill)
+        self._declared("driver", (d,), data=np.arange(d))
+        for name, (_, _, fill, _) in DRIVER_FINAL.items():
+            self._declared(name, (d,), fill=fill)
         # surface grid
-        self._array("x", (w,), "float64", ("x",), data=info.pixel_x_mm)
-        self._array("y", (h,), "float64", ("y",), data=info.pixel_y_mm)
-        self._array("aperture_mask", (h, w), "bool", ("y", "x"), data=info.aperture_mask)
-        self._array("target_surface", (h, w), "float64", ("y", "x"), fill=np.nan, data=info.target_surface)
+        self._declared("x", (w,), data=info.pixel_x_mm)
+        self._declared("y", (h,), data=info.pixel_y_mm)
+        self._declared("aperture_mask", (h, w), data=info.aperture_mask)
+        self._declared("target_surface", (h, w), fill=np.nan, data=info.target_surface)
         # snapshots: one chunk per snapshot; ``snapshot`` is their coordinate (0, 1, ...)
-        self._array("snapshot", (0,), "int64", ("snapshot",), (1024,), fill=-1)
-        self._array("snapshot_slot", (0,), "int64", ("snapshot",), (1024,), fill=-1)
-        self._array("remnant", (0, n), "float64", ("snapshot", "channel"), (1, cc), fill=np.nan)
-        self._array("surface", (0, h, w), "float64", ("snapshot", "y", "x"), (1, h, w), fill=np.nan)
+        self._declared("snapshot", (0,), (1024,), fill=-1)
+        self._declared("snapshot_slot", (0,), (1024,), fill=-1)
+        self._declared("remnant", (0, n), (1, cc), fill=np.nan)
+        self._declared("surface", (0, h, w), (1, h, w), fill=np.nan)
         self._info = info
         self.status = "running"
 
@@ -351,10 +355,10 @@ class ZarrRecorder(NullObserver):
         if self._traced is None:
             c = len(ch)
             tchunk = 16384
-            self._array("trace_channel", (c,), "int64", ("trace_channel",), data=ch)
-            self._array("time", (0,), "float64", ("time",), (tchunk,), fill=np.nan)
-            self._array("trace_u", (c, 0), "float64", ("trace_channel", "time"), (max(c, 1), tchunk), fill=np.nan)
-            self._array("trace_y", (c, 0), "float64", ("trace_channel", "time"), (max(c, 1), tchunk), fill=np.nan)
+            self._declared("trace_channel", (c,), data=ch)
+            self._declared("time", (0,), (tchunk,), fill=np.nan)
+            self._declared("trace_u", (c, 0), (max(c, 1), tchunk), fill=np.nan)
+            self._declared("trace_y", (c, 0), (max(c, 1), tchunk), fill=np.nan)
             self._traced = ch
         elif not np.array_equal(ch, self._traced):
             raise InputError(f"Traces.channels changed from {self._traced.tolist()} to {ch.tolist()}")

@@ -12,7 +12,8 @@ from ..io.record import jsonable
 from ..mirror.arrayfile import ArraySpec
 from ..run.parts import set_task_threads
 
-__all__ = ["SWEEP_KEYS", "SWEEP_METRICS", "load_sweep", "sweep_point", "run_sweep", "write_sweep_table",
+__all__ = ["SWEEP_KEYS", "SWEEP_METRICS", "SWEEP_COLUMNS", "column_attrs",
+           "load_sweep", "sweep_point", "run_sweep", "write_sweep_table",
            "plot_sweep", "sweep_figure"]
 
 
@@ -24,6 +25,35 @@ SWEEP_KEYS = {"lambda": ("controller", "lambda"), "drivers": ("drivers", "count"
 
 SWEEP_METRICS = ("converged", "slots", "pulses", "mirror_time_s", "residual_rms_nm", "control_rms_nm",
                  "fit_rms_nm", "max_abs_error_nm", "energy_j", "reentries", "unreachable", "wall_s")
+
+
+#: units ("1" when dimensionless, text included) and CF long_name of the sweep table's columns
+SWEEP_COLUMNS = {
+    "lambda": ("V/nm", "gain lambda of the update law"), "drivers": ("1", "drivers per segment"),
+    "policy": ("1", "scheduler policy"), "crosstalk": ("1", "neighbour crosstalk coefficient"),
+    "rule": ("1", "update rule"), "tol": ("nm", "convergence tolerance"),
+    "max_pulses": ("1", "pulse limit per channel"), "noise": ("nm", "sensor noise"),
+    "converged": ("1", "every healthy channel converged (flag)"), "slots": ("1", "number of slots used"),
+    "pulses": ("1", "number of driver pulses"), "mirror_time_s": ("s", "mirror time"),
+    "residual_rms_nm": ("nm", "residual surface RMS"), "control_rms_nm": ("nm", "control part of the residual RMS"),
+    "fit_rms_nm": ("nm", "fitting error RMS of the bounded fit"),
+    "max_abs_error_nm": ("nm", "largest absolute remnant error"), "energy_j": ("J", "total electrical energy"),
+    "reentries": ("1", "crosstalk re-entries"), "unreachable": ("1", "channels at their reach limit"),
+    "wall_s": ("s", "wall time of the run"),
+}
+_SUFFIX_UNITS = {"_nm": "nm", "_mm": "mm", "_s": "s", "_v": "V", "_nf": "nF", "_j": "J"}
+
+
+def column_attrs(col: str) -> dict:
+    """``units`` and ``long_name`` of a sweep-table column; a ``section.key`` parameter takes its
+    units from the key's suffix (``_nm``, ``_mm``, ``_s``, ``_V``, ``_nF``; else "1")."""
+    if col in SWEEP_COLUMNS:
+        units, name = SWEEP_COLUMNS[col]
+    else:
+        key = col.rsplit(".", 1)[-1]
+        units = next((u for sfx, u in _SUFFIX_UNITS.items() if key.lower().endswith(sfx)), "1")
+        name = f"array parameter {col}"
+    return {"units": units, "long_name": name}
 
 
 def load_sweep(path) -> dict:
@@ -134,7 +164,7 @@ def write_sweep_table(path, sweep: dict, rows: list[dict]) -> None:
         else:
             data = np.array([str(v) for v in vals], dtype=str)
         arr = g.create_array(col, shape=(n,), dtype=data.dtype if data.dtype.kind != "U" else str,
-                             chunks=(max(n, 1),), dimension_names=("point",))
+                             chunks=(max(n, 1),), dimension_names=("point",), attributes=column_attrs(col))
         if n:
             arr[...] = data
     import warnings

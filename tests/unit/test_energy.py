@@ -51,8 +51,14 @@ def _run(spec, target, path):
 def test_hdm_5x5_energy_by_hand(tmp_path):
     """One driver, all-to-all 0.35: the reset is 25 C (1400 V)^2 = 0.98 J, every pulse w puts 0.35 w
     on each of the 24 other electrodes, so the crosstalk is 24 x 0.35^2 times the pulses' energy."""
-    spec = load_array("hdm-5x5")
+    # pinned to the demonstrator's figures (the reset state, 20 nF, 1400 V, one driver, all-to-all 0.35
+    # only) so that the hand sum stays the issue's: 25 x C x 1400^2
+    spec = load_array("hdm-5x5").with_changes(controller={"initial": "reset"}, pulse={"capacitance_nF": 20.0,
+                                              "clamp_V": [-850.0, 1400.0]}, drivers={"count": 1},
+                                              crosstalk={"all_to_all": 0.35, "neighbour": 0.0})
+    assert spec.crosstalk["matrix"] is None
     res, st = _run(spec, "Z4=20", str(tmp_path / "h.zarr"))
+    assert res.channels == 25 and res.drivers == 1
     C = 20e-9
     assert res.energy_reset_j == pytest.approx(25 * C * 1400.0 ** 2, rel=1e-12)
     assert res.energy_reset_j == pytest.approx(0.98, rel=1e-12)

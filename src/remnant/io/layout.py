@@ -25,7 +25,9 @@ __all__ = ["FORMAT", "FORMAT_VERSION", "RunStoreLayout", "STORE_FIELDS", "SLOT_2
            "DRIVER_FINAL", "cf_attrs"]
 
 FORMAT = "remnant-run"
-FORMAT_VERSION = 1
+#: 2: the per-pulse arrays are named ``driver_*``, every array has units and long_name, ``snapshot`` and the
+#: per-driver energy arrays exist (1: ``w``, ``measured``, ``true``, ``error``)
+FORMAT_VERSION = 2
 
 _SD, _S, _C, _D = ("slot", "driver"), ("slot",), ("channel",), ("driver",)
 

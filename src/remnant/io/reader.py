@@ -8,7 +8,7 @@ import numpy as np
 
 from ..errors import InputError, StoreError
 from .checkpoints import read_checkpoint_pointer
-from .layout import DRIVER_FINAL, FINAL, FORMAT, SLOT_1D, SLOT_2D
+from .layout import DRIVER_FINAL, FINAL, FORMAT, FORMAT_VERSION, SLOT_1D, SLOT_2D
 from .observers import ENGINE_STATE_FIELDS, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
 
 __all__ = ["RunStore", "open_run", "read_engine_state", "read_controller_state"]
@@ -36,6 +36,10 @@ class RunStore:
         self.attrs = self.group.attrs.asdict()
         if self.attrs.get("format") != FORMAT:
             raise StoreError(f"{self.path} is a Zarr store but not a remnant run store")
+        version = self.attrs.get("format_version", 0)
+        if not isinstance(version, int) or version < FORMAT_VERSION:
+            raise StoreError(f"{self.path} is a run store of format version {version}; this remnant reads version "
+                             f"{FORMAT_VERSION} (per-pulse arrays named driver_w ...): run it again to rewrite it")
 
     # attributes
     @property

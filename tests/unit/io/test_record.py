@@ -231,6 +231,10 @@ def test_open_run_errors(tmp_path):
     zarr.open_group(str(tmp_path / "plain.zarr"), mode="w").attrs["x"] = 1
     with pytest.raises(ValueError, match="not a remnant run store"):
         open_run(tmp_path / "plain.zarr")
+    zarr.open_group(str(tmp_path / "old.zarr"), mode="w").attrs.update({"format": "remnant-run",
+                                                                      "format_version": 1})
+    with pytest.raises(ValueError, match="format version 1; this remnant reads version 2"):
+        open_run(tmp_path / "old.zarr")
 
 
 def test_engine_state_read_back_equal(run, store_path):

@@ -25,7 +25,8 @@ def gaussian_influence(positions_mm: np.ndarray, px_mm: np.ndarray, py_mm: np.nd
     ----------
     positions_mm : ndarray, shape (N, 2)
     px_mm, py_mm : ndarray, shapes (W,) and (H,)
-        Pixel centre coordinates of a regular grid.
+        Pixel centre coordinates, strictly increasing (a regular grid, or one per segment:
+        :func:`remnant.mirror.targets.segment_pixel_axes`).
     pitch_mm, coupling : float
         ``sigma = pitch / sqrt(-2 ln coupling)``.
     cutoff_pitches : float
@@ -41,26 +42,44 @@ def gaussian_influence(positions_mm: np.ndarray, px_mm: np.ndarray, py_mm: np.nd
     sigma = gaussian_sigma(pitch_mm, coupling)
     if not cutoff_pitches > 0:
         raise InputError(f"influence.cutoff_pitches must be positive, got {cutoff_pitches}")
-    dx = px_mm[1] - px_mm[0] if px_mm.size > 1 else pitch_mm
-    dy = py_mm[1] - py_mm[0] if py_mm.size > 1 else pitch_mm
     rad = cutoff_pitches * pitch_mm
-    wx, wy = int(np.ceil(rad / dx)), int(np.ceil(rad / dy))
-    ox, oy = np.arange(-wx, wx + 1), np.arange(-wy, wy + 1)
     N = positions_mm.shape[0]
-    cx = np.rint((positions_mm[:, 0] - px_mm[0]) / dx).astype(np.int64)
-    cy = np.rint((positions_mm[:, 1] - py_mm[0]) / dy).astype(np.int64)
-    ix = cx[:, None, None] + ox[None, None, :]
-    iy = cy[:, None, None] + oy[None, :, None]
-    ix, iy = np.broadcast_arrays(ix, iy)
-    ok = (ix >= 0) & (ix < px_mm.size) & (iy >= 0) & (iy < py_mm.size)
-    cols = np.broadcast_to(np.arange(N)[:, None, None], ix.shape)[ok]
-    ix, iy = ix[ok], iy[ok]
-    d2 = (px_mm[ix] - positions_mm[cols, 0]) ** 2 + (py_mm[iy] - positions_mm[cols, 1]) ** 2
-    rows = pixel_index[iy, ix]
-    keep = (rows >= 0) & (d2 <= rad * rad)
-    vals = np.exp(-d2[keep] / (2 * sigma * sigma))
     P = int(pixel_index.max()) + 1
-    return sp.csr_matrix((vals, (rows[keep], cols[keep])), shape=(P, N))
+    rows_all, cols_all, vals_all = [], [], []
+    for j0 in range(0, N, _CHUNK):  # once per chunk of actuators (bounds the candidate arrays' memory)
+        j = np.arange(j0, min(j0 + _CHUNK, N))
+        ix, okx = _window(px_mm, positions_mm[j, 0], rad)
+        iy, oky = _window(py_mm, positions_mm[j, 1], rad)
+        ix, iy = ix[:, None, :], iy[:, :, None]
+        ok = okx[:, None, :] & oky[:, :, None]
+        ix, iy, ok = np.broadcast_arrays(ix, iy, ok)
+        cols = np.broadcast_to(j[:, None, None], ix.shape)[ok]
+        ix, iy = ix[ok], iy[ok]
+        d2 = (px_mm[ix] - positions_mm[cols, 0]) ** 2 + (py_mm[iy] - positions_mm[cols, 1]) ** 2
+        rows = pixel_index[iy, ix]
+        keep = (rows >= 0) & (d2 <= rad * rad)
+        rows_all.append(rows[keep])
+        cols_all.append(cols[keep])
+        vals_all.append(np.exp(-d2[keep] / (2 * sigma * sigma)))
+    cat = (lambda parts, dt: np.concatenate(parts) if parts else np.zeros(0, dt))  # noqa: E731
+    return sp.csr_matrix((cat(vals_all, float), (cat(rows_all, np.int64), cat(cols_all, np.int64))), shape=(P, N))
+
+
+_CHUNK = 65536  # actuators per chunk of gaussian_influence
+
+
+def _window(axis: np.ndarray, centre: np.ndarray, rad: float) -> tuple[np.ndarray, np.ndarray]:
+    """Indices ``(n, w)`` into the increasing ``axis`` around each ``centre``, and which of them are real.
+
+    Every pixel within ``rad`` of a centre along this axis is in its row (one more on
+    each side for rounding; the distance test comes after), in increasing order.
+    """
+    i0 = np.maximum(np.searchsorted(axis, centre - rad, side="left") - 1, 0)
+    i1 = np.minimum(np.searchsorted(axis, centre + rad, side="right") + 1, axis.size)
+    w = int((i1 - i0).max(initial=0))
+    idx = i0[:, None] + np.arange(w)[None, :]
+    ok = idx < i1[:, None]
+    return np.where(ok, idx, 0), ok
 
 
 def load_influence(path, pixels: int, channels: int) -> sp.csr_matrix:

@@ -52,19 +52,56 @@ class PixelGrid:
         return img
 
 
+def segment_pixel_axes(layout: Layout, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel centre coordinates ``(x, y)``: one regular run of pixels per column (row) of segments.
+
+    Every segment gets the grid a one-segment mirror of its actuators would get, centred on
+    the segment: pixels at ``step`` from ``lo + step / 2`` over the segment's extent
+    ``[lo, hi]`` (its actuators plus half a pitch, and its aperture). Every segment then
+    meets its pixels at the same offset, so their influence blocks are the same up to rounding
+    (one global grid would meet each segment at another offset: giant-1024's segments sit
+    45.05 mm apart on a 0.5 mm grid, and near half a pixel off a segment's block loses its
+    checkerboard mode). Between two columns of segments the step jumps (the gap holds no
+    aperture pixel). A one-segment mirror keeps exactly its grid of before.
+
+    Parameters
+    ----------
+    layout : Layout
+    step : float
+        Pixel spacing inside a segment (mm).
+
+    Returns
+    -------
+    x, y : ndarray
+        Strictly increasing pixel centres (mm), shapes (W,) and (H,).
+    """
+    pos = layout.positions_mm
+    cen = layout.segment_centres_mm
+    local = pos - cen[layout.segment_of]
+    lo = np.minimum(local.min(axis=0) - layout.pitch_mm / 2, -layout.aperture_radius_mm)
+    hi = np.maximum(local.max(axis=0) + layout.pitch_mm / 2, layout.aperture_radius_mm)
+    axes = []
+    for k in (0, 1):  # x, then y
+        run = np.arange(lo[k] + step / 2, hi[k], step)
+        axis = np.concatenate([c + run for c in np.unique(cen[:, k])])
+        if axis.size > 1 and not np.all(np.diff(axis) > 0):  # segments closer than their extent
+            axis = np.arange(cen[:, k].min() + lo[k] + step / 2, cen[:, k].max() + hi[k], step)
+        axes.append(axis)
+    return axes[0], axes[1]
+
+
 def pixel_grid(layout: Layout, pixels_per_pitch: float = 2.0) -> PixelGrid:
-    """Pixels at ``pitch / pixels_per_pitch`` over every segment's aperture."""
+    """Pixels at ``pitch / pixels_per_pitch`` over every segment's aperture, a grid per segment.
+
+    The axes are those of :func:`segment_pixel_axes`: regular inside a segment, and on a
+    segmented mirror with a jump between segments.
+    """
     if not pixels_per_pitch > 0:
         raise InputError(f"surface.pixels_per_pitch must be positive, got {pixels_per_pitch}")
     step = layout.pitch_mm / pixels_per_pitch
     pos = layout.positions_mm
-    lo = pos.min(axis=0) - layout.pitch_mm / 2
-    hi = pos.max(axis=0) + layout.pitch_mm / 2
     cen = layout.segment_centres_mm
-    lo = np.minimum(lo, cen.min(axis=0) - layout.aperture_radius_mm)
-    hi = np.maximum(hi, cen.max(axis=0) + layout.aperture_radius_mm)
-    x = np.arange(lo[0] + step / 2, hi[0], step)
-    y = np.arange(lo[1] + step / 2, hi[1], step)
+    x, y = segment_pixel_axes(layout, step)
     X, Y = np.meshgrid(x, y)
     # each pixel belongs to its nearest segment centre; the centres tile a regular grid, so the
     # nearest one is the nearest column of centres and the nearest row (no (H, W, G) distances)

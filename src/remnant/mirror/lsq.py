@@ -31,7 +31,10 @@ block's arithmetic is its own, and the sums run in block order.
 Inside a block the solver was chosen by measurement (the README has the table):
 a square ``A_F`` (one pixel per channel) is factorised itself; otherwise
 Jacobi-preconditioned conjugate gradients on ``M_FF``, handing over to SuperLU of
-``M_FF`` for blocks where CG stalls (ill-conditioned sampling).
+``M_FF`` for blocks where CG stalls (ill-conditioned sampling). Blocks of the same
+geometry (the segments of a segmented mirror, each on its own pixel grid) share one
+factorisation for the unbounded pass: each block refines against its own matrix
+(:class:`BlockFactor`), so one segment is factorised instead of all of them.
 """
 
 from __future__ import annotations
@@ -277,7 +280,7 @@ def _lu(matrix: sp.spmatrix, symmetric: bool):
                     options={"SymmetricMode": True})
 
 
-def _free_solver(data: BlockData, free: np.ndarray, method: str, inv_diag: np.ndarray, info: dict | None = None):
+def _free_solver(data: BlockData, free: np.ndarray, method: str, info: dict | None = None):
     """``solve(rhs, x0)``: the least squares of the free channels for (N_b, k) right-hand sides.
 
     ``rhs`` are ``A_F^T t`` for targets ``t``; the answer is 0 outside ``free``.
@@ -322,7 +325,7 @@ def _free_solver(data: BlockData, free: np.ndarray, method: str, inv_diag: np.nd
         cap = CG_MAX_ITER if method == "auto" else None
 
         def cg_or_lu(rhs, x0):
-            x, it, ok = _cg(data, free, rhs, x0, inv_diag, max_iter=cap)
+            x, it, ok = _cg(data, free, rhs, x0, _inv_diag(data), max_iter=cap)
             if ok:
                 return x[idx]
             info["direct"] = True
@@ -333,8 +336,89 @@ def _free_solver(data: BlockData, free: np.ndarray, method: str, inv_diag: np.nd
     return scatter(lambda rhs, x0: lu.solve(np.ascontiguousarray(rhs[idx])))
 
 
+REFINE_RTOL = 1e-13  # relative residual at which the refinement on a template factorisation stops
+REFINE_MAX_ITER = 8  # refinement steps before the block's own solver takes over
+
+
+def pattern_key(A: sp.csr_matrix) -> tuple:
+    """Shape and sparsity pattern of ``A`` as a hashable key (blocks with equal keys share a template)."""
+    import hashlib
+
+    h = hashlib.blake2b(np.ascontiguousarray(A.indptr, dtype=np.int64).tobytes(), digest_size=16)
+    h.update(np.ascontiguousarray(A.indices, dtype=np.int64).tobytes())
+    return A.shape, A.nnz, h.hexdigest()
+
+
+@dataclass(frozen=True)
+class BlockFactor:
+    """A factorisation of one block, used for every block of the same geometry.
+
+    The segments of a segmented mirror meet their pixel grids at the same offset
+    (:func:`remnant.mirror.targets.segment_pixel_axes`), so their influence blocks
+    agree up to rounding. One SuperLU factorisation ``T`` of a block's matrix ``K``
+    (``A`` itself when square, else ``M = A^T A``) then solves every such block
+    ``K_b z = t`` by iterative refinement against the block's own ``K_b``:
+    ``z <- z + T^{-1} (t - K_b z)`` until ``||t - K_b z|| <= REFINE_RTOL ||t||``.
+    The answer is that of block ``b``'s own equations; ``T`` only speeds it up
+    (one or two steps when ``K_b - K`` is rounding).
+
+    Attributes
+    ----------
+    key : tuple
+        :func:`pattern_key` of the block it was made from.
+    square : bool
+        ``T`` factorises ``A`` (one pixel per channel) rather than ``A^T A``.
+    lu : scipy.sparse.linalg.SuperLU
+    """
+
+    key: tuple
+    square: bool
+    lu: object
+
+    @classmethod
+    def of(cls, data: BlockData) -> BlockFactor | None:
+        """Factorise a block with every channel free (None if it is singular)."""
+        A = data.A
+        square = A.shape[0] == A.shape[1]
+        try:
+            lu = _lu(A if square else data.At @ A, symmetric=not square)
+        except RuntimeError:  # exactly singular
+            return None
+        return cls(key=pattern_key(A), square=square, lu=lu)
+
+    def solve(self, data: BlockData, s: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
+        """The least squares of ``data``'s block with every channel free, for targets ``[s, 1]``.
+
+        ``rhs`` are ``A^T [s, 1]`` (N_b, 2). Returns the (N_b, 2) solutions, or None when
+        the block is not of this geometry or the refinement does not converge.
+        """
+        A, At = data.A, data.At
+        if pattern_key(A) != self.key:
+            return None
+        if self.square:  # A invertible: the fit is exact, A z = [s, 1]
+            t = np.stack([s, np.ones(s.size)], axis=1)
+
+            def op(z):
+                return np.stack([A @ z[:, 0], A @ z[:, 1]], axis=1)
+        else:
+            t = rhs
+
+            def op(z):
+                return np.stack([At @ (A @ z[:, 0]), At @ (A @ z[:, 1])], axis=1)
+        tn = np.sqrt(np.einsum("ij,ij->j", t, t))
+        stop = REFINE_RTOL * np.where(tn > 0, tn, 1.0)
+        z = self.lu.solve(np.ascontiguousarray(t))
+        for _ in range(REFINE_MAX_ITER):  # once per refinement step
+            res = t - op(z)
+            if np.all(np.sqrt(np.einsum("ij,ij->j", res, res)) <= stop):
+                return z
+            z = z + self.lu.solve(np.ascontiguousarray(res))
+        return None
+
+
 def solve_block_sets(data: BlockData, lower: np.ndarray | None = None, upper: np.ndarray | None = None,
-                     start: BlockAffine | None = None, method: str = "auto") -> BlockAffine:
+                     start: BlockAffine | None = None, method: str = "auto",
+                     template: BlockFactor | None = None) -> BlockAffine:
     """One block's least squares with the channels of ``lower``/``upper`` held at their bounds (pure).
 
     Solves ``M_FF x_F = A_F^T (s - A_B r_B)`` and ``M_FF y_F = A_F^T 1`` (the free
@@ -352,6 +436,11 @@ def solve_block_sets(data: BlockData, lower: np.ndarray | None = None, upper: np
         How the free channels' least squares is solved (see :func:`_free_solver`).
         With CG from zero, ``x`` and ``y`` are the minimum-norm solutions when ``M_FF``
         is singular.
+    template : BlockFactor, optional
+        The factorisation of a block with the same sparsity (another segment of the same
+        geometry): with no channel held it solves this block by iterative refinement
+        against the block's own matrix (:meth:`BlockFactor.solve`), falling back to
+        ``method`` should the refinement not converge.
     """
     A, At = data.A, data.At
     P_b, n = A.shape
@@ -365,7 +454,12 @@ def solve_block_sets(data: BlockData, lower: np.ndarray | None = None, upper: np
     info: dict = {}
     if method == "auto" and start is not None and start.direct and free.sum() < data.A.shape[0]:
         method = "lu"  # CG stalled on this block (or it was square): factorise at once
-    xy = _free_solver(data, free, method, _inv_diag(data), info)(rhs, x0)
+    xy = None
+    if template is not None and not (lower.any() or upper.any()):
+        xy = template.solve(data, data.s, rhs)
+        info["direct"] = xy is not None
+    if xy is None:
+        xy = _free_solver(data, free, method, info)(rhs, x0)
     x = np.where(free, xy[:, 0], rb)
     y = np.where(free, xy[:, 1], 0.0)
     return BlockAffine(x=x, y=y, lower=lower, upper=upper, sum0=float(np.sum(A @ x - data.s)),
@@ -461,6 +555,25 @@ def _piston(sols: list, empty_s: np.ndarray, P: int) -> float:
     return sum(float(f.x @ f.y) for f in sols) / (1.0 + sum(float(f.y @ f.y) for f in sols))
 
 
+def block_templates(data: list, workers: int = 1) -> list:
+    """A shared :class:`BlockFactor` for every block whose sparsity another block repeats (None elsewhere).
+
+    Blocks are grouped by :func:`pattern_key`; the first block of each group of two or
+    more is factorised (groups in parallel), and the group shares it.
+    """
+    keys = [pattern_key(d.A) for d in data]
+    first: dict = {}
+    for b, k in enumerate(keys):  # once per block
+        first.setdefault(k, []).append(b)
+    groups = [bs for bs in first.values() if len(bs) > 1]
+    factors = _map(lambda bs: BlockFactor.of(data[bs[0]]), groups, workers, None, "")
+    out = [None] * len(data)
+    for bs, f in zip(groups, factors, strict=True):
+        for b in bs:  # once per block of the group
+            out[b] = f
+    return out
+
+
 def solve_blocks(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                  labels: np.ndarray | None = None, workers: int | None = None,
                  progress: Callable[[int, int, str], None] | None = None, method: str = "auto"):
@@ -493,7 +606,9 @@ def solve_blocks(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.n
             r[blocks.cols[blocks.col_ptr[b]:blocks.col_ptr[b + 1]]] = sols[b].at(p)
         return r
 
-    sols = _map(lambda d: solve_block_sets(d, method=method), data, workers, progress, "fit")
+    templates = block_templates(data, workers) if method == "auto" else [None] * B
+    sols = _map(lambda b: solve_block_sets(data[b], method=method, template=templates[b]), list(range(B)), workers,
+                progress, "fit")
     p_free = _piston(sols, empty_s, P)
     r_free = gather(sols, p_free)
     solves, bounded = B, set()

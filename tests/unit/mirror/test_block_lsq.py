@@ -172,3 +172,27 @@ def test_block_functions_are_pure_and_satisfy_kkt():
     assert np.all(mu[lower] >= -1e-8 * scale) and np.all(mu[upper] <= 1e-8 * scale)
     free = ~(lower | upper)
     assert np.abs(mu[free]).max() <= 1e-8 * scale
+
+
+@pytest.mark.parametrize("ppp", [1.0, 2.0])
+def test_segments_share_one_factorisation_and_keep_their_own_answer(ppp):
+    from remnant.mirror.lsq import BlockFactor, block_data, block_templates
+
+    lay, grid, A = mirror(nx=6, segments=(3, 1), ppp=ppp)
+    t = parse_target("Z4=60,Z7=-20", grid, lay.count)
+    blocks = influence_blocks(A, lay.segment_of)
+    big = np.full(lay.count, 1e4)
+    data = block_data(A, t.surface, -big, big, blocks)
+    templates = block_templates(data)
+    assert all(f is templates[0] for f in templates) and templates[0].square == (ppp == 1.0)
+    for d in data:  # every segment: the shared factorisation gives its own solution (its own LU and CG agree)
+        own = solve_block_sets(d, method="lu")
+        shared = solve_block_sets(d, template=templates[0])
+        assert shared.direct and rel(shared.x, own.x) < 1e-10 and rel(shared.y, own.y) < 1e-10
+    # a block of another geometry, or one the template does not approximate, is not solved by it
+    other = mirror(nx=5, segments=(1, 1), ppp=ppp)[2]
+    od = block_data(other, np.ones(other.shape[0]), -big[:25], big[:25], influence_blocks(other))[0]
+    assert templates[0].solve(od, od.s, np.zeros((25, 2))) is None
+    far = BlockData(A=data[1].A * 3.0, At=data[1].At * 3.0, s=data[1].s, lo=data[1].lo, hi=data[1].hi)
+    assert templates[0].solve(far, far.s, np.stack([far.At @ far.s, far.At @ np.ones(far.s.size)], axis=1)) is None
+    assert BlockFactor.of(far) is not None

@@ -541,18 +541,26 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def _piston_terms(sol: BlockAffine) -> tuple[float, float, float, float]:
+    """A block's share of the piston equation: ``(sum0, slope, x . y, y . y)``."""
+    return sol.sum0, sol.slope, float(sol.x @ sol.y), float(sol.y @ sol.y)
+
+
 def _piston(sols: list, empty_s: np.ndarray, P: int) -> float:
     """The piston that zeroes the total residual sum of the affine block solutions.
 
+    ``sols`` are the blocks' :class:`BlockAffine` or their :func:`_piston_terms`, in block
+    order (the sums run in that order, whoever computed the terms).
     When no piston moves it (a constant is in the range of the free channels'
     influence) every piston fits equally: take the one of least norm
     ``||r||^2 + p^2``, as LSMR from zero does.
     """
-    sum0 = sum(f.sum0 for f in sols) - float(empty_s.sum())
-    slope = sum(f.slope for f in sols) + float(empty_s.size)
+    terms = [t if isinstance(t, tuple) else _piston_terms(t) for t in sols]
+    sum0 = sum(t[0] for t in terms) - float(empty_s.sum())
+    slope = sum(t[1] for t in terms) + float(empty_s.size)
     if slope > PISTON_FREE * max(P, 1):
         return -sum0 / slope
-    return sum(float(f.x @ f.y) for f in sols) / (1.0 + sum(float(f.y @ f.y) for f in sols))
+    return sum(t[2] for t in terms) / (1.0 + sum(t[3] for t in terms))
 
 
 def block_templates(data: list, workers: int = 1) -> list:
@@ -626,6 +634,123 @@ def solve_blocks(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.n
             sols[b] = sol
         solves += len(todo)
         p = _piston(sols, empty_s, P)
+    from .targets import solve_remnants_lsq
+
+    ref = solve_remnants_lsq(A, surface, lo, hi)
+    return r_free, p_free, ref.remnant, ref.piston, BlockSolveStats(B, PDAS_MAX_ITER, len(bounded), solves, True)
+
+
+# ---------------------------------------------------------------------------
+# the same solve as Dask tasks: parts of consecutive blocks live on the workers
+# ---------------------------------------------------------------------------
+def _part_data(items: list) -> list:
+    """A part's :class:`BlockData` from ``(A, s, lo, hi)`` (``A^T`` is made on the worker)."""
+    return [BlockData(A=A, At=A.T.tocsr(), s=s, lo=lo, hi=hi) for A, s, lo, hi in items]
+
+
+def _part_fit(data: list, templates: dict, keys: list, method: str) -> list:
+    """The unbounded fit of a part's blocks, with the templates their groups share (as the threads do)."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        factors = {k: BlockFactor.of(d) for k, d in templates.items()}
+        return [solve_block_sets(d, method=method, template=factors.get(k)) for d, k in zip(data, keys, strict=True)]
+
+
+def _part_pass(data: list, sols: list, p: float, method: str) -> tuple[list, list]:
+    """One active-set pass of a part: the next sets at piston ``p``, and the re-solve of the blocks they change."""
+    from threadpoolctl import threadpool_limits
+
+    out, changed = list(sols), []
+    with threadpool_limits(limits=1, user_api="blas"):
+        for i, (d, sol) in enumerate(zip(data, sols, strict=True)):  # once per block of the part
+            lower, upper = active_sets(d, sol, p)
+            if not (np.array_equal(lower, sol.lower) and np.array_equal(upper, sol.upper)):
+                out[i] = solve_block_sets(d, lower, upper, start=sol, method=method)
+                changed.append(i)
+    return out, changed
+
+
+def _part_terms(sols: list) -> list:
+    return [_piston_terms(f) for f in sols]
+
+
+def _pass_summary(result: tuple) -> tuple[list, list]:
+    return result[1], _part_terms(result[0])
+
+
+def _pass_sols(result: tuple) -> list:
+    return result[0]
+
+
+def _part_at(sols: list, p: float) -> list:
+    return [f.at(p) for f in sols]
+
+
+def solve_blocks_dask(client, A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                      labels: np.ndarray | None = None, progress: Callable[[int, int, str], None] | None = None,
+                      method: str = "auto", parts: int | None = None):
+    """:func:`solve_blocks` with the blocks as Dask tasks, bit for bit the same answer.
+
+    The blocks are cut into ``parts`` runs of consecutive blocks (default: two per
+    worker), scattered once to the workers, where they stay: every pass is one task
+    per part (the fit, then the active-set passes), and only the piston terms, the
+    changed blocks and finally the remnants come back. Each part factorises the
+    template of its groups (the same block the threads factorise, so the same LU),
+    and the client sums the piston terms in block order, as :func:`solve_blocks` does.
+    """
+    P, N = A.shape
+    blocks = influence_blocks(A, labels)
+    data = block_data(A, surface, lo, hi, blocks)
+    empty_s = surface[blocks.empty_rows]
+    B = blocks.count
+    keys = [pattern_key(d.A) for d in data]
+    first: dict = {}
+    for b, k in enumerate(keys):  # once per block
+        first.setdefault(k, []).append(b)
+    shared = {k: bs[0] for k, bs in first.items() if len(bs) > 1} if method == "auto" else {}
+    tkeys = [k if k in shared else None for k in keys]
+    n_parts = parts or 2 * max(1, len(client.scheduler_info().get("workers", {})))
+    n_parts = max(1, min(int(n_parts), B))
+    bounds = np.linspace(0, B, n_parts + 1).round().astype(int)
+    spans = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+
+    def report(done, stage):
+        if progress is not None:
+            progress(done, B, stage)
+
+    report(0, "fit")
+    items = client.scatter([[(d.A, d.s, d.lo, d.hi) for d in data[a:b]] for a, b in spans])
+    dfut = [client.submit(_part_data, it, pure=False) for it in items]
+    sfut = [client.submit(_part_fit, df, {k: data[shared[k]] for k in set(tkeys[a:b]) if k is not None},
+                          tkeys[a:b], method, pure=False) for df, (a, b) in zip(dfut, spans, strict=True)]
+    terms = [t for part in client.gather([client.submit(_part_terms, f, pure=False) for f in sfut]) for t in part]
+    report(B, "fit")
+
+    def gather(p):
+        r = np.empty(N)
+        blocks_r = [x for part in client.gather([client.submit(_part_at, f, p, pure=False) for f in sfut])
+                    for x in part]
+        for b in range(B):  # once per block
+            r[blocks.cols[blocks.col_ptr[b]:blocks.col_ptr[b + 1]]] = blocks_r[b]
+        return r
+
+    p_free = _piston(terms, empty_s, P)
+    r_free = gather(p_free)
+    solves, bounded, p = B, set(), p_free
+    for it in range(1, PDAS_MAX_ITER + 1):  # once per active-set pass
+        pfut = [client.submit(_part_pass, df, f, p, method, pure=False) for df, f in zip(dfut, sfut, strict=True)]
+        summary = client.gather([client.submit(_pass_summary, f, pure=False) for f in pfut])
+        todo = [a + i for (a, _), (changed, _) in zip(spans, summary, strict=True) for i in changed]
+        if not todo:
+            return r_free, p_free, gather(p), p, BlockSolveStats(B, it - 1, len(bounded), solves)
+        report(0, f"bounds (pass {it})")
+        bounded.update(todo)
+        solves += len(todo)
+        sfut = [client.submit(_pass_sols, f, pure=False) for f in pfut]
+        terms = [t for _, part in summary for t in part]
+        report(B, f"bounds (pass {it})")
+        p = _piston(terms, empty_s, P)
     from .targets import solve_remnants_lsq
 
     ref = solve_remnants_lsq(A, surface, lo, hi)

@@ -295,7 +295,7 @@ def _check_shapes(A, surface, lo, hi) -> None:
 @one_blas_thread
 def solve_remnants(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                    labels: np.ndarray | None = None, workers: int | None = None,
-                   progress=None) -> RemnantSolution:
+                   progress=None, blocks_solver=None) -> RemnantSolution:
     """Remnant targets ``r`` in ``[lo, hi]`` minimising ``||A r + p - surface||`` (piston ``p`` free).
 
     The channels split into blocks that no pixel couples (the segments of a segmented
@@ -317,11 +317,20 @@ def solve_remnants(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np
     progress : callable, optional
         ``progress(done, total, stage)`` in the calling thread, after every block of a
         pass (``stage`` is ``"fit"`` for the unbounded pass, ``"bounds (pass k)"`` after).
+    blocks_solver : callable, optional
+        ``blocks_solver(A, surface, lo, hi, labels=, progress=)`` in place of the threaded
+        :func:`remnant.mirror.lsq.solve_blocks`, with its returns: e.g.
+        ``functools.partial(remnant.mirror.lsq.solve_blocks_dask, client)`` (the same answer
+        bit for bit, the blocks as Dask tasks).
     """
     from .lsq import solve_blocks
 
     _check_shapes(A, surface, lo, hi)
-    r_free, p_free, r, p, _ = solve_blocks(A, surface, lo, hi, labels=labels, workers=workers, progress=progress)
+    if blocks_solver is None:
+        r_free, p_free, r, p, _ = solve_blocks(A, surface, lo, hi, labels=labels, workers=workers,
+                                               progress=progress)
+    else:
+        r_free, p_free, r, p, _ = blocks_solver(A, surface, lo, hi, labels=labels, progress=progress)
     return _solution(A, surface, lo, hi, r_free, p_free, r, p)
 
 

@@ -19,7 +19,7 @@ REACH_MARGIN = 0.02  # targets stay this fraction of the remnant range inside [g
 
 
 def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,
-             progress=None) -> tuple[Plan, ActuatorBank]:
+             progress=None, blocks_solver=None) -> tuple[Plan, ActuatorBank]:
     """Reset the mirror and decide the per-channel remnant targets.
 
     The reset is one saturating pulse to ``alpha2`` on every channel at once:
@@ -27,7 +27,9 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,
     then +1 and the interface meets the conditions of Prop. 3.3 (the paper's
     remark), so the remnant starts at ``gamma_max`` and pulses in
     ``[beta2, alpha2]`` reach every value down to ``gamma_min``. Returns the
-    plan and the bank in its reset state.
+    plan and the bank in its reset state. ``blocks_solver`` replaces the threaded
+    block least squares (see :func:`remnant.mirror.targets.solve_remnants`; a Dask
+    run passes its tasks' version).
     """
     mat = mirror.material
     lo, hi = mirror.clamp
@@ -61,7 +63,8 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,
         A = mirror.influence
         rest = target.surface - (A[:, excluded] @ fixed[excluded] if excluded.any() else 0.0)
         solution = solve_remnants(A[:, ok] if excluded.any() else A, rest, reachable[ok, 0], reachable[ok, 1],
-                                  labels=mirror.layout.segment_of[ok], progress=progress)
+                                  labels=mirror.layout.segment_of[ok], progress=progress,
+                                  blocks_solver=blocks_solver)
         gd = fixed.copy()
         gd[ok] = solution.remnant
         unreachable = np.zeros(N, dtype=bool)

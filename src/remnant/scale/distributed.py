@@ -18,6 +18,7 @@ thread. For an existing scheduler (``tcp://HOST:PORT``) set
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import time
 from dataclasses import replace
@@ -26,6 +27,7 @@ from ..errors import InputError
 from ..io.observers import RunSummary, Snapshot
 from ..io.paths import check_store_target
 from ..mirror.arrayfile import ArraySpec
+from ..mirror.lsq import solve_blocks_dask
 from ..mirror.model import build_mirror
 from ..run.drive import run_info, scenario_of
 from ..run.parts import (
@@ -149,7 +151,10 @@ def shape_dask(spec: ArraySpec, target: str, seed: int = 0, dask: str | None = "
     if store is not None:
         check_store_target(os.fspath(store), overwrite)
     mirror = build_mirror(spec)
-    plan, bank = plan_run(mirror, target, clamp_target=clamp_target)
+    t_build = time.perf_counter()
+    plan, bank = plan_run(mirror, target, clamp_target=clamp_target,
+                          blocks_solver=functools.partial(solve_blocks_dask, client))  # planning as tasks too
+    tm["plan_run_s"] = time.perf_counter() - t_build
     G = mirror.segments
     per = int(group_segments) if group_segments else default_group_size(G, _workers(client))
     groups = segment_groups(G, per)

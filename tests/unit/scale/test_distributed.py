@@ -129,3 +129,24 @@ def test_sweep_file_errors(tmp_path):
     f.write_text('array = "dm-32x32"\n[grid]\ndrivers = [0]\n')
     with pytest.raises(ValueError):
         load_sweep(f)
+
+
+@pytest.mark.dask
+@pytest.mark.parametrize("ppp, half", [(1.0, 1e4), (2.0, 40.0)])
+def test_dask_block_solve_equals_the_threads_bit_for_bit(client, ppp, half):
+    from remnant.mirror.geometry import make_layout
+    from remnant.mirror.influence import gaussian_influence
+    from remnant.mirror.lsq import solve_blocks, solve_blocks_dask
+    from remnant.mirror.targets import parse_target, pixel_grid
+
+    lay = make_layout("square", 6, 6, 1.0, None, (3, 2))
+    grid = pixel_grid(lay, ppp)
+    A = gaussian_influence(lay.positions_mm, grid.x_mm, grid.y_mm, 1.0, 0.15, 2.5, grid.index)
+    s = parse_target("Z4=60,Z8=30", grid, lay.count).surface
+    rng = np.random.default_rng(2)
+    lo, hi = -half * rng.uniform(0.8, 1.2, lay.count), half * rng.uniform(0.8, 1.2, lay.count)
+    ref = solve_blocks(A, s, lo, hi, labels=lay.segment_of, workers=2)
+    got = solve_blocks_dask(client, A, s, lo, hi, labels=lay.segment_of, parts=4)
+    assert got[4] == ref[4] and (ref[4].passes > 0) == (half < 1e3)
+    for a, b in zip(got[:4], ref[:4], strict=True):
+        np.testing.assert_array_equal(a, b)

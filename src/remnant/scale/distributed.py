@@ -152,6 +152,7 @@ def shape_dask(spec: ArraySpec, target: str, seed: int = 0, dask: str | None = "
         check_store_target(os.fspath(store), overwrite)
     mirror = build_mirror(spec)
     t_build = time.perf_counter()
+    tm["build_s"] = t_build - t0
     plan, bank = plan_run(mirror, target, clamp_target=clamp_target,
                           blocks_solver=functools.partial(solve_blocks_dask, client))  # planning as tasks too
     tm["plan_run_s"] = time.perf_counter() - t_build
@@ -186,7 +187,9 @@ def shape_dask(spec: ArraySpec, target: str, seed: int = 0, dask: str | None = "
     result, totals = assemble(mirror, plan, parts, time.perf_counter() - t0)
     info = {"tasks": len(groups), "segments_per_task": per, "workers": _workers(client),
             "task_pids": sorted({p["pid"] for p in parts}), "threads_per_task": sorted({p["threads"] for p in parts})}
-    result = replace(result, wall_s=time.perf_counter() - t0,
+    # the stages as a threaded run reports them; the loop is the tasks (each sets up its part, then loops)
+    result = replace(result, wall_s=time.perf_counter() - t0, build_s=tm["build_s"], plan_s=tm["plan_run_s"],
+                     loop_s=tm["tasks_s"],
                      notes=list(result.notes) + [f"dask: {info['tasks']} tasks of {per} segments on "
                                                  f"{info['workers']} workers"])
     if rec is not None:

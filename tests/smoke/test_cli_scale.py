@@ -18,6 +18,9 @@ def test_run_dask_cli(tmp_path):
     assert res.exit_code in (0, 1), res.output
     js = json.loads(res.output)
     assert js["channels"] == 144 and any("dask" in n for n in js["notes"])
+    # the stages as a threaded run reports them (planning ran as tasks, the loop as the part tasks)
+    assert js["build_s"] > 0 and js["plan_s"] > 0 and js["loop_s"] > 0
+    assert js["build_s"] + js["plan_s"] + js["loop_s"] <= js["wall_s"]
 
 
 def test_run_dask_bad_address():

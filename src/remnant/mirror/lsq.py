@@ -485,8 +485,8 @@ def active_sets(data: BlockData, sol: BlockAffine, p: float) -> tuple[np.ndarray
             np.where(free, r > data.hi + tr, sol.upper & (mu < tm)))
 
 
-def block_data(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray, blocks: Blocks) -> list:
-    """The :class:`BlockData` of every block (one permutation of ``A``, then contiguous slices)."""
+def block_pieces(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray, blocks: Blocks) -> list:
+    """``(A_b, s_b, lo_b, hi_b)`` of every block (one permutation of ``A``, then contiguous slices)."""
     Ap = sp.csr_matrix(A)[blocks.rows]
     if not np.array_equal(blocks.cols, np.arange(blocks.cols.size)):  # segments not contiguous channel ranges
         Ap = Ap[:, blocks.cols].tocsr()
@@ -494,10 +494,14 @@ def block_data(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.nda
     for b in range(blocks.count):  # once per block
         r0, r1 = blocks.row_ptr[b], blocks.row_ptr[b + 1]
         c0, c1 = blocks.col_ptr[b], blocks.col_ptr[b + 1]
-        Ab = Ap[r0:r1, c0:c1].tocsr()
         cols = blocks.cols[c0:c1]
-        out.append(BlockData(A=Ab, At=Ab.T.tocsr(), s=surface[blocks.rows[r0:r1]], lo=lo[cols], hi=hi[cols]))
+        out.append((Ap[r0:r1, c0:c1].tocsr(), surface[blocks.rows[r0:r1]], lo[cols], hi[cols]))
     return out
+
+
+def block_data(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray, blocks: Blocks) -> list:
+    """The :class:`BlockData` of every block (:func:`block_pieces` with ``A_b^T``)."""
+    return _part_data(block_pieces(A, surface, lo, hi, blocks))
 
 
 @dataclass(frozen=True)
@@ -649,11 +653,14 @@ def _part_data(items: list) -> list:
 
 
 def _part_fit(data: list, templates: dict, keys: list, method: str) -> list:
-    """The unbounded fit of a part's blocks, with the templates their groups share (as the threads do)."""
+    """The unbounded fit of a part's blocks, with the templates their groups share (as the threads do).
+
+    ``templates`` maps a pattern key to the :func:`block_pieces` of its template block.
+    """
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1, user_api="blas"):
-        factors = {k: BlockFactor.of(d) for k, d in templates.items()}
+        factors = {k: BlockFactor.of(_part_data([pc])[0]) for k, pc in templates.items()}
         return [solve_block_sets(d, method=method, template=factors.get(k)) for d, k in zip(data, keys, strict=True)]
 
 
@@ -701,10 +708,10 @@ def solve_blocks_dask(client, A: sp.csr_matrix, surface: np.ndarray, lo: np.ndar
     """
     P, N = A.shape
     blocks = influence_blocks(A, labels)
-    data = block_data(A, surface, lo, hi, blocks)
+    pieces = block_pieces(A, surface, lo, hi, blocks)  # A^T is made on the workers
     empty_s = surface[blocks.empty_rows]
     B = blocks.count
-    keys = [pattern_key(d.A) for d in data]
+    keys = [pattern_key(pc[0]) for pc in pieces]
     first: dict = {}
     for b, k in enumerate(keys):  # once per block
         first.setdefault(k, []).append(b)
@@ -720,9 +727,12 @@ def solve_blocks_dask(client, A: sp.csr_matrix, surface: np.ndarray, lo: np.ndar
             progress(done, B, stage)
 
     report(0, "fit")
-    items = client.scatter([[(d.A, d.s, d.lo, d.hi) for d in data[a:b]] for a, b in spans])
+    items = client.scatter([pieces[a:b] for a, b in spans])
+    # the template blocks once to every worker (the same pieces the threads factorise)
+    tdata = client.scatter({str(i): pieces[b] for i, b in enumerate(shared.values())}, broadcast=True)
+    tname = {k: str(i) for i, k in enumerate(shared)}
     dfut = [client.submit(_part_data, it, pure=False) for it in items]
-    sfut = [client.submit(_part_fit, df, {k: data[shared[k]] for k in set(tkeys[a:b]) if k is not None},
+    sfut = [client.submit(_part_fit, df, {k: tdata[tname[k]] for k in set(tkeys[a:b]) if k is not None},
                           tkeys[a:b], method, pure=False) for df, (a, b) in zip(dfut, spans, strict=True)]
     terms = [t for part in client.gather([client.submit(_part_terms, f, pure=False) for f in sfut]) for t in part]
     report(B, "fit")

@@ -241,8 +241,14 @@ def _resample(img: np.ndarray, grid: PixelGrid) -> np.ndarray:
 
     H, W = grid.mask.shape
     rows, cols = np.nonzero(grid.mask)
-    r = rows * (img.shape[0] - 1) / max(H - 1, 1)
-    c = cols * (img.shape[1] - 1) / max(W - 1, 1)
+
+    def frac(k, axis, n):  # the image spans the grid's extent: by pixel index on a regular axis, else by position
+        if axis.size > 2 and not np.allclose(np.diff(axis), axis[1] - axis[0]):
+            return (axis[k] - axis[0]) * (n - 1) / (axis[-1] - axis[0])
+        return k * (n - 1) / max(axis.size - 1, 1)
+
+    r = frac(rows, grid.y_mm, img.shape[0])
+    c = frac(cols, grid.x_mm, img.shape[1])
     return map_coordinates(img, [r, c], order=1)
 
 

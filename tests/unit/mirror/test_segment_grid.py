@@ -56,3 +56,17 @@ def test_gaussian_influence_on_uneven_axes_matches_brute_force():
     sigma = gaussian_sigma(pitch, coupling)
     ref = np.where(d2 <= (cutoff * pitch) ** 2, np.exp(-d2 / (2 * sigma**2)), 0.0)
     np.testing.assert_allclose(A, ref, rtol=1e-14, atol=0)
+
+
+def test_height_map_on_a_segmented_mirror_follows_the_positions(tmp_path):
+    from remnant.mirror.targets import parse_target
+
+    lay = make_layout("square", 6, 5, 0.7, None, segments=(3, 2))
+    grid = pixel_grid(lay, 2.0)
+    # a tilt in x across the whole map: the pixels must see it by their position, gaps included
+    img = np.tile(np.linspace(-100.0, 100.0, 50), (40, 1))
+    np.save(tmp_path / "tilt.npy", img)
+    surf = parse_target(str(tmp_path / "tilt.npy"), grid, lay.count).surface
+    X = np.meshgrid(grid.x_mm, grid.y_mm)[0][grid.mask]
+    expect = -100.0 + 200.0 * (X - grid.x_mm[0]) / (grid.x_mm[-1] - grid.x_mm[0])
+    np.testing.assert_allclose(surf, expect, atol=1e-9)

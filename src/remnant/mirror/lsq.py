@@ -24,9 +24,10 @@ pass with empty sets.
 
 Both block functions are pure functions of one block's data (:class:`BlockData`),
 run here on a thread pool (SciPy's sparse products and SuperLU release the GIL);
-a Dask run can submit them as tasks the same way (per pass: the blocks, then the
-piston on the client). The answer does not depend on the thread count: every
-block's arithmetic is its own, and the sums run in block order.
+a Dask run submits them as tasks (:func:`solve_blocks_dask`: per pass the parts'
+blocks on the workers, then the piston on the client). The answer depends neither
+on the thread count nor on threads against tasks: every block's arithmetic is its
+own, and the sums run in block order.
 
 Inside a block the solver was chosen by measurement (the README has the table):
 a square ``A_F`` (one pixel per channel) is factorised itself; otherwise

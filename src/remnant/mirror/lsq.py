@@ -337,7 +337,7 @@ def _free_solver(data: BlockData, free: np.ndarray, method: str, info: dict | No
     return scatter(lambda rhs, x0: lu.solve(np.ascontiguousarray(rhs[idx])))
 
 
-REFINE_RTOL = 1e-13  # relative residual at which the refinement on a template factorisation stops
+REFINE_RTOL = 1e-12  # relative residual at which the refinement on a template factorisation stops (as CG)
 REFINE_MAX_ITER = 8  # refinement steps before the block's own solver takes over
 
 
@@ -359,7 +359,8 @@ class BlockFactor:
     agree up to rounding. One SuperLU factorisation ``T`` of a block's matrix ``K``
     (``A`` itself when square, else ``M = A^T A``) then solves every such block
     ``K_b z = t`` by iterative refinement against the block's own ``K_b``:
-    ``z <- z + T^{-1} (t - K_b z)`` until ``||t - K_b z|| <= REFINE_RTOL ||t||``.
+    ``z <- z + T^{-1} (t - K_b z)`` until ``||t - K_b z|| <= REFINE_RTOL ||t||`` (as CG's
+    stop), or back to the block's own solver when a step does not halve the residual.
     The answer is that of block ``b``'s own equations; ``T`` only speeds it up
     (one or two steps when ``K_b - K`` is rounding).
 
@@ -409,10 +410,16 @@ class BlockFactor:
         tn = np.sqrt(np.einsum("ij,ij->j", t, t))
         stop = REFINE_RTOL * np.where(tn > 0, tn, 1.0)
         z = self.lu.solve(np.ascontiguousarray(t))
+        last = np.inf
         for _ in range(REFINE_MAX_ITER):  # once per refinement step
             res = t - op(z)
-            if np.all(np.sqrt(np.einsum("ij,ij->j", res, res)) <= stop):
+            rn = np.sqrt(np.einsum("ij,ij->j", res, res))
+            if np.all(rn <= stop):
                 return z
+            worst = float(np.max(rn / stop))
+            if worst > 0.5 * last:  # not contracting (another matrix, or rounding of an ill-conditioned one)
+                return None
+            last = worst
             z = z + self.lu.solve(np.ascontiguousarray(res))
         return None
 

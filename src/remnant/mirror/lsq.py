@@ -575,18 +575,20 @@ def _piston(sols: list, empty_s: np.ndarray, P: int) -> float:
     return sum(t[2] for t in terms) / (1.0 + sum(t[3] for t in terms))
 
 
-def block_templates(data: list, workers: int = 1) -> list:
+def block_templates(data: list) -> list:
     """A shared :class:`BlockFactor` for every block whose sparsity another block repeats (None elsewhere).
 
     Blocks are grouped by :func:`pattern_key`; the first block of each group of two or
-    more is factorised (groups in parallel), and the group shares it.
+    more is factorised, and the group shares it. The factorisations are made in the
+    calling thread, which outlives the pool threads that solve with them (SuperLU's
+    solve only reads a factor, so the threads may share one).
     """
     keys = [pattern_key(d.A) for d in data]
     first: dict = {}
     for b, k in enumerate(keys):  # once per block
         first.setdefault(k, []).append(b)
     groups = [bs for bs in first.values() if len(bs) > 1]
-    factors = _map(lambda bs: BlockFactor.of(data[bs[0]]), groups, workers, None, "")
+    factors = [BlockFactor.of(data[bs[0]]) for bs in groups]  # once per group (one on a segmented mirror)
     out = [None] * len(data)
     for bs, f in zip(groups, factors, strict=True):
         for b in bs:  # once per block of the group
@@ -626,7 +628,7 @@ def solve_blocks(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.n
             r[blocks.cols[blocks.col_ptr[b]:blocks.col_ptr[b + 1]]] = sols[b].at(p)
         return r
 
-    templates = block_templates(data, workers) if method == "auto" else [None] * B
+    templates = block_templates(data) if method == "auto" else [None] * B
     sols = _map(lambda b: solve_block_sets(data[b], method=method, template=templates[b]), list(range(B)), workers,
                 progress, "fit")
     p_free = _piston(sols, empty_s, P)

@@ -18,11 +18,13 @@ from .geometry import Layout
 
 @dataclass(frozen=True)
 class PixelGrid:
-    """A regular grid of surface pixels over the mirror.
+    """A grid of surface pixels over the mirror: regular inside each segment (:func:`segment_pixel_axes`).
 
     Attributes
     ----------
     x_mm : ndarray, shape (W,)
+        Pixel centres along x, increasing; on a segmented mirror the step jumps between
+        columns of segments.
     y_mm : ndarray, shape (H,)
     mask : ndarray of bool, shape (H, W)
         Pixels inside an aperture.

@@ -45,24 +45,25 @@ def gaussian_influence(positions_mm: np.ndarray, px_mm: np.ndarray, py_mm: np.nd
     rad = cutoff_pitches * pitch_mm
     N = positions_mm.shape[0]
     P = int(pixel_index.max()) + 1
-    rows_all, cols_all, vals_all = [], [], []
+    rows_all, counts_all, vals_all = [], [], []
     for j0 in range(0, N, _CHUNK):  # once per chunk of actuators (bounds the candidate arrays' memory)
         j = np.arange(j0, min(j0 + _CHUNK, N))
         ix, okx = _window(px_mm, positions_mm[j, 0], rad)
         iy, oky = _window(py_mm, positions_mm[j, 1], rad)
-        ix, iy = ix[:, None, :], iy[:, :, None]
-        ok = okx[:, None, :] & oky[:, :, None]
-        ix, iy, ok = np.broadcast_arrays(ix, iy, ok)
-        cols = np.broadcast_to(j[:, None, None], ix.shape)[ok]
-        ix, iy = ix[ok], iy[ok]
-        d2 = (px_mm[ix] - positions_mm[cols, 0]) ** 2 + (py_mm[iy] - positions_mm[cols, 1]) ** 2
-        rows = pixel_index[iy, ix]
-        keep = (rows >= 0) & (d2 <= rad * rad)
+        # separable squared distances, added as (x part) + (y part) for every candidate pixel
+        d2 = (px_mm[ix] - positions_mm[j, 0][:, None])[:, None, :] ** 2 \
+            + (py_mm[iy] - positions_mm[j, 1][:, None])[:, :, None] ** 2
+        rows = pixel_index[iy[:, :, None], ix[:, None, :]]
+        keep = okx[:, None, :] & oky[:, :, None] & (rows >= 0) & (d2 <= rad * rad)
         rows_all.append(rows[keep])
-        cols_all.append(cols[keep])
+        counts_all.append(keep.reshape(j.size, -1).sum(axis=1))
         vals_all.append(np.exp(-d2[keep] / (2 * sigma * sigma)))
-    cat = (lambda parts, dt: np.concatenate(parts) if parts else np.zeros(0, dt))  # noqa: E731
-    return sp.csr_matrix((cat(vals_all, float), (cat(rows_all, np.int64), cat(cols_all, np.int64))), shape=(P, N))
+    # column by column (actuator order, each column's pixels in increasing row order): CSC, then CSR
+    cat = (lambda parts, dt: np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt))  # noqa: E731
+    vals = cat(vals_all, np.float64)
+    idx = np.int32 if max(P, N, vals.size) < np.iinfo(np.int32).max else np.int64
+    indptr = np.concatenate([[0], np.cumsum(cat(counts_all, np.int64))]).astype(idx)
+    return sp.csc_matrix((vals, cat(rows_all, idx), indptr), shape=(P, N)).tocsr()
 
 
 _CHUNK = 65536  # actuators per chunk of gaussian_influence

@@ -120,10 +120,12 @@ def pixel_grid(layout: Layout, pixels_per_pitch: float = 2.0) -> PixelGrid:
     # for square segments with no aperture cut, keep the segment's square instead
     if np.isclose(layout.aperture_radius_mm, _enclosing_radius(layout)):
         half = layout.pitch_mm / 2
-        box = np.empty((cen.shape[0], 4))
-        for g in range(cen.shape[0]):  # once per segment
-            p = pos[layout.segment_of == g]
-            box[g] = p[:, 0].min() - half, p[:, 0].max() + half, p[:, 1].min() - half, p[:, 1].max() + half
+        G = cen.shape[0]
+        pmin = np.full((G, 2), np.inf)
+        pmax = np.full((G, 2), -np.inf)
+        np.minimum.at(pmin, layout.segment_of, pos)  # every segment's extent at once
+        np.maximum.at(pmax, layout.segment_of, pos)
+        box = np.stack([pmin[:, 0] - half, pmax[:, 0] + half, pmin[:, 1] - half, pmax[:, 1] + half], axis=1)
         b = box[seg]
         mask = (X >= b[..., 0]) & (X <= b[..., 1]) & (Y >= b[..., 2]) & (Y <= b[..., 3])
     index = np.full(mask.shape, -1, dtype=np.int64)

@@ -56,7 +56,7 @@ def gaussian_influence(positions_mm: np.ndarray, px_mm: np.ndarray, py_mm: np.nd
         rows = pixel_index[iy[:, :, None], ix[:, None, :]]
         keep = okx[:, None, :] & oky[:, :, None] & (rows >= 0) & (d2 <= rad * rad)
         rows_all.append(rows[keep])
-        counts_all.append(keep.reshape(j.size, -1).sum(axis=1))
+        counts_all.append(keep.sum(axis=(1, 2)))
         vals_all.append(np.exp(-d2[keep] / (2 * sigma * sigma)))
     # column by column (actuator order, each column's pixels in increasing row order): CSC, then CSR
     cat = (lambda parts, dt: np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt))  # noqa: E731

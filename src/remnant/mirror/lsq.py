@@ -24,14 +24,18 @@ pass with empty sets.
 
 Both block functions are pure functions of one block's data (:class:`BlockData`),
 run here on a thread pool (SciPy's sparse products and SuperLU release the GIL);
-a Dask run can submit them as tasks the same way (per pass: the blocks, then the
-piston on the client). The answer does not depend on the thread count: every
-block's arithmetic is its own, and the sums run in block order.
+a Dask run submits them as tasks (:func:`solve_blocks_dask`: per pass the parts'
+blocks on the workers, then the piston on the client). The answer depends neither
+on the thread count nor on threads against tasks: every block's arithmetic is its
+own, and the sums run in block order.
 
 Inside a block the solver was chosen by measurement (the README has the table):
 a square ``A_F`` (one pixel per channel) is factorised itself; otherwise
 Jacobi-preconditioned conjugate gradients on ``M_FF``, handing over to SuperLU of
-``M_FF`` for blocks where CG stalls (ill-conditioned sampling).
+``M_FF`` for blocks where CG stalls (ill-conditioned sampling). Blocks of the same
+geometry (the segments of a segmented mirror, each on its own pixel grid) share one
+factorisation for the unbounded pass: each block refines against its own matrix
+(:class:`BlockFactor`), so one segment is factorised instead of all of them.
 """
 
 from __future__ import annotations
@@ -279,7 +283,7 @@ def _lu(matrix: sp.spmatrix, symmetric: bool):
                     options={"SymmetricMode": True})
 
 
-def _free_solver(data: BlockData, free: np.ndarray, method: str, inv_diag: np.ndarray, info: dict | None = None):
+def _free_solver(data: BlockData, free: np.ndarray, method: str, info: dict | None = None):
     """``solve(rhs, x0)``: the least squares of the free channels for (N_b, k) right-hand sides.
 
     ``rhs`` are ``A_F^T t`` for targets ``t``; the answer is 0 outside ``free``.
@@ -324,7 +328,7 @@ def _free_solver(data: BlockData, free: np.ndarray, method: str, inv_diag: np.nd
         cap = CG_MAX_ITER if method == "auto" else None
 
         def cg_or_lu(rhs, x0):
-            x, it, ok = _cg(data, free, rhs, x0, inv_diag, max_iter=cap)
+            x, it, ok = _cg(data, free, rhs, x0, _inv_diag(data), max_iter=cap)
             if ok:
                 return x[idx]
             info["direct"] = True
@@ -335,8 +339,96 @@ def _free_solver(data: BlockData, free: np.ndarray, method: str, inv_diag: np.nd
     return scatter(lambda rhs, x0: lu.solve(np.ascontiguousarray(rhs[idx])))
 
 
+REFINE_RTOL = 1e-12  # relative residual at which the refinement on a template factorisation stops (as CG)
+REFINE_MAX_ITER = 8  # refinement steps before the block's own solver takes over
+
+
+def pattern_key(A: sp.csr_matrix) -> tuple:
+    """Shape and sparsity pattern of ``A`` as a hashable key (blocks with equal keys share a template)."""
+    import hashlib
+
+    h = hashlib.blake2b(np.ascontiguousarray(A.indptr, dtype=np.int64).tobytes(), digest_size=16)
+    h.update(np.ascontiguousarray(A.indices, dtype=np.int64).tobytes())
+    return A.shape, A.nnz, h.hexdigest()
+
+
+@dataclass(frozen=True)
+class BlockFactor:
+    """A factorisation of one block, used for every block of the same geometry.
+
+    The segments of a segmented mirror meet their pixel grids at the same offset
+    (:func:`remnant.mirror.targets.segment_pixel_axes`), so their influence blocks
+    agree up to rounding. One SuperLU factorisation ``T`` of a block's matrix ``K``
+    (``A`` itself when square, else ``M = A^T A``) then solves every such block
+    ``K_b z = t`` by iterative refinement against the block's own ``K_b``:
+    ``z <- z + T^{-1} (t - K_b z)`` until ``||t - K_b z|| <= REFINE_RTOL ||t||`` (as CG's
+    stop), or back to the block's own solver when a step does not halve the residual.
+    The answer is that of block ``b``'s own equations; ``T`` only speeds it up
+    (one or two steps when ``K_b - K`` is rounding).
+
+    Attributes
+    ----------
+    key : tuple
+        :func:`pattern_key` of the block it was made from.
+    square : bool
+        ``T`` factorises ``A`` (one pixel per channel) rather than ``A^T A``.
+    lu : scipy.sparse.linalg.SuperLU
+    """
+
+    key: tuple
+    square: bool
+    lu: object
+
+    @classmethod
+    def of(cls, data: BlockData) -> BlockFactor | None:
+        """Factorise a block with every channel free (None if it is singular)."""
+        A = data.A
+        square = A.shape[0] == A.shape[1]
+        try:
+            lu = _lu(A if square else data.At @ A, symmetric=not square)
+        except RuntimeError:  # exactly singular
+            return None
+        return cls(key=pattern_key(A), square=square, lu=lu)
+
+    def solve(self, data: BlockData, s: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
+        """The least squares of ``data``'s block with every channel free, for targets ``[s, 1]``.
+
+        ``rhs`` are ``A^T [s, 1]`` (N_b, 2). Returns the (N_b, 2) solutions, or None when
+        the block is not of this geometry or the refinement does not converge.
+        """
+        A, At = data.A, data.At
+        if pattern_key(A) != self.key:
+            return None
+        if self.square:  # A invertible: the fit is exact, A z = [s, 1]
+            t = np.stack([s, np.ones(s.size)], axis=1)
+
+            def op(z):
+                return np.stack([A @ z[:, 0], A @ z[:, 1]], axis=1)
+        else:
+            t = rhs
+
+            def op(z):
+                return np.stack([At @ (A @ z[:, 0]), At @ (A @ z[:, 1])], axis=1)
+        tn = np.sqrt(np.einsum("ij,ij->j", t, t))
+        stop = REFINE_RTOL * np.where(tn > 0, tn, 1.0)
+        z = self.lu.solve(np.ascontiguousarray(t))
+        last = np.inf
+        for _ in range(REFINE_MAX_ITER):  # once per refinement step
+            res = t - op(z)
+            rn = np.sqrt(np.einsum("ij,ij->j", res, res))
+            if np.all(rn <= stop):
+                return z
+            worst = float(np.max(rn / stop))
+            if worst > 0.5 * last:  # not contracting (another matrix, or rounding of an ill-conditioned one)
+                return None
+            last = worst
+            z = z + self.lu.solve(np.ascontiguousarray(res))
+        return None
+
+
 def solve_block_sets(data: BlockData, lower: np.ndarray | None = None, upper: np.ndarray | None = None,
-                     start: BlockAffine | None = None, method: str = "auto") -> BlockAffine:
+                     start: BlockAffine | None = None, method: str = "auto",
+                     template: BlockFactor | None = None) -> BlockAffine:
     """One block's least squares with the channels of ``lower``/``upper`` held at their bounds (pure).
 
     Solves ``M_FF x_F = A_F^T (s - A_B r_B)`` and ``M_FF y_F = A_F^T 1`` (the free
@@ -354,6 +446,11 @@ def solve_block_sets(data: BlockData, lower: np.ndarray | None = None, upper: np
         How the free channels' least squares is solved (see :func:`_free_solver`).
         With CG from zero, ``x`` and ``y`` are the minimum-norm solutions when ``M_FF``
         is singular.
+    template : BlockFactor, optional
+        The factorisation of a block with the same sparsity (another segment of the same
+        geometry): with no channel held it solves this block by iterative refinement
+        against the block's own matrix (:meth:`BlockFactor.solve`), falling back to
+        ``method`` should the refinement not converge.
     """
     A, At = data.A, data.At
     P_b, n = A.shape
@@ -367,7 +464,12 @@ def solve_block_sets(data: BlockData, lower: np.ndarray | None = None, upper: np
     info: dict = {}
     if method == "auto" and start is not None and start.direct and free.sum() < data.A.shape[0]:
         method = "lu"  # CG stalled on this block (or it was square): factorise at once
-    xy = _free_solver(data, free, method, _inv_diag(data), info)(rhs, x0)
+    xy = None
+    if template is not None and not (lower.any() or upper.any()):
+        xy = template.solve(data, data.s, rhs)
+        info["direct"] = xy is not None
+    if xy is None:
+        xy = _free_solver(data, free, method, info)(rhs, x0)
     x = np.where(free, xy[:, 0], rb)
     y = np.where(free, xy[:, 1], 0.0)
     return BlockAffine(x=x, y=y, lower=lower, upper=upper, sum0=float(np.sum(A @ x - data.s)),
@@ -393,8 +495,8 @@ def active_sets(data: BlockData, sol: BlockAffine, p: float) -> tuple[np.ndarray
             np.where(free, r > data.hi + tr, sol.upper & (mu < tm)))
 
 
-def block_data(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray, blocks: Blocks) -> list:
-    """The :class:`BlockData` of every block (one permutation of ``A``, then contiguous slices)."""
+def block_pieces(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray, blocks: Blocks) -> list:
+    """``(A_b, s_b, lo_b, hi_b)`` of every block (one permutation of ``A``, then contiguous slices)."""
     Ap = sp.csr_matrix(A)[blocks.rows]
     if not np.array_equal(blocks.cols, np.arange(blocks.cols.size)):  # segments not contiguous channel ranges
         Ap = Ap[:, blocks.cols].tocsr()
@@ -402,10 +504,14 @@ def block_data(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.nda
     for b in range(blocks.count):  # once per block
         r0, r1 = blocks.row_ptr[b], blocks.row_ptr[b + 1]
         c0, c1 = blocks.col_ptr[b], blocks.col_ptr[b + 1]
-        Ab = Ap[r0:r1, c0:c1].tocsr()
         cols = blocks.cols[c0:c1]
-        out.append(BlockData(A=Ab, At=Ab.T.tocsr(), s=surface[blocks.rows[r0:r1]], lo=lo[cols], hi=hi[cols]))
+        out.append((Ap[r0:r1, c0:c1].tocsr(), surface[blocks.rows[r0:r1]], lo[cols], hi[cols]))
     return out
+
+
+def block_data(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray, blocks: Blocks) -> list:
+    """The :class:`BlockData` of every block (:func:`block_pieces` with ``A_b^T``)."""
+    return _part_data(block_pieces(A, surface, lo, hi, blocks))
 
 
 @dataclass(frozen=True)
@@ -449,18 +555,47 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def _piston_terms(sol: BlockAffine) -> tuple[float, float, float, float]:
+    """A block's share of the piston equation: ``(sum0, slope, x . y, y . y)``."""
+    return sol.sum0, sol.slope, float(sol.x @ sol.y), float(sol.y @ sol.y)
+
+
 def _piston(sols: list, empty_s: np.ndarray, P: int) -> float:
     """The piston that zeroes the total residual sum of the affine block solutions.
 
+    ``sols`` are the blocks' :class:`BlockAffine` or their :func:`_piston_terms`, in block
+    order (the sums run in that order, whoever computed the terms).
     When no piston moves it (a constant is in the range of the free channels'
     influence) every piston fits equally: take the one of least norm
     ``||r||^2 + p^2``, as LSMR from zero does.
     """
-    sum0 = sum(f.sum0 for f in sols) - float(empty_s.sum())
-    slope = sum(f.slope for f in sols) + float(empty_s.size)
+    terms = [t if isinstance(t, tuple) else _piston_terms(t) for t in sols]
+    sum0 = sum(t[0] for t in terms) - float(empty_s.sum())
+    slope = sum(t[1] for t in terms) + float(empty_s.size)
     if slope > PISTON_FREE * max(P, 1):
         return -sum0 / slope
-    return sum(float(f.x @ f.y) for f in sols) / (1.0 + sum(float(f.y @ f.y) for f in sols))
+    return sum(t[2] for t in terms) / (1.0 + sum(t[3] for t in terms))
+
+
+def block_templates(data: list) -> list:
+    """A shared :class:`BlockFactor` for every block whose sparsity another block repeats (None elsewhere).
+
+    Blocks are grouped by :func:`pattern_key`; the first block of each group of two or
+    more is factorised, and the group shares it. The factorisations are made in the
+    calling thread, which outlives the pool threads that solve with them (SuperLU's
+    solve only reads a factor, so the threads may share one).
+    """
+    keys = [pattern_key(d.A) for d in data]
+    first: dict = {}
+    for b, k in enumerate(keys):  # once per block
+        first.setdefault(k, []).append(b)
+    groups = [bs for bs in first.values() if len(bs) > 1]
+    factors = [BlockFactor.of(data[bs[0]]) for bs in groups]  # once per group (one on a segmented mirror)
+    out = [None] * len(data)
+    for bs, f in zip(groups, factors, strict=True):
+        for b in bs:  # once per block of the group
+            out[b] = f
+    return out
 
 
 def solve_blocks(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray,
@@ -495,7 +630,9 @@ def solve_blocks(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.n
             r[blocks.cols[blocks.col_ptr[b]:blocks.col_ptr[b + 1]]] = sols[b].at(p)
         return r
 
-    sols = _map(lambda d: solve_block_sets(d, method=method), data, workers, progress, "fit")
+    templates = block_templates(data) if method == "auto" else [None] * B
+    sols = _map(lambda b: solve_block_sets(data[b], method=method, template=templates[b]), list(range(B)), workers,
+                progress, "fit")
     p_free = _piston(sols, empty_s, P)
     r_free = gather(sols, p_free)
     solves, bounded = B, set()
@@ -513,6 +650,129 @@ def solve_blocks(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.n
             sols[b] = sol
         solves += len(todo)
         p = _piston(sols, empty_s, P)
+    from .targets import solve_remnants_lsq
+
+    ref = solve_remnants_lsq(A, surface, lo, hi)
+    return r_free, p_free, ref.remnant, ref.piston, BlockSolveStats(B, PDAS_MAX_ITER, len(bounded), solves, True)
+
+
+# ---------------------------------------------------------------------------
+# the same solve as Dask tasks: parts of consecutive blocks live on the workers
+# ---------------------------------------------------------------------------
+def _part_data(items: list) -> list:
+    """A part's :class:`BlockData` from ``(A, s, lo, hi)`` (``A^T`` is made on the worker)."""
+    return [BlockData(A=A, At=A.T.tocsr(), s=s, lo=lo, hi=hi) for A, s, lo, hi in items]
+
+
+def _part_fit(data: list, templates: dict, keys: list, method: str) -> list:
+    """The unbounded fit of a part's blocks, with the templates their groups share (as the threads do).
+
+    ``templates`` maps a pattern key to the :func:`block_pieces` of its template block.
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        factors = {k: BlockFactor.of(_part_data([pc])[0]) for k, pc in templates.items()}
+        return [solve_block_sets(d, method=method, template=factors.get(k)) for d, k in zip(data, keys, strict=True)]
+
+
+def _part_pass(data: list, sols: list, p: float, method: str) -> tuple[list, list]:
+    """One active-set pass of a part: the next sets at piston ``p``, and the re-solve of the blocks they change."""
+    from threadpoolctl import threadpool_limits
+
+    out, changed = list(sols), []
+    with threadpool_limits(limits=1, user_api="blas"):
+        for i, (d, sol) in enumerate(zip(data, sols, strict=True)):  # once per block of the part
+            lower, upper = active_sets(d, sol, p)
+            if not (np.array_equal(lower, sol.lower) and np.array_equal(upper, sol.upper)):
+                out[i] = solve_block_sets(d, lower, upper, start=sol, method=method)
+                changed.append(i)
+    return out, changed
+
+
+def _part_terms(sols: list) -> list:
+    return [_piston_terms(f) for f in sols]
+
+
+def _pass_summary(result: tuple) -> tuple[list, list]:
+    return result[1], _part_terms(result[0])
+
+
+def _pass_sols(result: tuple) -> list:
+    return result[0]
+
+
+def _part_at(sols: list, p: float) -> list:
+    return [f.at(p) for f in sols]
+
+
+def solve_blocks_dask(client, A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                      labels: np.ndarray | None = None, progress: Callable[[int, int, str], None] | None = None,
+                      method: str = "auto", parts: int | None = None):
+    """:func:`solve_blocks` with the blocks as Dask tasks, bit for bit the same answer.
+
+    The blocks are cut into ``parts`` runs of consecutive blocks (default: two per
+    worker), scattered once to the workers, where they stay: every pass is one task
+    per part (the fit, then the active-set passes), and only the piston terms, the
+    changed blocks and finally the remnants come back. Each part factorises the
+    template of its groups (the same block the threads factorise, so the same LU),
+    and the client sums the piston terms in block order, as :func:`solve_blocks` does.
+    """
+    P, N = A.shape
+    blocks = influence_blocks(A, labels)
+    pieces = block_pieces(A, surface, lo, hi, blocks)  # A^T is made on the workers
+    empty_s = surface[blocks.empty_rows]
+    B = blocks.count
+    keys = [pattern_key(pc[0]) for pc in pieces]
+    first: dict = {}
+    for b, k in enumerate(keys):  # once per block
+        first.setdefault(k, []).append(b)
+    shared = {k: bs[0] for k, bs in first.items() if len(bs) > 1} if method == "auto" else {}
+    tkeys = [k if k in shared else None for k in keys]
+    n_parts = parts or 2 * max(1, len(client.scheduler_info().get("workers", {})))
+    n_parts = max(1, min(int(n_parts), B))
+    bounds = np.linspace(0, B, n_parts + 1).round().astype(int)
+    spans = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+
+    def report(done, stage):
+        if progress is not None:
+            progress(done, B, stage)
+
+    report(0, "fit")
+    items = client.scatter([pieces[a:b] for a, b in spans])
+    # the template blocks once to every worker (the same pieces the threads factorise)
+    tdata = client.scatter({str(i): pieces[b] for i, b in enumerate(shared.values())}, broadcast=True)
+    tname = {k: str(i) for i, k in enumerate(shared)}
+    dfut = [client.submit(_part_data, it, pure=False) for it in items]
+    sfut = [client.submit(_part_fit, df, {k: tdata[tname[k]] for k in set(tkeys[a:b]) if k is not None},
+                          tkeys[a:b], method, pure=False) for df, (a, b) in zip(dfut, spans, strict=True)]
+    terms = [t for part in client.gather([client.submit(_part_terms, f, pure=False) for f in sfut]) for t in part]
+    report(B, "fit")
+
+    def gather(p):
+        r = np.empty(N)
+        blocks_r = [x for part in client.gather([client.submit(_part_at, f, p, pure=False) for f in sfut])
+                    for x in part]
+        for b in range(B):  # once per block
+            r[blocks.cols[blocks.col_ptr[b]:blocks.col_ptr[b + 1]]] = blocks_r[b]
+        return r
+
+    p_free = _piston(terms, empty_s, P)
+    r_free = gather(p_free)
+    solves, bounded, p = B, set(), p_free
+    for it in range(1, PDAS_MAX_ITER + 1):  # once per active-set pass
+        pfut = [client.submit(_part_pass, df, f, p, method, pure=False) for df, f in zip(dfut, sfut, strict=True)]
+        summary = client.gather([client.submit(_pass_summary, f, pure=False) for f in pfut])
+        todo = [a + i for (a, _), (changed, _) in zip(spans, summary, strict=True) for i in changed]
+        if not todo:
+            return r_free, p_free, gather(p), p, BlockSolveStats(B, it - 1, len(bounded), solves)
+        report(0, f"bounds (pass {it})")
+        bounded.update(todo)
+        solves += len(todo)
+        sfut = [client.submit(_pass_sols, f, pure=False) for f in pfut]
+        terms = [t for _, part in summary for t in part]
+        report(B, f"bounds (pass {it})")
+        p = _piston(terms, empty_s, P)
     from .targets import solve_remnants_lsq
 
     ref = solve_remnants_lsq(A, surface, lo, hi)

@@ -18,11 +18,13 @@ from .geometry import Layout
 
 @dataclass(frozen=True)
 class PixelGrid:
-    """A regular grid of surface pixels over the mirror.
+    """A grid of surface pixels over the mirror: regular inside each segment (:func:`segment_pixel_axes`).
 
     Attributes
     ----------
     x_mm : ndarray, shape (W,)
+        Pixel centres along x, increasing; on a segmented mirror the step jumps between
+        columns of segments.
     y_mm : ndarray, shape (H,)
     mask : ndarray of bool, shape (H, W)
         Pixels inside an aperture.
@@ -52,19 +54,56 @@ class PixelGrid:
         return img
 
 
+def segment_pixel_axes(layout: Layout, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel centre coordinates ``(x, y)``: one regular run of pixels per column (row) of segments.
+
+    Every segment gets the grid a one-segment mirror of its actuators would get, centred on
+    the segment: pixels at ``step`` from ``lo + step / 2`` over the segment's extent
+    ``[lo, hi]`` (its actuators plus half a pitch, and its aperture). Every segment then
+    meets its pixels at the same offset, so their influence blocks are the same up to rounding
+    (one global grid would meet each segment at another offset: giant-1024's segments sit
+    45.05 mm apart on a 0.5 mm grid, and near half a pixel off a segment's block loses its
+    checkerboard mode). Between two columns of segments the step jumps (the gap holds no
+    aperture pixel). A one-segment mirror keeps exactly its grid of before.
+
+    Parameters
+    ----------
+    layout : Layout
+    step : float
+        Pixel spacing inside a segment (mm).
+
+    Returns
+    -------
+    x, y : ndarray
+        Strictly increasing pixel centres (mm), shapes (W,) and (H,).
+    """
+    pos = layout.positions_mm
+    cen = layout.segment_centres_mm
+    local = pos - cen[layout.segment_of]
+    lo = np.minimum(local.min(axis=0) - layout.pitch_mm / 2, -layout.aperture_radius_mm)
+    hi = np.maximum(local.max(axis=0) + layout.pitch_mm / 2, layout.aperture_radius_mm)
+    axes = []
+    for k in (0, 1):  # x, then y
+        run = np.arange(lo[k] + step / 2, hi[k], step)
+        axis = np.concatenate([c + run for c in np.unique(cen[:, k])])
+        if axis.size > 1 and not np.all(np.diff(axis) > 0):  # segments closer than their extent
+            axis = np.arange(cen[:, k].min() + lo[k] + step / 2, cen[:, k].max() + hi[k], step)
+        axes.append(axis)
+    return axes[0], axes[1]
+
+
 def pixel_grid(layout: Layout, pixels_per_pitch: float = 2.0) -> PixelGrid:
-    """Pixels at ``pitch / pixels_per_pitch`` over every segment's aperture."""
+    """Pixels at ``pitch / pixels_per_pitch`` over every segment's aperture, a grid per segment.
+
+    The axes are those of :func:`segment_pixel_axes`: regular inside a segment, and on a
+    segmented mirror with a jump between segments.
+    """
     if not pixels_per_pitch > 0:
         raise InputError(f"surface.pixels_per_pitch must be positive, got {pixels_per_pitch}")
     step = layout.pitch_mm / pixels_per_pitch
     pos = layout.positions_mm
-    lo = pos.min(axis=0) - layout.pitch_mm / 2
-    hi = pos.max(axis=0) + layout.pitch_mm / 2
     cen = layout.segment_centres_mm
-    lo = np.minimum(lo, cen.min(axis=0) - layout.aperture_radius_mm)
-    hi = np.maximum(hi, cen.max(axis=0) + layout.aperture_radius_mm)
-    x = np.arange(lo[0] + step / 2, hi[0], step)
-    y = np.arange(lo[1] + step / 2, hi[1], step)
+    x, y = segment_pixel_axes(layout, step)
     X, Y = np.meshgrid(x, y)
     # each pixel belongs to its nearest segment centre; the centres tile a regular grid, so the
     # nearest one is the nearest column of centres and the nearest row (no (H, W, G) distances)
@@ -81,10 +120,12 @@ def pixel_grid(layout: Layout, pixels_per_pitch: float = 2.0) -> PixelGrid:
     # for square segments with no aperture cut, keep the segment's square instead
     if np.isclose(layout.aperture_radius_mm, _enclosing_radius(layout)):
         half = layout.pitch_mm / 2
-        box = np.empty((cen.shape[0], 4))
-        for g in range(cen.shape[0]):  # once per segment
-            p = pos[layout.segment_of == g]
-            box[g] = p[:, 0].min() - half, p[:, 0].max() + half, p[:, 1].min() - half, p[:, 1].max() + half
+        G = cen.shape[0]
+        pmin = np.full((G, 2), np.inf)
+        pmax = np.full((G, 2), -np.inf)
+        np.minimum.at(pmin, layout.segment_of, pos)  # every segment's extent at once
+        np.maximum.at(pmax, layout.segment_of, pos)
+        box = np.stack([pmin[:, 0] - half, pmax[:, 0] + half, pmin[:, 1] - half, pmax[:, 1] + half], axis=1)
         b = box[seg]
         mask = (X >= b[..., 0]) & (X <= b[..., 1]) & (Y >= b[..., 2]) & (Y <= b[..., 3])
     index = np.full(mask.shape, -1, dtype=np.int64)
@@ -204,8 +245,14 @@ def _resample(img: np.ndarray, grid: PixelGrid) -> np.ndarray:
 
     H, W = grid.mask.shape
     rows, cols = np.nonzero(grid.mask)
-    r = rows * (img.shape[0] - 1) / max(H - 1, 1)
-    c = cols * (img.shape[1] - 1) / max(W - 1, 1)
+
+    def frac(k, axis, n):  # the image spans the grid's extent: by pixel index on a regular axis, else by position
+        if axis.size > 2 and not np.allclose(np.diff(axis), axis[1] - axis[0]):
+            return (axis[k] - axis[0]) * (n - 1) / (axis[-1] - axis[0])
+        return k * (n - 1) / max(axis.size - 1, 1)
+
+    r = frac(rows, grid.y_mm, img.shape[0])
+    c = frac(cols, grid.x_mm, img.shape[1])
     return map_coordinates(img, [r, c], order=1)
 
 
@@ -258,7 +305,7 @@ def _check_shapes(A, surface, lo, hi) -> None:
 @one_blas_thread
 def solve_remnants(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                    labels: np.ndarray | None = None, workers: int | None = None,
-                   progress=None) -> RemnantSolution:
+                   progress=None, blocks_solver=None) -> RemnantSolution:
     """Remnant targets ``r`` in ``[lo, hi]`` minimising ``||A r + p - surface||`` (piston ``p`` free).
 
     The channels split into blocks that no pixel couples (the segments of a segmented
@@ -280,11 +327,20 @@ def solve_remnants(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np
     progress : callable, optional
         ``progress(done, total, stage)`` in the calling thread, after every block of a
         pass (``stage`` is ``"fit"`` for the unbounded pass, ``"bounds (pass k)"`` after).
+    blocks_solver : callable, optional
+        ``blocks_solver(A, surface, lo, hi, labels=, progress=)`` in place of the threaded
+        :func:`remnant.mirror.lsq.solve_blocks`, with its returns: e.g.
+        ``functools.partial(remnant.mirror.lsq.solve_blocks_dask, client)`` (the same answer
+        bit for bit, the blocks as Dask tasks).
     """
     from .lsq import solve_blocks
 
     _check_shapes(A, surface, lo, hi)
-    r_free, p_free, r, p, _ = solve_blocks(A, surface, lo, hi, labels=labels, workers=workers, progress=progress)
+    if blocks_solver is None:
+        r_free, p_free, r, p, _ = solve_blocks(A, surface, lo, hi, labels=labels, workers=workers,
+                                               progress=progress)
+    else:
+        r_free, p_free, r, p, _ = blocks_solver(A, surface, lo, hi, labels=labels, progress=progress)
     return _solution(A, surface, lo, hi, r_free, p_free, r, p)
 
 

@@ -425,8 +425,9 @@ def _cold_cache_note() -> None:
 
 @cli.command("run")
 @click.argument("array", required=False)
-@click.option("--target", default=None, help="Zernike terms like Z4=100,Z7=-30 (nm RMS), remnant=NM, "
-              "a height map (.npy/.csv/.png@PV) or a channel CSV  [default: Z4=100]")
+@click.option("--target", default=None, help="Zernike terms like Z4=100,Z7=-30 (nm RMS over the optical "
+              "pupil, Noll normalisation), remnant=NM, a height map (.npy/.csv/.png@PV) "
+              "or a channel CSV  [default: Z4=100]")
 @click.option("--out", "out_path", type=click.Path(), default=None,
               help="Zarr run store to write  [default: run.zarr]")
 @click.option("--no-store", is_flag=True, help="Write no run store.")

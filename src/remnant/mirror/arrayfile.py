@@ -135,12 +135,21 @@ SCHEMA: dict[str, dict[str, tuple[Callable, Any]]] = {
         "matrix": (_text, None),
     },
     "influence": {
-        "kind": (_choice("gaussian", "matrix"), "gaussian"),
+        "kind": (_choice("gaussian", "matrix", "membrane"), "gaussian"),
         "coupling": (_num(0, 1, lo_open=True, hi_open=True), 0.15),
         "cutoff_pitches": (_num(0, lo_open=True), 2.5),
         "matrix": (_text, None),
+        # kind = "membrane" (remnant.mirror.membrane): kappa = k p^2 / T, drive share, electrode side / pitch
+        "spring": (_num(0, lo_open=True), 43.0),
+        "drive": (_num(0, 1, lo_open=True), 0.25),
+        "fill": (_num(0, 1, lo_open=True), 0.73),
+        "clamp_radius_mm": (_num(0, lo_open=True), None),
+        "window_pitches": (_num(0, lo_open=True), None),
     },
-    "surface": {"pixels_per_pitch": (_num(0, 16, lo_open=True), 2.0)},
+    "surface": {
+        "pixels_per_pitch": (_num(0, 16, lo_open=True), 2.0),
+        "pupil_radius_mm": (_num(0, lo_open=True), None),
+    },
     "sensor": {
         "noise_nm": (_num(0), 0.0),
         "dropout": (_num(0, 1, hi_open=True), 0.0),

@@ -13,6 +13,7 @@ from ..preisach import materials as _materials
 from .arrayfile import ArraySpec
 from .geometry import Layout, make_layout
 from .influence import gaussian_influence, load_influence
+from .membrane import membrane_influence
 from .targets import PixelGrid, pixel_grid
 
 
@@ -217,6 +218,20 @@ def crosstalk_of(spec: ArraySpec, layout: Layout):
     return src.indptr.astype(np.int64), src.indices.astype(np.int64), src.data.astype(np.float64)
 
 
+#: the clamped edge's radius over the electrodes' extent by default (the authors' HDM: electrodes
+#: within 0.55 of the membrane radius)
+CLAMP_OVER_EXTENT = 1.0 / 0.55
+
+
+def membrane_clamp_radius(positions_mm: np.ndarray, pitch_mm: float, inf: dict) -> float:
+    """``influence.clamp_radius_mm``, by default :data:`CLAMP_OVER_EXTENT` times the electrodes' extent."""
+    if inf["clamp_radius_mm"] is not None:
+        return float(inf["clamp_radius_mm"])
+    half = float(inf["fill"]) * pitch_mm / 2
+    extent = float(np.max(np.hypot(np.abs(positions_mm[:, 0]) + half, np.abs(positions_mm[:, 1]) + half)))
+    return CLAMP_OVER_EXTENT * extent
+
+
 def build_mirror(spec: ArraySpec) -> Mirror:
     """Build the :class:`Mirror` an array file describes (validated spec in, arrays out)."""
     geo = spec.geometry
@@ -231,10 +246,15 @@ def build_mirror(spec: ArraySpec) -> Mirror:
     if rewired:
         drv_ch_ptr, drv_ch = driver_table(driver_of, layout.segments * drivers)
     xt_ptr, xt_idx, xt_val = crosstalk_of(spec, layout)
-    grid = pixel_grid(layout, float(spec.surface["pixels_per_pitch"]))
+    grid = pixel_grid(layout, float(spec.surface["pixels_per_pitch"]), spec.surface["pupil_radius_mm"])
     inf = spec.influence
     if inf["kind"] == "matrix":
         A = load_influence(spec.resolve(inf["matrix"]), grid.pixels, layout.count)
+    elif inf["kind"] == "membrane":
+        A = membrane_influence(layout.positions_mm, layout.pitch_mm, grid.x_mm, grid.y_mm, grid.index,
+                               float(inf["spring"]), float(inf["drive"]), float(inf["fill"]),
+                               membrane_clamp_radius(layout.positions_mm, layout.pitch_mm, inf),
+                               inf["window_pitches"])
     else:
         A = gaussian_influence(layout.positions_mm, grid.x_mm, grid.y_mm, layout.pitch_mm, float(inf["coupling"]),
                                float(inf["cutoff_pitches"]), grid.index)

@@ -31,7 +31,10 @@ class PixelGrid:
     segment : ndarray of int, shape (P,)
         Segment of each masked pixel.
     radius_mm : float
-        Radius of the disk the Zernike modes are defined on.
+        Radius of the disk the Zernike modes are defined on: the optical pupil's.
+    pupil : ndarray of bool, shape (P,), optional
+        Masked pixels inside the optical pupil (``surface.pupil_radius_mm``); targets, residuals
+        and the target RMS are taken over them. None: the whole aperture.
     """
 
     x_mm: np.ndarray
@@ -40,10 +43,16 @@ class PixelGrid:
     index: np.ndarray
     segment: np.ndarray
     radius_mm: float
+    pupil: np.ndarray | None = None
 
     @property
     def pixels(self) -> int:
         return int(self.mask.sum())
+
+    @property
+    def in_pupil(self) -> np.ndarray:
+        """Masked pixels inside the optical pupil, shape (P,) bool (all of them without a pupil)."""
+        return np.ones(self.pixels, dtype=bool) if self.pupil is None else self.pupil
 
     def image(self, values: np.ndarray) -> np.ndarray:
         """Masked pixel values (P,) as an (H, W) image, NaN outside the aperture."""
@@ -52,8 +61,12 @@ class PixelGrid:
         return img
 
 
-def pixel_grid(layout: Layout, pixels_per_pitch: float = 2.0) -> PixelGrid:
-    """Pixels at ``pitch / pixels_per_pitch`` over every segment's aperture."""
+def pixel_grid(layout: Layout, pixels_per_pitch: float = 2.0, pupil_radius_mm: float | None = None) -> PixelGrid:
+    """Pixels at ``pitch / pixels_per_pitch`` over every segment's aperture.
+
+    ``pupil_radius_mm``: the optical pupil, a disk about each segment's centre that must lie inside
+    the pixels of the actuator grid (else :class:`InputError`); None: the whole aperture.
+    """
     if not pixels_per_pitch > 0:
         raise InputError(f"surface.pixels_per_pitch must be positive, got {pixels_per_pitch}")
     step = layout.pitch_mm / pixels_per_pitch
@@ -90,7 +103,22 @@ def pixel_grid(layout: Layout, pixels_per_pitch: float = 2.0) -> PixelGrid:
     index = np.full(mask.shape, -1, dtype=np.int64)
     index[mask] = np.arange(int(mask.sum()))
     radius = float(np.hypot(X[mask], Y[mask]).max()) if mask.any() else layout.aperture_radius_mm
-    return PixelGrid(x_mm=x, y_mm=y, mask=mask, index=index, segment=seg[mask], radius_mm=radius)
+    pupil = None
+    if pupil_radius_mm is not None:
+        # the largest pupil the grid holds: up to the nearest pixel outside the aperture or the grid's edge
+        edge = min(np.min(cen[:, 0]) - lo[0], hi[0] - np.max(cen[:, 0]), np.min(cen[:, 1]) - lo[1],
+                   hi[1] - np.max(cen[:, 1]))
+        outside = r[~mask]
+        largest = float(min(edge, outside.min() if outside.size else np.inf))
+        if pupil_radius_mm > largest + 1e-9:
+            raise InputError(f"surface.pupil_radius_mm = {pupil_radius_mm:g} is larger than the actuator grid "
+                             f"(largest pupil {largest:.3g} mm); give a pupil inside the grid")
+        pupil = r[mask] <= pupil_radius_mm
+        if not pupil.any():
+            raise InputError(f"surface.pupil_radius_mm = {pupil_radius_mm:g} holds no pixel; give a larger pupil "
+                             f"or more surface.pixels_per_pitch")
+        radius = float(pupil_radius_mm) if cen.shape[0] == 1 else float(np.hypot(X[mask], Y[mask])[pupil].max())
+    return PixelGrid(x_mm=x, y_mm=y, mask=mask, index=index, segment=seg[mask], radius_mm=radius, pupil=pupil)
 
 
 def _enclosing_radius(layout: Layout) -> float:
@@ -112,7 +140,8 @@ class Target:
 
 
 def parse_target(spec: str, grid: PixelGrid, channels: int) -> Target:
-    """Read a target: Zernike modes ``"Z4=120,Z7=-30"`` (nm RMS), a height map, or channel remnants.
+    """Read a target: Zernike modes ``"Z4=120,Z7=-30"`` (nm RMS over the optical pupil, Noll
+    normalisation), a height map, or channel remnants.
 
     ``remnant=NM`` asks every channel for the same remnant.
     Height maps: ``.npy`` or ``.csv`` 2-D arrays in nm, or a grayscale ``.png`` given as
@@ -130,9 +159,10 @@ def parse_target(spec: str, grid: PixelGrid, channels: int) -> Target:
             raise InputError(f"target remnant must be finite, got {value}")
         return Target(spec=spec, remnant=np.full(channels, value))
     path_part = spec.split("@")[0]
-    if low.startswith("z") and not Path(path_part).suffix:
+    if low.startswith("z") and ("=" in spec or not Path(path_part).suffix) and not Path(path_part).is_file():
         modes = zernike.parse_modes(spec)
         X, Y = np.meshgrid(grid.x_mm, grid.y_mm)
+        # Noll modes on the pupil's disk: an amplitude is nm RMS over the pupil
         surf = zernike.surface(modes, X[grid.mask], Y[grid.mask], grid.radius_mm)
         return Target(spec=spec, surface=surf)
     path = Path(path_part)

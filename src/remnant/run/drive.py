@@ -37,7 +37,8 @@ def _versions() -> dict:
 
 def run_info(run: Run, scenario: dict) -> RunInfo:
     m, plan = run.mirror, run.plan
-    tsurf = m.grid.image(plan.target_surface if plan.target_surface is not None
+    # a surface target is defined over the optical pupil (NaN outside it)
+    tsurf = m.grid.image(np.where(m.grid.in_pupil, plan.target_surface, np.nan) if plan.target_surface is not None
                          else m.surface(plan.remnant_target))
     return RunInfo(array_name=m.spec.name, array_toml=m.spec.text, scenario=scenario, seed=run.seed,
                    channels=m.channels, drivers=m.drivers, tau_s=float(m.spec.pulse["tau_s"]),

@@ -57,9 +57,15 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,
     if target.surface is not None:
         # channels the controller cannot set keep their reset remnant: re-solve without them
         fixed = bank.output
+        pupil = mirror.grid.in_pupil  # the fit is over the optical pupil only
+        A = mirror.influence if mirror.grid.pupil is None else mirror.influence[pupil]
+        # a channel that reaches no pupil pixel does not enter the fit: it aims just inside its reset end
+        seen = np.asarray(abs(A).sum(axis=0)).ravel() > 0
+        outside = ~seen & ~excluded
+        fixed = np.where(outside, reachable[:, 1], fixed)
+        excluded = excluded | outside
         ok = ~excluded
-        A = mirror.influence
-        rest = target.surface - (A[:, excluded] @ fixed[excluded] if excluded.any() else 0.0)
+        rest = target.surface[pupil] - (A[:, excluded] @ fixed[excluded] if excluded.any() else 0.0)
         solution = solve_remnants(A[:, ok] if excluded.any() else A, rest, reachable[ok, 0], reachable[ok, 1],
                                   labels=mirror.layout.segment_of[ok], progress=progress)
         gd = fixed.copy()

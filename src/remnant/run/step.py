@@ -190,12 +190,13 @@ def build_result(mirror: Mirror, plan: Plan, status: np.ndarray, pulses: np.ndar
     ctrl = surf - goal
     control_rms = rms(ctrl - ctrl.mean()) if ctrl.size else 0.0
     if plan.target_surface is not None:
-        diff = surf - plan.target_surface
+        pupil = m.grid.in_pupil  # target, residual and target RMS over the optical pupil
+        diff = surf[pupil] - plan.target_surface[pupil]
         diff = diff - diff.mean()
-        t = plan.target_surface - plan.target_surface.mean()
+        t = plan.target_surface[pupil] - plan.target_surface[pupil].mean()
         target_rms, res_rms, res_pv = rms(t), rms(diff), float(np.ptp(diff))
         fit, grid_fit = plan.solution.bounded_rms_nm, plan.solution.fit_rms_nm
-        tgt_img = m.grid.image(plan.target_surface)
+        tgt_img = m.grid.image(np.where(pupil, plan.target_surface, np.nan))
     else:
         diff = ctrl - ctrl.mean()
         target_rms, res_rms, res_pv, fit, grid_fit = rms(goal - goal.mean()), rms(diff), float(np.ptp(diff)), 0.0, 0.0

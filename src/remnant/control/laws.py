@@ -30,6 +30,12 @@ at the dead zone's edge, read off the engine's memory.
 :func:`_one_sided`): from the reset state the remnant is lowered by ever
 deeper pulses along the reset curve, and a channel that went past its target
 is reset by one pulse to ``alpha2`` and approaches again from above.
+
+``reversal="rise"`` is its mirror image from an initial history that ends on a
+rising branch, such as the paper's ``I0 = [1400, -800, 0]`` (see :func:`_rising`):
+the remnant is raised by ever higher pulses along that branch, and a channel that
+went past its target returns to ``I0`` by one pulse to the history's last minimum
+(``floor``, -800 V), which wipes out everything above it (Prop. 3.1).
 """
 
 from __future__ import annotations
@@ -44,7 +50,7 @@ from ..preisach import ActuatorBank
 from ..preisach.kernels import _clip, _everett, _move
 
 RULES = {"fixed": 0, "secant": 1}
-REVERSALS = {"paper": 0, "edge": 1, "reset": 2}
+REVERSALS = {"paper": 0, "edge": 1, "reset": 2, "rise": 3}
 SECANT_TRUST = 2.0  # a secant step is at most this many fixed-gain steps
 #: ``reversal="reset"``: each step aims to remove only ``1 - APPROACH`` of the error (and the model's first
 #: pulse stops ``APPROACH`` of its travel short), so a slope or gain off by less than 10 % never overshoots
@@ -219,6 +225,80 @@ def _one_sided(w, e, w_prev, g_prev, g, slope, kicks, w_over, lam, sign, slope_m
     if nxt <= w_over:
         nxt = 0.5 * (w_eff + w_over)
     return max(nxt, lo), slope, w_eff, g, 0, w_over
+
+
+@inline_kernel
+def _top(S, i, K, w, floor):
+    """The highest input actuator ``i`` (stack depth ``K``) saw since its last return to ``floor``, and ``w``:
+    at least 0.
+
+    A pulse down to ``floor`` (the last minimum of the initial history) wipes out every turning point
+    above it and restores the initial state; a rise to ``t`` then switches on the relays with
+    ``alpha <= t`` and nothing lower changes them again; a small negative pulse (crosstalk) opens an
+    inner loop that the next pulse up to the highest input wipes out.
+    """
+    top = max(w, 0.0)
+    for k in range(K, 0, -1):
+        v = S[i, k]
+        if v <= floor + 1e-9 * abs(floor):
+            break
+        top = max(top, v)
+    return top
+
+
+@inline_kernel
+def _rising(w, e, w_prev, g_prev, g, slope, kicks, w_over, lam, sign, slope_max, lo, hi, floor, tol, S, i, K):
+    """The one-sided approach from below (``reversal="rise"``) after pulse ``w`` left error ``e``.
+
+    Returns ``(w_next, slope, w_pair, g_pair, kicks, w_over)``, like :func:`_one_sided`, of which it is
+    the mirror image: from an initial history ending on a rising branch (the paper's ``I0``), every
+    target is approached from below, by pulses higher than the highest input since the last return to
+    ``I0`` (:func:`_top`), each of ``(1 - APPROACH) |e| / s`` with ``s`` the channel's own slope of the
+    branch (learnt from two of its points more than ``4 tol`` apart; the sector bound ``1 / lambda``
+    before that, which never overshoots). A channel past its target returns to ``I0`` by one pulse to
+    ``floor`` and approaches again from just below the overshoot, with the slope of the bracket, twice as
+    far back after each re-approach in a row that overshot; never as high as ``w_over``, the lowest
+    height seen to overshoot (``alpha2`` for none). Within ``tol``: a pulse to the highest input, which
+    wipes out the inner loop of a negative crosstalk pulse that lowered the channel.
+    ``w_prev <= floor`` marks the return point (no pair).
+    """
+    misses = kicks if kicks >= 0 else -1 - kicks
+    target = g - e
+    at_floor = floor + 1e-9 * abs(floor)
+    if w <= at_floor:  # a return to I0
+        if S[i, K] > floor + 1e-6 * abs(floor):
+            return floor, slope, w_prev, g_prev, kicks, w_over  # held above the floor: not I0, go again
+        s = slope if slope * sign > 0.0 else sign / lam
+        if not np.isnan(w_prev) and w_prev > 0.0:  # back towards the overshoot, from below
+            e_b = g_prev - target
+            nxt = w_prev + (-sign * (APPROACH * abs(e_b) + 0.25 * tol) - e_b) / s * 2.0 ** min(misses, 6)
+            return max(min(nxt, w_over, hi), 0.0), slope, w_prev, g_prev, -1 - misses, w_over
+        return max(min(-(1.0 - APPROACH) * e / s, hi), 0.0), slope, floor, g, -1 - misses, w_over
+    w_eff = _top(S, i, K, w, floor)
+    if w_prev > at_floor and w_eff != w_prev and abs(g - g_prev) > 4.0 * tol:
+        s = (g - g_prev) / (w_eff - w_prev)
+        if s * sign > 0.0 and abs(s) <= slope_max:
+            slope = s
+    if abs(e) <= tol:
+        return w_eff, slope, w_eff, g, 0, w_over
+    if e * sign > 0.0:  # overshot; a miss if this was the re-approach right after a return
+        return floor, slope, w_eff, g, (misses + 1 if kicks < 0 else 0), min(w_over, w_eff)
+    s = slope if slope * sign > 0.0 else sign / lam
+    nxt = w_eff - (1.0 - APPROACH) * e / s
+    if nxt >= w_over:
+        nxt = 0.5 * (w_eff + w_over)
+    return min(nxt, hi), slope, w_eff, g, 0, w_over
+
+
+@inline_kernel
+def _approach(aware, w, e, w_prev, g_prev, g, slope, kicks, w_over, lam, sign, slope_max, lo, hi, floor, tol, S, i,
+              K):
+    """The one-sided approach of ``reversal`` code ``aware``: 2 from above (:func:`_one_sided`), 3 from below
+    (:func:`_rising`)."""
+    if aware == 3:
+        return _rising(w, e, w_prev, g_prev, g, slope, kicks, w_over, lam, sign, slope_max, lo, hi, floor, tol, S,
+                       i, K)
+    return _one_sided(w, e, w_prev, g_prev, g, slope, kicks, w_over, lam, sign, slope_max, lo, hi, tol, S, i, K)
 
 
 @inline_kernel

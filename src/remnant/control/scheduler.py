@@ -27,6 +27,9 @@ between its dead zone's edge and the last pulse (the secant through the two
 known errors). A segment stops when every channel is within tolerance or
 has used its pulse limit.
 
+``reversal="rise"`` (``laws._rising``) is the mirror image from the paper's ``I0``: ever higher
+pulses along the rising branch, one pulse to the history's last minimum on overshoot.
+
 With ``reversal="reset"`` (the one-sided approach of ``laws._one_sided``) a
 channel only ever goes deeper along its reset curve, and resets (one pulse to
 alpha2) when it overshoots. Its per-channel fields then mean: ``boost`` its
@@ -60,7 +63,7 @@ import numpy as np
 from .._jit import inline_kernel, parallel_kernel, prange
 from ..declare import array_field, array_fields, pack_type
 from ..preisach.kernels import _clip, _everett, _move
-from .laws import RESET_LEVEL, _dead_zone, _next_amplitude, _one_sided, _weak
+from .laws import RESET_LEVEL, _approach, _dead_zone, _next_amplitude, _weak
 
 ACTIVE, CONVERGED, EXHAUSTED, EXCLUDED = 0, 1, 2, 3
 POLICIES = {"round-robin": 0, "worst-first": 1}
@@ -190,8 +193,8 @@ def _measure(c, g, slot, seed, sensor, target, tol, max_pulses, e_meas, status, 
 #: The control law and sensor, as ``_run_slots`` takes them: seed, ``POLICIES`` / ``RULES`` /
 #: ``REVERSALS`` codes, gain ``lambda``, sign of mu on Q, the largest sector bound, the clamp
 #: ``[lo, hi]`` (V), tolerance (nm), pulse limit, the sensor array (see ``_sense``), the capacitance
-#: (F) and the all-to-all crosstalk.
-Law = namedtuple("Law", "seed policy rule aware lam sign slope_max lo hi tol max_pulses sensor cap_f c_all")
+#: (F), the all-to-all crosstalk and the floor of ``reversal="rise"`` (the initial history's last minimum, V).
+Law = namedtuple("Law", "seed policy rule aware lam sign slope_max lo hi tol max_pulses sensor cap_f c_all floor")
 #: The mirror's wiring (``remnant.mirror.model.Mirror`` attributes of the same names): channels of each
 #: segment, drivers of each segment, channels of each driver, the driver of each channel, and the
 #: crosstalk rows (CSR).
@@ -224,6 +227,7 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
     seed, policy, rule, aware = law.seed, law.policy, law.rule, law.aware
     lam, sign, slope_max, lo, hi = law.lam, law.sign, law.slope_max, law.lo, law.hi
     tol, max_pulses, sensor, cap_f, c_all = law.tol, law.max_pulses, law.sensor, law.cap_f, law.c_all
+    floor = law.floor
     seg_ch_ptr, seg_ch, seg_drv_ptr = wiring.seg_ch_ptr, wiring.seg_ch, wiring.seg_drv_ptr
     drv_ch_ptr, drv_ch, driver_of = wiring.drv_ch_ptr, wiring.drv_ch, wiring.driver_of
     xt_ptr, xt_idx, xt_val = wiring.xt_ptr, wiring.xt_idx, wiring.xt_val
@@ -302,7 +306,7 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                             nt += 1
                         inp[i] += xt_val[k] * w
                     seg_energy[g_idx] += cap_f * w * w
-                if aware == 2:
+                if aware >= 2:
                     # the drivers of a slot pulse at once, so a pulsed channel also feels the crosstalk
                     # of the others (round-robin on interleaved drivers pulses row neighbours together:
                     # 2 c w more on dm-32x32). The controller knows the matrix: it takes that crosstalk
@@ -313,7 +317,7 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                     # held below alpha2 leaves relays off: a negative pulse next to a reset waits a slot.
                     for d in range(d0, d1):
                         p = rec_ch[s, d]
-                        if p < 0 or w_next[p] < RESET_LEVEL * hi:
+                        if aware != 2 or p < 0 or w_next[p] < RESET_LEVEL * hi:
                             continue
                         for k in range(xt_ptr[p], xt_ptr[p + 1]):
                             q = xt_idx[k]
@@ -386,12 +390,12 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                         rec_meas[s, d] = e + target[c]
                         rec_err[s, d] = e
                         wk = rec_w[s, d]
-                        if aware == 2:  # the one-sided approach: boost holds its slope estimate (nm/V), kicks
+                        if aware >= 2:  # the one-sided approach: boost holds its slope estimate (nm/V), kicks
                             # its re-approaches in a row that overshot, (w_prev, g_prev) a point of its reset
-                            # curve, w_last the shallowest depth that overshot
-                            w_next[c], boost[c], w_prev[c], g_prev[c], kicks[c], w_last[c] = _one_sided(
-                                wk, e, w_prev[c], g_prev[c], e + target[c], boost[c], kicks[c], w_last[c], lam, sign,
-                                slope_max, lo, hi, tol, S, c, depth[c])
+                            # curve (rising branch), w_last the shallowest depth (lowest height) that overshot
+                            w_next[c], boost[c], w_prev[c], g_prev[c], kicks[c], w_last[c] = _approach(
+                                aware, wk, e, w_prev[c], g_prev[c], e + target[c], boost[c], kicks[c], w_last[c], lam,
+                                sign, slope_max, lo, hi, floor, tol, S, c, depth[c])
                         else:
                             if aware and _weak(wk, w_prev[c], e + target[c], g_prev[c], target[c], sign):
                                 boost[c] = min(2.0 * boost[c], MAX_BOOST)
@@ -405,17 +409,21 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                         if status[c] == ACTIVE and pulses[c] >= max_pulses:
                             status[c] = EXHAUSTED
                             drv_active[driver_of[c]] -= 1
-                    elif pulses[c] > 0 and aware == 2:
+                    elif pulses[c] > 0 and aware >= 2:
                         # disturbed by crosstalk, one-sided approach: a lift (positive crosstalk) is wiped
                         # out by the next pulse down to the deepest input, so the error that counts is
                         # the one after its own last pulse; a fall (crosstalk deeper than that) is real.
                         # The last pair stays: both points are still on the channel's reset curve.
                         # Right after its reset pulse (kicks < 0) it keeps its re-approach from the overshoot.
+                        # (reversal="rise": mirrored, a fall is wiped out by the next pulse up, a lift is real)
                         if kicks[c] >= 0:
-                            e_eff = min(e * sign, (g_prev[c] - target[c]) * sign) * sign
-                            w_next[c] = _one_sided(w_prev[c], e_eff, np.nan, np.nan, e_eff + target[c], boost[c],
-                                                   kicks[c], w_last[c], lam, sign, slope_max, lo, hi, tol, S, c,
-                                                   depth[c])[0]
+                            if aware == 3:
+                                e_eff = max(e * sign, (g_prev[c] - target[c]) * sign) * sign
+                            else:
+                                e_eff = min(e * sign, (g_prev[c] - target[c]) * sign) * sign
+                            w_next[c] = _approach(aware, w_prev[c], e_eff, np.nan, np.nan, e_eff + target[c],
+                                                  boost[c], kicks[c], w_last[c], lam, sign, slope_max, lo, hi, floor,
+                                                  tol, S, c, depth[c])[0]
                     elif pulses[c] > 0:
                         # disturbed by crosstalk: the next pulse answers the new error, and the
                         # secant's last pair no longer describes this state. A channel not pulsed

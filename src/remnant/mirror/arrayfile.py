@@ -171,7 +171,7 @@ SCHEMA: dict[str, dict[str, tuple[Callable, Any]]] = {
         "max_pulses": (_num(1, integer=True), 50),
         "policy": (_choice("round-robin", "worst-first"), "round-robin"),
         # default: "reset" from the reset state, else "edge" (see _check_controller)
-        "reversal": (_choice("edge", "paper", "reset"), None),
+        "reversal": (_choice("edge", "paper", "reset", "rise"), None),
         "initial": (_initial, "reset"),
         "first": (_choice("model", "w0"), "model"),
         "w0": (_num(), None),
@@ -308,6 +308,10 @@ def _check_controller(ctl: dict, lo: float, hi: float, where: str) -> None:
     if ctl["reversal"] == "reset" and ctl["initial"] != "reset":
         raise InputError(f"{where}controller.reversal = 'reset' approaches from the reset state: it needs "
                          f"controller.initial = 'reset' (or another reversal)")
+    if ctl["reversal"] == "rise" and (ctl["initial"] == "reset" or len(ctl["initial"]) < 2
+                                      or not ctl["initial"][-2] < 0):
+        raise InputError(f"{where}controller.reversal = 'rise' approaches along the rising branch of the initial "
+                         f"history: it needs controller.initial ending on a minimum, like [1400, -800, 0]")
     if ctl["initial"] != "reset":
         from ..preisach.bank import Interface
 

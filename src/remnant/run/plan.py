@@ -113,7 +113,7 @@ def first_amplitudes(mirror: Mirror, remnant_target: np.ndarray, curve_w: np.nda
     target = np.asarray(remnant_target, dtype=np.float64)
     if c["first"] == "w0":
         return np.full(target.shape, float(c["w0"]))
-    if c["reversal"] == "reset":
+    if c["reversal"] in ("reset", "rise"):  # one-sided: stop short, from above or from below
         target = target + APPROACH * (np.interp(0.0, curve_w, curve_gamma) - target)
     order = np.argsort(curve_gamma)
     return np.interp(target, curve_gamma[order], curve_w[order])

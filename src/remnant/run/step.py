@@ -85,7 +85,7 @@ class Run:
         cap_f = float(m.spec.pulse["capacitance_nF"]) * 1e-9
         law = Law(self.seed, POLICIES[self.policy], RULES[self.rule], REVERSALS[self.reversal], self.plan.lam,
                   float(self.plan.sign), self.plan.slope_max, lo, hi, self.tol, self.max_pulses, self.sensor, cap_f,
-                  m.c_all)
+                  m.c_all, rise_floor(m, self.reversal))
         wiring = Wiring(m.seg_ch_ptr, m.seg_ch, m.seg_drv_ptr, m.drv_ch_ptr, m.drv_ch, m.driver_of, m.xt_ptr,
                         m.xt_idx, m.xt_val)
         rec_ = SlotRecord(rec_ch, *rec, sum_e2, conv, maxe, amp)
@@ -131,6 +131,13 @@ def _traced(channels, N: int) -> np.ndarray:
     return idx
 
 
+def rise_floor(mirror: Mirror, reversal: str) -> float:
+    """``reversal="rise"``: the last minimum of ``controller.initial`` (V), where a pulse returns a channel to it;
+    the bottom clamp for the other reversals (unused)."""
+    init = mirror.spec.controller["initial"]
+    return float(init[-2]) if reversal == "rise" and init != "reset" else float(mirror.clamp[0])
+
+
 def start_run(mirror: Mirror, plan: Plan, bank: ActuatorBank, seed: int = 0, traced=None) -> Run:
     """Initial scheduler state: measure every channel after the reset, first guesses from the curve."""
     c = mirror.spec.controller
@@ -157,6 +164,8 @@ def start_run(mirror: Mirror, plan: Plan, bank: ActuatorBank, seed: int = 0, tra
         energy_j=np.zeros(G), reentries=np.zeros(G, dtype=np.int64), slot=1)
     if c["reversal"] == "reset":  # the last pulse was the reset: the first point of the reset curve (laws._one_sided)
         st.w_prev[:], st.g_prev[:], st.boost[:], st.w_last[:] = mirror.clamp[1], y0, 0.0, mirror.clamp[0]
+    elif c["reversal"] == "rise":  # at I0: the return point of the rising branch (laws._rising), no pair yet
+        st.w_prev[:], st.g_prev[:], st.boost[:], st.w_last[:] = rise_floor(mirror, "rise"), y0, 0.0, mirror.clamp[1]
     ptr, chans = mirror.seg_ch_ptr, mirror.seg_ch
     for g in range(G):  # once per segment, at the start
         ch = chans[ptr[g]:ptr[g + 1]]

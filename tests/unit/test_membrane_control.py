@@ -30,9 +30,10 @@ def test_a_pulse_to_the_last_minimum_returns_to_i0():
 def test_hdm5x5_converges_on_zernike_modes_of_100nm_pv(mode, policy):
     spec = load_array("hdm-5x5").with_changes(controller={"policy": policy})
     r = shape(spec, f"{mode}={PV100[mode]:.4f}", seed=0)
-    tol = spec.controller["tol_nm"]
-    # every channel within tolerance (targets beyond reach are clamped to it and reported)
-    assert r.converged and np.abs(r.error).max() <= tol, (r.max_abs_error_nm, r.pulse_count)
+    tol, noise = spec.controller["tol_nm"], spec.sensor["noise_nm"]
+    # every channel within tolerance as measured (targets beyond reach are clamped to it and reported),
+    # so within tol plus three sigma of the sensor noise in truth
+    assert r.converged and np.abs(r.error).max() <= tol + 3 * noise, (r.max_abs_error_nm, r.pulse_count)
     assert r.unreachable <= 6
     # the surface within 1 nm RMS of the bounded-fit limit
     assert r.residual_rms_nm <= r.fit_rms_nm + 1.0
@@ -45,3 +46,52 @@ def test_rise_needs_an_initial_history_on_a_rising_branch():
     with pytest.raises(InputError) as err:
         spec.with_changes(controller={"initial": "reset", "reversal": "rise"})
     assert "controller.reversal = 'rise'" in str(err.value) and "\n" not in str(err.value)
+
+
+# -- the controller's model of the material, separate from the plant's ---------------------------------
+
+
+def test_controller_model_is_separate_from_the_plant():
+    from remnant.mirror.model import build_mirror, controller_model, remnant_curve
+    from remnant.run.plan import first_amplitudes, plan_run
+
+    spec = load_array("hdm-5x5")
+    m = build_mirror(spec)
+    mat, gain = controller_model(m)
+    assert mat is m.material and gain == spec.controller["model_gain"] == 0.95  # the shipped mismatch
+    plan, _ = plan_run(m, "Z5=20")
+    w, g = remnant_curve(m)
+    np.testing.assert_allclose(plan.curve_gamma, 0.95 * g)  # the model's curve, not the plant's
+    m2 = build_mirror(spec.with_changes(controller={"model": "pnzt", "model_gain": 1.0}))
+    plan2, _ = plan_run(m2, "Z5=20")
+    assert m2.material.__class__ is m.material.__class__ and np.allclose(plan2.reachable, plan.reachable)
+    assert np.abs(plan2.curve_gamma - g).max() > 10.0  # pnzt's remnant curve from I0, not paper's
+    w0 = first_amplitudes(m, plan.remnant_target, plan.curve_w, plan.curve_gamma)
+    w2 = first_amplitudes(m2, plan2.remnant_target, plan2.curve_w, plan2.curve_gamma)
+    assert np.abs(w0 - w2).max() > 20.0
+
+
+def test_hdm5x5_converges_with_a_pnzt_model_of_a_paper_plant():
+    spec = load_array("hdm-5x5").with_changes(controller={"model": "pnzt", "model_gain": 1.0})
+    r = shape(spec, f"Z5={PV100['Z5']:.4f}", seed=0)
+    assert r.converged and r.residual_rms_nm <= r.fit_rms_nm + 1.0
+
+
+@pytest.mark.parametrize("change, fragment", [
+    ({"model": "steel"}, "controller.model must be one of 'paper', 'classical', 'butterfly', 'pnzt' or a material"),
+    ({"model": "missing.npz"}, "controller.model: file"),
+    ({"model_gain": 0.0}, "controller.model_gain must be > 0"),
+])
+def test_bad_controller_model(change, fragment):
+    with pytest.raises(InputError) as err:
+        load_array("hdm-5x5").with_changes(controller=change)
+    assert fragment in str(err.value) and "\n" not in str(err.value)
+
+
+def test_controller_model_outside_the_clamps():
+    from remnant.mirror.model import build_mirror
+    from remnant.run.plan import plan_run
+
+    m = build_mirror(load_array("hdm-5x5").with_changes(controller={"model": "classical"}))
+    with pytest.raises(InputError, match="does not cover pulse.clamp_V"):
+        plan_run(m, "Z4=10")

@@ -174,6 +174,10 @@ SCHEMA: dict[str, dict[str, tuple[Callable, Any]]] = {
         "reversal": (_choice("edge", "paper", "reset", "rise"), None),
         "initial": (_initial, "reset"),
         "first": (_choice("model", "w0"), "model"),
+        # the controller's model of the material (first guesses, slopes): a material name or a .npz file
+        # (default: the plant's nominal material), and the gain it assumes (the plant's spread is unknown to it)
+        "model": (_text, None),
+        "model_gain": (_num(0, lo_open=True), 1.0),
         "w0": (_num(), None),
     },
 }
@@ -287,10 +291,16 @@ def validate(data: dict, source: Path | None = None, text: str = "") -> ArraySpe
     _check_controller(out["controller"], lo, hi, where)
     spec = ArraySpec(name=out[""]["name"], description=out[""]["description"], source=source, text=text,
                      **{sec: out[sec] for sec in sections})
+    model = out["controller"]["model"]
+    if model is not None and model not in _MATERIALS and not model.endswith(".npz"):
+        raise InputError(f"{where}controller.model must be one of {', '.join(map(repr, _MATERIALS))} or a "
+                         f"material file 'FILE.npz', got {model!r}")
     for sec, key in (("material", "file"), ("crosstalk", "matrix"), ("influence", "matrix")):
         name = getattr(spec, sec)[key]
         if name and not spec.resolve(name).is_file():
             raise InputError(f"{where}{sec}.{key}: file {spec.resolve(name)} does not exist")
+    if model is not None and model.endswith(".npz") and not spec.resolve(model).is_file():
+        raise InputError(f"{where}controller.model: file {spec.resolve(model)} does not exist")
     return spec
 
 

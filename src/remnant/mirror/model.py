@@ -293,18 +293,48 @@ def initial_bank(mirror: Mirror) -> ActuatorBank:
     return ActuatorBank(mirror.material, N, initial=initial_interface(mirror), gain=mirror.gain)
 
 
-def remnant_curve(mirror: Mirror) -> tuple[np.ndarray, np.ndarray]:
+def remnant_curve(mirror: Mirror, material: Material | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The nominal remnant curve ``gamma(w)`` of one pulse from the initial state (gain 1).
 
     After the reset it is flat for ``w >= 0``, so only ``[beta2, 0]`` is sampled;
     from another initial state the whole clamp range ``[beta2, alpha2]`` is.
+    ``material``: whose curve (default the plant's, ``mirror.material``; the controller's
+    model is :func:`controller_model`).
     """
     lo, hi = mirror.clamp
+    mat = mirror.material if material is None else material
     if mirror.spec.controller["initial"] == "reset":
         w = np.linspace(lo, 0.0, CURVE_POINTS)
-        probe = ActuatorBank(mirror.material, w.size, initial="negative")
+        probe = ActuatorBank(mat, w.size, initial="negative")
         probe.pulse(np.full(w.size, hi))
     else:
         w = np.linspace(lo, hi, 2 * CURVE_POINTS - 1)
-        probe = ActuatorBank(mirror.material, w.size, initial=initial_interface(mirror))
+        probe = ActuatorBank(mat, w.size, initial=initial_interface(mirror))
     return w, probe.pulse(w)
+
+
+def controller_model(mirror: Mirror) -> tuple[Material, float]:
+    """The controller's model of the material, ``(material, gain)``: ``controller.model`` and ``controller.model_gain``.
+
+    The model gives the first guesses and the slopes of the control law; the plant (``mirror.material``
+    with its per-actuator gains) is what the pulses act on. ``controller.model`` unset: the plant's
+    nominal material (gain ``controller.model_gain``, default 1); a library name or a ``.npz`` file
+    (``Material.save``) models another material. The plant's gain spread is never known to it.
+    """
+    c = mirror.spec.controller
+    name = c["model"]
+    if name is None:
+        mat = mirror.material
+    elif not name.endswith(".npz"):  # a library name (checked against the list when the file was read)
+        mat = getattr(_materials, name)()
+    else:
+        path = mirror.spec.resolve(name)
+        try:
+            mat = Material.load(path)
+        except Exception as exc:
+            raise InputError(f"controller.model: cannot read material file {path}: {exc}") from None
+    lo, hi = mirror.clamp
+    if lo < mat.u_min or hi > mat.u_max:
+        raise InputError(f"controller.model {name!r}: its input range [{mat.u_min:g}, {mat.u_max:g}] V does not "
+                         f"cover pulse.clamp_V = [{lo:g}, {hi:g}]; model a material with that range")
+    return mat, float(c["model_gain"])

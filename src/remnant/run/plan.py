@@ -7,7 +7,7 @@ import numpy as np
 from ..control.laws import APPROACH
 from ..errors import InputError
 from ..mirror.arrayfile import ArraySpec
-from ..mirror.model import Mirror, initial_bank, initial_interface, remnant_curve
+from ..mirror.model import Mirror, controller_model, initial_bank, initial_interface, remnant_curve
 from ..mirror.targets import parse_target, solve_remnants
 from ..preisach import ActuatorBank
 from ..preisach.theory import check_conditions, sector_bounds
@@ -16,6 +16,9 @@ from .state import Plan
 __all__ = ["REACH_MARGIN", "first_amplitudes", "plan_run", "sensor_params"]
 
 REACH_MARGIN = 0.02  # targets stay this fraction of the remnant range inside [gamma_min, gamma_max]
+#: the controller trusts slopes up to this fraction steeper than its model's sector bound (the plant's
+#: per-actuator gain spread is unknown to it)
+SPREAD_ALLOWANCE = 0.1
 
 
 def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,
@@ -29,7 +32,6 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,
     ``[beta2, alpha2]`` reach every value down to ``gamma_min``. Returns the
     plan and the bank in its reset state.
     """
-    mat = mirror.material
     lo, hi = mirror.clamp
     N = mirror.channels
     bank = initial_bank(mirror)  # controller.initial: the reset pulse, or the array's I0
@@ -37,18 +39,24 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,
         stuck = bank.output
         bank.gain[mirror.dead] = 0.0
         bank.offset[mirror.dead] = stuck[mirror.dead]
-    # the nominal remnant curve from the initial state (gain 1); after the reset: flat for w >= 0
-    curve_w, curve_g = remnant_curve(mirror)
-    g_lo, g_hi = float(curve_g.min()), float(curve_g.max())
+    # the plant's nominal remnant curve from the initial state (gain 1); after the reset: flat for w >= 0.
+    # Each channel's reachable range is a calibration (its two end pulses), so it is the plant's.
+    _, plant_g = remnant_curve(mirror)
+    g_lo, g_hi = float(plant_g.min()), float(plant_g.max())
     # the remnant curve flattens at its ends (near beta2 almost nothing is left to switch),
     # where a fixed gain crawls: aim a small margin inside them
     margin = REACH_MARGIN * (g_hi - g_lo)
     reachable = np.stack([mirror.gain * (g_lo + margin), mirror.gain * (g_hi - margin)], axis=1)
-    report = check_conditions(mat, initial_interface(mirror), hi, lo)
+    # the controller's model (controller.model, model_gain): its curve gives the first guesses, its
+    # sector bounds the slopes; the plant's gain spread is unknown to it (SPREAD_ALLOWANCE)
+    model, model_gain = controller_model(mirror)
+    curve_w, curve_g = remnant_curve(mirror, model)
+    curve_g = curve_g * model_gain
+    report = check_conditions(model, initial_interface(mirror), hi, lo)
     sign = report.sign if report.sign else (1 if curve_g[-1] >= curve_g[0] else -1)
-    bounds = sector_bounds(mat, alpha2=hi, beta2=lo)
+    bounds = sector_bounds(model, alpha2=hi, beta2=lo)
     slope_max = max(abs(bounds.gamma2_plus), abs(bounds.gamma1_minus), abs(bounds.gamma1_plus),
-                    abs(bounds.gamma2_minus)) * float(mirror.gain.max())
+                    abs(bounds.gamma2_minus)) * model_gain * (1.0 + SPREAD_ALLOWANCE)
     lam_spec = mirror.spec.controller["lambda"]
     lam = 1.0 / slope_max if lam_spec == "auto" else float(lam_spec)
     target = parse_target(target_spec, mirror.grid, N)
@@ -101,8 +109,9 @@ def first_amplitudes(mirror: Mirror, remnant_target: np.ndarray, curve_w: np.nda
     ``"w0"``: ``controller.w0`` volts on every channel, as in the paper (500 V).
     ``"model"``: invert the controller's model of the remnant curve,
     ``w_0 = gamma^{-1}(gamma_d)`` on ``(curve_w, curve_gamma)`` (:func:`remnant_curve`).
-    That model is the array's nominal material with gain 1, i.e. the plant's own
-    material without its per-actuator gains, sensor noise and crosstalk. With
+    That model is :func:`~remnant.mirror.model.controller_model`: ``controller.model`` (default the
+    plant's nominal material) times ``controller.model_gain``, without the plant's per-actuator
+    gains, sensor noise and crosstalk. With
     ``controller.reversal = "reset"`` (approach from the reset side only) the
     first pulse stops short by ``APPROACH`` (10 %) of its travel from the reset
     remnant, ``gamma^{-1}(gamma_d + APPROACH (gamma(0) - gamma_d))``: a channel whose

@@ -46,7 +46,7 @@ class Plan:
     unreachable : ndarray of bool, shape (N,)
         Channels whose target was clamped to the reachable range.
     curve_w, curve_gamma : ndarray
-        The nominal remnant curve ``gamma(w)`` from the reset state, for first guesses.
+        The controller's model of the remnant curve ``gamma(w)`` from the initial state, for first guesses.
     lam, slope_max : float
         Gain and the largest sector bound ``max(Gamma2+^Q, Gamma1-^Q)``.
     sign : int

@@ -58,10 +58,10 @@ def test_controller_model_is_separate_from_the_plant():
     spec = load_array("hdm-5x5")
     m = build_mirror(spec)
     mat, gain = controller_model(m)
-    assert mat is m.material and gain == spec.controller["model_gain"] == 0.95  # the shipped mismatch
+    assert mat is m.material and gain == spec.controller["model_gain"] == 1.05  # the shipped mismatch
     plan, _ = plan_run(m, "Z5=20")
     w, g = remnant_curve(m)
-    np.testing.assert_allclose(plan.curve_gamma, 0.95 * g)  # the model's curve, not the plant's
+    np.testing.assert_allclose(plan.curve_gamma, 1.05 * g)  # the model's curve, not the plant's
     m2 = build_mirror(spec.with_changes(controller={"model": "pnzt", "model_gain": 1.0}))
     plan2, _ = plan_run(m2, "Z5=20")
     assert m2.material.__class__ is m.material.__class__ and np.allclose(plan2.reachable, plan.reachable)

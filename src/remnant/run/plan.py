@@ -19,6 +19,8 @@ REACH_MARGIN = 0.02  # targets stay this fraction of the remnant range inside [g
 #: the controller trusts slopes up to this fraction steeper than its model's sector bound (the plant's
 #: per-actuator gain spread is unknown to it)
 SPREAD_ALLOWANCE = 0.1
+#: a channel enters the fit over the pupil if at least this share of its influence's energy falls on it
+PUPIL_SHARE = 1e-3
 
 
 def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,
@@ -67,8 +69,11 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,
         fixed = bank.output
         pupil = mirror.grid.in_pupil  # the fit is over the optical pupil only
         A = mirror.influence if mirror.grid.pupil is None else mirror.influence[pupil]
-        # a channel that reaches no pupil pixel does not enter the fit: it aims just inside its reset end
-        seen = np.asarray(abs(A).sum(axis=0)).ravel() > 0
+        # a channel that hardly reaches the pupil (less than PUPIL_SHARE of its influence's energy) does
+        # not enter the fit, which it would only make ill-conditioned: it aims just inside its reset end
+        # (and its surface on the pupil is accounted for)
+        full = np.asarray(mirror.influence.multiply(mirror.influence).sum(axis=0)).ravel()
+        seen = np.asarray(A.multiply(A).sum(axis=0)).ravel() > PUPIL_SHARE * full
         outside = ~seen & ~excluded
         fixed = np.where(outside, reachable[:, 1], fixed)
         excluded = excluded | outside

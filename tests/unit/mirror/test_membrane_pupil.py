@@ -45,12 +45,12 @@ def test_membrane_shape_negative_ring_and_centre_coupling():
 
 
 def test_membrane_linear_in_drive_and_no_ring_without_averaged_spring():
-    lay, grid, A = _membrane(drive=0.5)
-    _, _, B = _membrane(drive=0.25)
+    lay, grid, A = _membrane(nx=3, ppp=3, drive=0.5)
+    _, _, B = _membrane(nx=3, ppp=3, drive=0.25)
     np.testing.assert_allclose(A.toarray(), 2 * B.toarray(), rtol=1e-6, atol=1e-12)
     # a soft spring hardly screens the membrane: no ring, a wide positive bump
-    lay, grid, S = _membrane(spring=1.0, drive=1.0)
-    d, z = _profile(lay, grid, S, 12)
+    lay, grid, S = _membrane(nx=3, ppp=3, spring=1.0, drive=1.0)
+    d, z = _profile(lay, grid, S, 4)
     assert z.min() > -1e-6 * z.max()
 
 

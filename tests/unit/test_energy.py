@@ -53,7 +53,8 @@ def test_hdm_5x5_energy_by_hand(tmp_path):
     on each of the 24 other electrodes, so the crosstalk is 24 x 0.35^2 times the pulses' energy."""
     # pinned to the demonstrator's figures (the reset state, 20 nF, 1400 V, one driver, all-to-all 0.35
     # only) so that the hand sum stays the issue's: 25 x C x 1400^2
-    spec = load_array("hdm-5x5").with_changes(controller={"initial": "reset"}, pulse={"capacitance_nF": 20.0,
+    spec = load_array("hdm-5x5").with_changes(controller={"initial": "reset", "reversal": "reset"},
+                                              pulse={"capacitance_nF": 20.0,
                                               "clamp_V": [-850.0, 1400.0]}, drivers={"count": 1},
                                               crosstalk={"all_to_all": 0.35, "neighbour": 0.0})
     assert spec.crosstalk["matrix"] is None

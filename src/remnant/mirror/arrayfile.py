@@ -135,12 +135,21 @@ SCHEMA: dict[str, dict[str, tuple[Callable, Any]]] = {
         "matrix": (_text, None),
     },
     "influence": {
-        "kind": (_choice("gaussian", "matrix"), "gaussian"),
+        "kind": (_choice("gaussian", "matrix", "membrane"), "gaussian"),
         "coupling": (_num(0, 1, lo_open=True, hi_open=True), 0.15),
         "cutoff_pitches": (_num(0, lo_open=True), 2.5),
         "matrix": (_text, None),
+        # kind = "membrane" (remnant.mirror.membrane): kappa = k p^2 / T, drive share, electrode side / pitch
+        "spring": (_num(0, lo_open=True), 43.0),
+        "drive": (_num(0, 1, lo_open=True), 0.25),
+        "fill": (_num(0, 1, lo_open=True), 0.73),
+        "clamp_radius_mm": (_num(0, lo_open=True), None),
+        "window_pitches": (_num(0, lo_open=True), None),
     },
-    "surface": {"pixels_per_pitch": (_num(0, 16, lo_open=True), 2.0)},
+    "surface": {
+        "pixels_per_pitch": (_num(0, 16, lo_open=True), 2.0),
+        "pupil_radius_mm": (_num(0, lo_open=True), None),
+    },
     "sensor": {
         "noise_nm": (_num(0), 0.0),
         "dropout": (_num(0, 1, hi_open=True), 0.0),
@@ -162,9 +171,13 @@ SCHEMA: dict[str, dict[str, tuple[Callable, Any]]] = {
         "max_pulses": (_num(1, integer=True), 50),
         "policy": (_choice("round-robin", "worst-first"), "round-robin"),
         # default: "reset" from the reset state, else "edge" (see _check_controller)
-        "reversal": (_choice("edge", "paper", "reset"), None),
+        "reversal": (_choice("edge", "paper", "reset", "rise"), None),
         "initial": (_initial, "reset"),
         "first": (_choice("model", "w0"), "model"),
+        # the controller's model of the material (first guesses, slopes): a material name or a .npz file
+        # (default: the plant's nominal material), and the gain it assumes (the plant's spread is unknown to it)
+        "model": (_text, None),
+        "model_gain": (_num(0, lo_open=True), 1.0),
         "w0": (_num(), None),
     },
 }
@@ -278,10 +291,16 @@ def validate(data: dict, source: Path | None = None, text: str = "") -> ArraySpe
     _check_controller(out["controller"], lo, hi, where)
     spec = ArraySpec(name=out[""]["name"], description=out[""]["description"], source=source, text=text,
                      **{sec: out[sec] for sec in sections})
+    model = out["controller"]["model"]
+    if model is not None and model not in _MATERIALS and not model.endswith(".npz"):
+        raise InputError(f"{where}controller.model must be one of {', '.join(map(repr, _MATERIALS))} or a "
+                         f"material file 'FILE.npz', got {model!r}")
     for sec, key in (("material", "file"), ("crosstalk", "matrix"), ("influence", "matrix")):
         name = getattr(spec, sec)[key]
         if name and not spec.resolve(name).is_file():
             raise InputError(f"{where}{sec}.{key}: file {spec.resolve(name)} does not exist")
+    if model is not None and model.endswith(".npz") and not spec.resolve(model).is_file():
+        raise InputError(f"{where}controller.model: file {spec.resolve(model)} does not exist")
     return spec
 
 
@@ -299,6 +318,10 @@ def _check_controller(ctl: dict, lo: float, hi: float, where: str) -> None:
     if ctl["reversal"] == "reset" and ctl["initial"] != "reset":
         raise InputError(f"{where}controller.reversal = 'reset' approaches from the reset state: it needs "
                          f"controller.initial = 'reset' (or another reversal)")
+    if ctl["reversal"] == "rise" and (ctl["initial"] == "reset" or len(ctl["initial"]) < 2
+                                      or not ctl["initial"][-2] < 0):
+        raise InputError(f"{where}controller.reversal = 'rise' approaches along the rising branch of the initial "
+                         f"history: it needs controller.initial ending on a minimum, like [1400, -800, 0]")
     if ctl["initial"] != "reset":
         from ..preisach.bank import Interface
 

@@ -85,7 +85,7 @@ class Run:
         cap_f = float(m.spec.pulse["capacitance_nF"]) * 1e-9
         law = Law(self.seed, POLICIES[self.policy], RULES[self.rule], REVERSALS[self.reversal], self.plan.lam,
                   float(self.plan.sign), self.plan.slope_max, lo, hi, self.tol, self.max_pulses, self.sensor, cap_f,
-                  m.c_all)
+                  m.c_all, rise_floor(m, self.reversal))
         wiring = Wiring(m.seg_ch_ptr, m.seg_ch, m.seg_drv_ptr, m.drv_ch_ptr, m.drv_ch, m.driver_of, m.xt_ptr,
                         m.xt_idx, m.xt_val)
         rec_ = SlotRecord(rec_ch, *rec, sum_e2, conv, maxe, amp)
@@ -132,6 +132,13 @@ def _traced(channels, N: int) -> np.ndarray:
     return idx
 
 
+def rise_floor(mirror: Mirror, reversal: str) -> float:
+    """``reversal="rise"``: the last minimum of ``controller.initial`` (V), where a pulse returns a channel to it;
+    the bottom clamp for the other reversals (unused)."""
+    init = mirror.spec.controller["initial"]
+    return float(init[-2]) if reversal == "rise" and init != "reset" else float(mirror.clamp[0])
+
+
 def start_run(mirror: Mirror, plan: Plan, bank: ActuatorBank, seed: int = 0, traced=None) -> Run:
     """Initial scheduler state: measure every channel after the reset, first guesses from the curve."""
     c = mirror.spec.controller
@@ -159,6 +166,8 @@ def start_run(mirror: Mirror, plan: Plan, bank: ActuatorBank, seed: int = 0, tra
         reentries=np.zeros(G, dtype=np.int64), slot=1)
     if c["reversal"] == "reset":  # the last pulse was the reset: the first point of the reset curve (laws._one_sided)
         st.w_prev[:], st.g_prev[:], st.boost[:], st.w_last[:] = mirror.clamp[1], y0, 0.0, mirror.clamp[0]
+    elif c["reversal"] == "rise":  # at I0: the return point of the rising branch (laws._rising), no pair yet
+        st.w_prev[:], st.g_prev[:], st.boost[:], st.w_last[:] = rise_floor(mirror, "rise"), y0, 0.0, mirror.clamp[1]
     ptr, chans = mirror.seg_ch_ptr, mirror.seg_ch
     for g in range(G):  # once per segment, at the start
         ch = chans[ptr[g]:ptr[g + 1]]
@@ -209,12 +218,13 @@ def build_result(mirror: Mirror, plan: Plan, status: np.ndarray, pulses: np.ndar
     ctrl = surf - goal
     control_rms = rms(ctrl - ctrl.mean()) if ctrl.size else 0.0
     if plan.target_surface is not None:
-        diff = surf - plan.target_surface
+        pupil = m.grid.in_pupil  # target, residual and target RMS over the optical pupil
+        diff = surf[pupil] - plan.target_surface[pupil]
         diff = diff - diff.mean()
-        t = plan.target_surface - plan.target_surface.mean()
+        t = plan.target_surface[pupil] - plan.target_surface[pupil].mean()
         target_rms, res_rms, res_pv = rms(t), rms(diff), float(np.ptp(diff))
         fit, grid_fit = plan.solution.bounded_rms_nm, plan.solution.fit_rms_nm
-        tgt_img = m.grid.image(plan.target_surface)
+        tgt_img = m.grid.image(np.where(pupil, plan.target_surface, np.nan))
     else:
         diff = ctrl - ctrl.mean()
         target_rms, res_rms, res_pv, fit, grid_fit = rms(goal - goal.mean()), rms(diff), float(np.ptp(diff)), 0.0, 0.0

@@ -215,3 +215,38 @@ def test_store_opens_in_xarray_and_selects_by_time(here):
     got = ds["trace_u"].sel(time=mid, method="nearest")
     assert got.sizes["trace_channel"] == ds.sizes["trace_channel"]
     assert "engine_state" in tree.children
+
+
+def test_wavefront_sensor_run_and_its_bad_input(here):
+    r = _run("run", "tiny.toml", "--target", "Z4=50", "--out", "WF.zarr", "--json", "--sensor", "wavefront")
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.stdout)
+    assert KEYS <= set(d)
+    assert d["sensor"] == "wavefront" and d["converged"] and d["surface_converged"]
+    # 1 % of the PV of Z4 = 50 nm RMS, 2 sqrt(3) 50 nm over the disk through the grid's corners
+    assert d["surface_max_nm"] <= d["surface_tol_nm"] == pytest.approx(0.01 * 2 * 3 ** 0.5 * 50, rel=0.1)
+    assert d["estimated_max_abs_error_nm"] <= 1.0 and d["reconstructor"]["leak"] < 1
+    import zarr
+
+    g = zarr.open_group(str(here / "WF.zarr"), mode="r")
+    assert json.loads(json.dumps(dict(g.attrs)["scenario"]))["sensor"]["kind"] == "wavefront"
+    # side by side per pulse: the estimated remnant (measured) and the true one
+    meas, true = g["measured"][:], g["true"][:]
+    ok = np.isfinite(meas)
+    assert ok.any() and not np.allclose(meas[ok], true[ok])
+    assert "surface max" in _run("run", "tiny.toml", "--target", "Z4=50", "--no-store", "--sensor",
+                                 "wavefront").stdout
+    # the remnant sensor's scenario keeps no wavefront keys
+    _run("run", "tiny.toml", "--target", "Z4=50", "--out", "R.zarr", "--json")
+    assert "kind" not in dict(zarr.open_group(str(here / "R.zarr"), mode="r").attrs)["scenario"]["sensor"]
+    coarse = TINY.format(max_pulses=60).replace("[sensor]", "[surface]\npixels_per_pitch = 0.5\n\n[sensor]")
+    (here / "coarse.toml").write_text(coarse)
+    for args, fragment in ((["tiny.toml", "--sensor", "eyes"], "sensor.kind must be one of"),
+                           (["tiny.toml", "--sensor", "slopes"], "not implemented"),
+                           (["tiny.toml", "--sensor", "wavefront", "--dask", "local:1"], "drop --dask"),
+                           (["tiny.toml", "--sensor", "wavefront", "--outliers", "0.1"], "remnant sensor only"),
+                           (["coarse.toml", "--sensor", "wavefront"], "too few to reconstruct")):
+        r = _run("run", *args, "--no-store")
+        lines = r.stderr.strip().splitlines()
+        assert r.exit_code == 2 and len(lines) == 1 and fragment in lines[0], (args, r.output)
+        assert "Traceback" not in r.output

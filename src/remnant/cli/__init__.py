@@ -453,6 +453,9 @@ def _cold_cache_note() -> None:
 @click.option("--outliers", type=click.FloatRange(0, 1, max_open=True), default=None,
               help="Fault injection: probability that a reading is off by sensor.outlier_nm.")
 @click.option("--noise", type=click.FloatRange(0), default=None, help="Sensor noise in nm (overrides the array).")
+@click.option("--sensor", "sensor_kind", default=None, metavar="KIND",
+              help="Override the array's sensor.kind: remnant (each channel's remnant), wavefront (the surface "
+                   "on the pupil pixels through a sparse reconstructor); slopes is not implemented.")
 @click.option("--trace", "trace", default=None, metavar="CH,CH,...",
               help="Channels whose u(t), y(t) are sampled  [default: centre and a few towards the edge]")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object with the result.")
@@ -464,7 +467,7 @@ def _cold_cache_note() -> None:
               help="With --dask: segments per task  [default: about two tasks per worker]")
 def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, connect, rule, policy, tol, max_pulses,
             seed, clamp, dead, fail_driver, dropout, outliers, noise, trace, as_json, quiet, dask_address=None,
-            segments_per_task=None):
+            segments_per_task=None, sensor_kind=None):
     """Shape a mirror: reset, solve remnant targets, multiplexed recursive control.
 
     With no ARRAY it runs the embedded default, dm-32x32 with a defocus
@@ -493,13 +496,16 @@ def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, conne
                if v is not None}
     faults = {k: v for k, v in (("dead_fraction", dead), ("failed_drivers", list(fail_driver) or None))
               if v is not None}
-    sensor = {k: v for k, v in (("dropout", dropout), ("outliers", outliers), ("noise_nm", noise)) if v is not None}
+    sensor = {k: v for k, v in (("dropout", dropout), ("outliers", outliers), ("noise_nm", noise),
+                                ("kind", sensor_kind)) if v is not None}
     if changes or faults or sensor:
         spec = spec.with_changes(controller=changes, faults=faults, sensor=sensor)
     if out_path is None and not no_store:
         out_path = "run.zarr"
     _cold_cache_note()
     if dask_address is not None:
+        if spec.sensor["kind"] != "remnant":
+            raise UserError(f"sensor.kind = {spec.sensor['kind']!r} runs in one process only; drop --dask")
         if rrd_path or spawn or connect or trace:
             raise UserError("--dask writes the run store only: drop --rrd/--view/--connect/--trace "
                             "(replay the store with `remnant view`)")

@@ -48,6 +48,13 @@ def _print_result(result, title: str, as_json: bool, store=None, rrd=None, store
                    f"{result.grid_fit_rms_nm:.3f}) + control {result.control_rms_nm:.3f} nm")
         click.echo(f"max |e| {result.max_abs_error_nm:.3f} nm, {result.unreachable} channels at their reach limit, "
                    f"energy {result.energy_j:.4g} J, wall {result.wall_s:.2f} s")
+        if result.sensor != "remnant":
+            rc = result.reconstructor
+            click.echo(f"{result.sensor} sensor: estimated max |e| {result.estimated_max_abs_error_nm:.3f} nm (true "
+                       f"{result.max_abs_error_nm:.3f}); surface max {result.surface_max_nm:.3f} nm against "
+                       f"{result.surface_tol_nm:.3f} ({'within' if result.surface_converged else 'NOT within'}); "
+                       f"reconstructor {rc.get('nnz', 0)} entries, leak {rc.get('leak', 0.0):.3f}, "
+                       f"built in {rc.get('build_s', 0.0):.2f} s")
         for note in result.notes:
             click.echo(f"note: {note}")
         f = result.faults
@@ -71,6 +78,11 @@ def _not_converged(result) -> None:
     import numpy as np
 
     bad = np.flatnonzero((result.status == 0) | (result.status == 2))
+    if not bad.size and not result.surface_converged:
+        click.echo(f"every channel's estimate is within tol, but the surface is not: max {result.surface_max_nm:.3f} "
+                   f"nm over the pupil against controller.surface_tol x target PV = {result.surface_tol_nm:.3f} nm "
+                   f"(max |e| {result.max_abs_error_nm:.3f} nm)", err=True)
+        sys.exit(1)
     names = ", ".join(str(int(c)) for c in bad[:20]) + (", ..." if bad.size > 20 else "")
     click.echo(f"{bad.size} of {result.channels} channels did not reach |e| <= tol within their pulse limit "
                f"(channels {names}; max |e| {result.max_abs_error_nm:.3f} nm)", err=True)

@@ -155,11 +155,61 @@ def _pulse_one(i, w, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset
     return gain[i] * (P[i, K] + 2.0 * _everett(T, u_min, inv_du, n, zero, S[i, K])) + offset[i]
 
 
+# offsets of the wavefront sensor's random streams of one pixel (apart from every channel's streams)
+_PIXEL_KEY = 1 << 52
+_PIXEL_DROP_KEY = (1 << 52) + (1 << 50)
+
+
+@inline_kernel
+def _estimate(j, slot, seed, sensor, wf):
+    """The wavefront sensor's estimate of channel ``j``'s error: ``R[j, :] (h - A r_d)`` at ``slot``.
+
+    ``h`` is the surface ``wf.surf`` plus noise ``sensor[0] * N(0, 1)`` hashed per ``(seed, slot, pixel)``;
+    a pixel dropped (probability ``sensor[1]``, hashed the same way) is left out of the sum, as if it
+    read the goal surface. Every channel that reads a pixel in a slot reads the same value.
+    """
+    acc = 0.0
+    for q in range(wf.ptr[j], wf.ptr[j + 1]):
+        p = wf.pix[q]
+        if sensor[1] > 0.0 and _uniform(seed, slot, p + _PIXEL_DROP_KEY) < sensor[1]:
+            continue
+        h = wf.surf[p]
+        if sensor[0] > 0.0:
+            h += sensor[0] * _normal(seed, slot, p + _PIXEL_KEY)
+        acc += wf.r_val[q] * (h - wf.goal[p])
+    return acc
+
+
+@parallel_kernel
+def _surface_rows(row_ptr, row_ch, row_val, g, out):
+    """``out[p] = sum_j A[p, j] g[j]`` row by row, in the order ``_run_slots`` sums a moved pixel."""
+    for p in prange(out.shape[0]):
+        acc = 0.0
+        for q in range(row_ptr[p], row_ptr[p + 1]):
+            acc += row_val[q] * g[row_ch[q]]
+        out[p] = acc
+
+
+@parallel_kernel
+def _estimate_many(seed, slot, sensor, wf, out):
+    """``out[c]`` = the wavefront sensor's estimate of every channel's error at ``slot``."""
+    for c in prange(out.shape[0]):
+        out[c] = _estimate(c, slot, seed, sensor, wf)
+
+
 @inline_kernel
 def _measure(c, g, slot, seed, sensor, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_conv, g_idx,
              drv_active, driver_of, pulses):
     """Take a reading of channel ``c``; update its error and status. Returns ``(e, reentered, ok)``."""
     y, ok = _sense(g, slot, seed, c, sensor, True)
+    return _judge(c, y, ok, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_conv, g_idx, drv_active,
+                  driver_of, pulses)
+
+
+@inline_kernel
+def _judge(c, y, ok, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_conv, g_idx, drv_active, driver_of,
+           pulses):
+    """Channel ``c`` read ``y`` (``ok``: a reading came): update its error and status; ``(e, reentered, ok)``."""
     if not ok:
         return np.nan, 0, False
     e = y - target[c]
@@ -202,17 +252,29 @@ Work = namedtuple("Work", "inp touched stack trace_of")
 #: What ``_run_slots`` writes per slot: per (slot, driver) ``channel, w, measured, true, error``; per
 #: (slot, segment) ``sum_e2, conv, max_e``; per (slot, traced channel) ``trace``.
 SlotRecord = namedtuple("SlotRecord", "channel w measured true error sum_e2 conv max_e trace")
+#: The wavefront sensor as ``_run_slots`` takes it (``remnant.mirror.reconstructor``): ``on`` (0: the remnant
+#: sensor, and the arrays are unused), the influence matrix in CSC (``ptr, pix, a_val``) with the
+#: reconstructor's rows on the same positions (``r_val``), the influence matrix in CSR (``row_ptr, row_ch,
+#: row_val``: the channels each pixel sees), the segment of each channel, the goal surface ``A r_d`` (P,),
+#: and two caches derived from the engine state (rebuilt at the start and after a resume): the surface
+#: ``A r`` (P,) and each channel's remnant. (The kernel unpacks them before its ``prange``: read through
+#: the tuple inside the parallel loop, numba 0.68 lost the writes to ``g_now``.)
+Wavefront = namedtuple("Wavefront", "on ptr pix a_val r_val row_ptr row_ch row_val seg_of goal surf g_now")
 
 
 @parallel_kernel
-def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain, offset, rec):
+def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain, offset, rec, wf):
     """Run ``nslots`` slots from ``slot0`` on every segment (parallel over segments).
 
     The arguments come in packs (namedtuples, unpacked here at no cost): ``law`` (:class:`Law`),
     ``wiring`` (:class:`Wiring`), ``target`` (the remnant targets ``gamma_d``, (N,)), ``ctrl``
     (:data:`SchedulerPack`, the arrays of a :class:`SchedulerState`), ``work`` (:class:`Work`),
     ``grid`` (``ActuatorBank.kernel_grid()``), ``bank`` (:data:`~remnant.preisach.bank.BankPack`),
-    ``gain``, ``offset`` (per actuator) and ``rec`` (:class:`SlotRecord`).
+    ``gain``, ``offset`` (per actuator), ``rec`` (:class:`SlotRecord`) and ``wf`` (:class:`Wavefront`).
+
+    With the wavefront sensor (``wf.on``), the slot's pulses all go through the engine first and
+    move the surface; then every channel that was touched, or whose reconstructor row reads a pixel
+    that moved, gets a fresh estimate (:func:`_estimate`) and the law's update as a reading.
 
     Writes per slot and driver the pulsed channel (-1 when idle), ``w``, the
     measured and true remnant and the error; per slot and segment the sum of
@@ -237,6 +299,8 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
     S, P, depth, last, drops = bank.stack, bank.psum, bank.depth, bank.last, bank.drops
     rec_ch, rec_w, rec_meas, rec_true, rec_err = rec.channel, rec.w, rec.measured, rec.true, rec.error
     rec_sum_e2, rec_conv_seg, rec_maxe_seg, rec_trace = rec.sum_e2, rec.conv, rec.max_e, rec.trace
+    wf_on, wf_ptr, wf_pix, wf_row_ptr, wf_row_ch, wf_row_val = wf.on, wf.ptr, wf.pix, wf.row_ptr, wf.row_ch, wf.row_val
+    wf_seg_of, wf_surf, wf_g_now = wf.seg_of, wf.surf, wf.g_now
     nseg = seg_ch_ptr.shape[0] - 1
     for g_idx in prange(nseg):
         c0, c1 = seg_ch_ptr[g_idx], seg_ch_ptr[g_idx + 1]
@@ -351,20 +415,54 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                             stack[c0 + nt] = c
                             nt += 1
                         inp[c] += c_all * (sum_w - own)
+                if wf_on:
+                    # 2w. the engine pulses every touched channel, the surface moves; every channel whose
+                    # reconstructor row reads a moved pixel joins the touched ones for a fresh estimate
+                    nt0 = nt
+                    for k in range(nt0):
+                        c = stack[c0 + k]
+                        amp = inp[c]
+                        inp[c] = 0.0
+                        if trace_of[c] >= 0:
+                            rec_trace[s, trace_of[c]] = amp
+                        g = _pulse_one(c, amp, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops)
+                        if touched[c] >= 2:
+                            pulses[c] += 1
+                        if g != wf_g_now[c]:
+                            wf_g_now[c] = g
+                            # each pixel it moves is summed again from its row (not incremented), so the
+                            # surface stays the same function of the remnants as after a resume
+                            for q in range(wf_ptr[c], wf_ptr[c + 1]):
+                                px = wf_pix[q]
+                                acc = 0.0
+                                for q2 in range(wf_row_ptr[px], wf_row_ptr[px + 1]):
+                                    j = wf_row_ch[q2]
+                                    acc += wf_row_val[q2] * wf_g_now[j]
+                                    if touched[j] == 0 and wf_seg_of[j] == g_idx:
+                                        touched[j] = 1
+                                        stack[c0 + nt] = j
+                                        nt += 1
+                                wf_surf[px] = acc
                 # 2. the engine pulses every touched channel; the sensor measures it
                 for k in range(nt):
                     c = stack[c0 + k]
                     pulsed_here = touched[c] - 2
                     touched[c] = 0
-                    amp = inp[c]
-                    inp[c] = 0.0
-                    if trace_of[c] >= 0:
-                        rec_trace[s, trace_of[c]] = amp
-                    g = _pulse_one(c, amp, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops)
-                    if pulsed_here >= 0:
-                        pulses[c] += 1
-                    e, re, ok = _measure(c, g, slot, seed, sensor, target, tol, max_pulses, e_meas, status,
-                                         seg_sum_e2, seg_conv, g_idx, drv_active, driver_of, pulses)
+                    if wf_on:
+                        g = wf_g_now[c]
+                        e, re, ok = _judge(c, _estimate(c, slot, seed, sensor, wf) + target[c], True, target, tol,
+                                           max_pulses, e_meas, status, seg_sum_e2, seg_conv, g_idx, drv_active,
+                                           driver_of, pulses)
+                    else:
+                        amp = inp[c]
+                        inp[c] = 0.0
+                        if trace_of[c] >= 0:
+                            rec_trace[s, trace_of[c]] = amp
+                        g = _pulse_one(c, amp, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops)
+                        if pulsed_here >= 0:
+                            pulses[c] += 1
+                        e, re, ok = _measure(c, g, slot, seed, sensor, target, tol, max_pulses, e_meas, status,
+                                             seg_sum_e2, seg_conv, g_idx, drv_active, driver_of, pulses)
                     seg_reentries[g_idx] += re
                     if ok:  # keep the segment's max |e| without rescanning every slot
                         x = abs(e)

@@ -29,6 +29,11 @@ def _arrays_dir() -> Path:
 ARRAYS_DIR = _arrays_dir()
 
 _MATERIALS = ("paper", "classical", "butterfly", "pnzt")
+#: ``[sensor] kind``: the per-channel remnant reading, or the surface through a reconstructor (see
+#: :mod:`remnant.mirror.reconstructor`); ``"slopes"`` (Shack-Hartmann) is named but not implemented
+SENSOR_KINDS = ("remnant", "wavefront", "slopes")
+#: the [sensor] keys that only the wavefront sensor reads (a remnant run's scenario leaves them out)
+WAVEFRONT_KEYS = ("kind", "regularisation", "reach_pitches")
 
 
 def _num(lo=None, hi=None, lo_open=False, hi_open=False, integer=False):
@@ -142,11 +147,14 @@ SCHEMA: dict[str, dict[str, tuple[Callable, Any]]] = {
     },
     "surface": {"pixels_per_pitch": (_num(0, 16, lo_open=True), 2.0)},
     "sensor": {
+        "kind": (_choice(*SENSOR_KINDS), "remnant"),
         "noise_nm": (_num(0), 0.0),
         "dropout": (_num(0, 1, hi_open=True), 0.0),
         "outliers": (_num(0, 1, hi_open=True), 0.0),
         "outlier_nm": (_num(0), 50.0),
         "readings": (_choice(1, 3), 1),
+        "regularisation": (_num(0), 1e-5),
+        "reach_pitches": (_num(0, 8, lo_open=True), 3.5),
     },
     "faults": {
         "dead_channels": (_int_list, []),
@@ -166,6 +174,7 @@ SCHEMA: dict[str, dict[str, tuple[Callable, Any]]] = {
         "initial": (_initial, "reset"),
         "first": (_choice("model", "w0"), "model"),
         "w0": (_num(), None),
+        "surface_tol": (_num(0, 1, lo_open=True), 0.01),
     },
 }
 
@@ -276,6 +285,7 @@ def validate(data: dict, source: Path | None = None, text: str = "") -> ArraySpe
     if not lo < 0 < hi:
         raise InputError(f"{where}pulse.clamp_V must straddle 0 ([beta2 < 0, alpha2 > 0]), got {[lo, hi]}")
     _check_controller(out["controller"], lo, hi, where)
+    _check_sensor(out["sensor"], where)
     spec = ArraySpec(name=out[""]["name"], description=out[""]["description"], source=source, text=text,
                      **{sec: out[sec] for sec in sections})
     for sec, key in (("material", "file"), ("crosstalk", "matrix"), ("influence", "matrix")):
@@ -283,6 +293,16 @@ def validate(data: dict, source: Path | None = None, text: str = "") -> ArraySpe
         if name and not spec.resolve(name).is_file():
             raise InputError(f"{where}{sec}.{key}: file {spec.resolve(name)} does not exist")
     return spec
+
+
+def _check_sensor(se: dict, where: str) -> None:
+    """The sensor kind against the keys that only the remnant sensor knows."""
+    if se["kind"] == "slopes":
+        raise InputError(f"{where}sensor.kind = 'slopes' (Shack-Hartmann slopes) is not implemented; use "
+                         "'wavefront' (the surface on the pupil pixels) or 'remnant'")
+    if se["kind"] == "wavefront" and (se["outliers"] or se["readings"] != 1):
+        raise InputError(f"{where}sensor.outliers and sensor.readings apply to the remnant sensor only; with "
+                         "sensor.kind = 'wavefront' set outliers = 0 and readings = 1 (or drop them)")
 
 
 def _check_controller(ctl: dict, lo: float, hi: float, where: str) -> None:

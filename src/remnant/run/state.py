@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from ..control.scheduler import CHANNEL_FIELDS, SchedulerPack, SchedulerState
-from ..mirror.arrayfile import ArraySpec
+from ..mirror.arrayfile import WAVEFRONT_KEYS, ArraySpec
 from ..mirror.targets import RemnantSolution, Target
 from ..preisach.bank import BankPack, BankState
 
@@ -106,9 +106,13 @@ class Scenario:
     @classmethod
     def of(cls, spec: ArraySpec, target: str, seed: int) -> Scenario:
         c = spec.controller
+        sensor = dict(spec.sensor)
+        if sensor["kind"] == "remnant":  # the remnant sensor's scenario stays what it was before the kinds
+            for k in WAVEFRONT_KEYS:
+                sensor.pop(k)
         return cls(target=target, seed=int(seed), rule=c["rule"], policy=c["policy"], lam=c["lambda"],
                    tol_nm=c["tol_nm"], max_pulses=c["max_pulses"], reversal=c["reversal"],
-                   noise_nm=spec.sensor["noise_nm"], sensor=dict(spec.sensor), faults=dict(spec.faults),
+                   noise_nm=spec.sensor["noise_nm"], sensor=sensor, faults=dict(spec.faults),
                    array_file=str(spec.source.resolve()) if spec.source is not None else None)
 
     def as_dict(self) -> dict:
@@ -161,6 +165,22 @@ class ShapingResult:
     faults : dict
         ``dead`` and ``orphaned`` channel lists, ``failed_drivers``, and how
         many channels were ``rewired``. ``converged`` counts healthy channels only.
+    sensor : str
+        ``[sensor] kind``. With ``"wavefront"`` the channels' status comes from the reconstructor's
+        estimates, and ``converged`` also needs ``surface_converged``.
+    surface_max_nm : float
+        Max ``|surface - A r_d|`` over the pupil pixels, piston removed: the largest surface error the
+        control leaves against the surface its remnant targets give (``control_rms_nm`` is its RMS).
+    surface_tol_nm : float
+        ``controller.surface_tol`` times the PV of the target surface (of ``A r_d`` for remnant targets).
+    surface_converged : bool
+        ``surface_max_nm <= surface_tol_nm``.
+    estimated_max_abs_error_nm : float
+        Max ``|e|`` over the healthy channels as the sensor last reported it (with the wavefront
+        sensor: the reconstructor's estimates); ``max_abs_error_nm`` is the true one.
+    reconstructor : dict
+        The wavefront sensor's reconstructor: ``build_s``, ``nnz``, ``megabytes``, ``leak``,
+        ``noise_gain_max`` (empty for the remnant sensor).
     """
 
     converged: bool
@@ -192,6 +212,12 @@ class ShapingResult:
     build_s: float = 0.0
     plan_s: float = 0.0
     loop_s: float = 0.0
+    sensor: str = "remnant"
+    surface_max_nm: float = 0.0
+    surface_tol_nm: float = 0.0
+    surface_converged: bool = True
+    estimated_max_abs_error_nm: float | None = None
+    reconstructor: dict = field(default_factory=dict)
 
     def as_json(self) -> dict:
         return {
@@ -206,4 +232,8 @@ class ShapingResult:
             "faulty_channels": len(self.faults.get("dead", [])) + len(self.faults.get("orphaned", [])),
             "faults": self.faults,
             "notes": list(self.notes),
+            "sensor": self.sensor, "surface_max_nm": self.surface_max_nm, "surface_tol_nm": self.surface_tol_nm,
+            "surface_converged": bool(self.surface_converged),
+            "estimated_max_abs_error_nm": self.estimated_max_abs_error_nm,
+            "reconstructor": dict(self.reconstructor),
         }

@@ -15,6 +15,7 @@ from ..control.scheduler import (
     SlotRecord,
     Wiring,
     Work,
+    _estimate_many,
     _run_slots,
     _sense_many,
 )
@@ -26,6 +27,7 @@ from ..mirror.targets import rms
 from ..preisach import ActuatorBank
 from ..preisach.signals import triangle_phase, triangle_train
 from .plan import first_amplitudes, sensor_params
+from .sensing import reconstructor_of, sensor_kind, sync_wavefront, wavefront_pack
 from .state import Plan, ShapingResult
 
 __all__ = ["DEFAULT_CHUNK", "Run", "start_run", "default_traced", "build_result"]
@@ -38,7 +40,7 @@ class Run:
 
     def __init__(self, mirror: Mirror, plan: Plan, bank: ActuatorBank, state: SchedulerState, seed: int,
                  rule: str, policy: str, tol: float, max_pulses: int, sensor: np.ndarray, reversal: str = "edge",
-                 traced=None):
+                 traced=None, wavefront=None, reconstructor=None):
         self.mirror, self.plan, self.bank, self.state = mirror, plan, bank, state
         self.seed, self.rule, self.policy, self.reversal = int(seed), rule, policy, reversal
         self.tol, self.max_pulses, self.sensor = float(tol), int(max_pulses), sensor
@@ -49,6 +51,12 @@ class Run:
         self._work = Work(np.zeros(N), np.zeros(N, dtype=np.int64), np.zeros(N, dtype=np.int64), trace_of)
         self.trace_bank = bank.subset(self.traced)
         self.timing: dict = {}  # build_s, plan_s, loop_s: wall seconds of the stages, for the result
+        # the wavefront sensor's pack (off for the remnant sensor); its caches follow the engine state,
+        # which a resume replaces after this: they are rebuilt before the first step
+        self.wavefront = wavefront_pack(mirror, plan.remnant_target, bank.output, None) if wavefront is None \
+            else wavefront
+        self.reconstructor = reconstructor
+        self._synced = False
 
     @property
     def done(self) -> bool:
@@ -89,8 +97,11 @@ class Run:
         wiring = Wiring(m.seg_ch_ptr, m.seg_ch, m.seg_drv_ptr, m.drv_ch_ptr, m.drv_ch, m.driver_of, m.xt_ptr,
                         m.xt_idx, m.xt_val)
         rec_ = SlotRecord(rec_ch, *rec, sum_e2, conv, maxe, amp)
+        if not self._synced:
+            sync_wavefront(self.wavefront, b.output)
+            self._synced = True
         _run_slots(st.slot, nslots, law, wiring, self.plan.remnant_target, pack(st), self._work, b.kernel_grid(),
-                   pack(b.state), b.gain, b.offset, rec_)
+                   pack(b.state), b.gain, b.offset, rec_, self.wavefront)
         # slots after every segment finished did nothing: drop them
         busy = np.flatnonzero((rec_ch >= 0).any(axis=1))
         used = int(busy[-1]) + 1 if busy.size else 0
@@ -119,8 +130,13 @@ class Run:
     def result(self, wall_s: float) -> ShapingResult:
         """The run's outcome so far (see :func:`build_result`)."""
         st = self.state
+        rec = self.reconstructor
+        info = {} if rec is None else {"build_s": rec.build_s, "nnz": int(rec.r_val.size),
+                                       "megabytes": rec.nbytes / 1e6, "leak": rec.leak,
+                                       "noise_gain_max": float(rec.noise_gain.max())}
         return build_result(self.mirror, self.plan, st.status, st.pulses, st.energy_j, st.reentries, st.slot,
-                            self.bank.output, int(self.bank.stats["drops"]), wall_s, timing=self.timing)
+                            self.bank.output, int(self.bank.stats["drops"]), wall_s, timing=self.timing,
+                            e_meas=st.e_meas, reconstructor=info)
 
 
 def _traced(channels, N: int) -> np.ndarray:
@@ -139,7 +155,13 @@ def start_run(mirror: Mirror, plan: Plan, bank: ActuatorBank, seed: int = 0, tra
     sensor = sensor_params(mirror.spec)
     w0 = first_amplitudes(mirror, plan.remnant_target, plan.curve_w, plan.curve_gamma)  # controller.first
     y0 = np.empty(N)
-    _sense_many(seed, 0, bank.output, sensor, y0)  # the same sensor as in the slots, at slot 0
+    rec = reconstructor_of(mirror) if sensor_kind(mirror) == "wavefront" else None
+    wf = wavefront_pack(mirror, plan.remnant_target, bank.output, rec)
+    if rec is None:
+        _sense_many(seed, 0, bank.output, sensor, y0)  # the same sensor as in the slots, at slot 0
+    else:
+        _estimate_many(seed, 0, sensor, wf, y0)  # the reconstructor's error estimates at slot 0
+        y0 += plan.remnant_target
     e0 = y0 - plan.remnant_target
     status = np.where(np.abs(e0) <= tol, CONVERGED, ACTIVE).astype(np.int64)
     status[mirror.excluded] = EXCLUDED
@@ -163,7 +185,7 @@ def start_run(mirror: Mirror, plan: Plan, bank: ActuatorBank, seed: int = 0, tra
         k = int(np.argmax(np.abs(e0[ch])))
         st.max_e[g], st.arg_e[g] = abs(e0[ch[k]]), ch[k]
     return Run(mirror, plan, bank, st, seed, c["rule"], c["policy"], tol, int(c["max_pulses"]), sensor,
-               c["reversal"], traced)
+               c["reversal"], traced, wavefront=wf, reconstructor=rec)
 
 
 def default_traced(mirror: Mirror, count: int = 4) -> np.ndarray:
@@ -177,9 +199,15 @@ def default_traced(mirror: Mirror, count: int = 4) -> np.ndarray:
 
 def build_result(mirror: Mirror, plan: Plan, status: np.ndarray, pulses: np.ndarray, energy_j: np.ndarray,
                  reentries: np.ndarray, slot: int, remnant: np.ndarray, drops: int, wall_s: float,
-                 timing: dict | None = None) -> ShapingResult:
+                 timing: dict | None = None, e_meas: np.ndarray | None = None,
+                 reconstructor: dict | None = None) -> ShapingResult:
     """The :class:`ShapingResult` of a run from its final state: per channel ``status``, ``pulses`` and
-    ``remnant``, per segment ``energy_j`` and ``reentries``, the next ``slot``, the dropped inner loops.
+    ``remnant``, per segment ``energy_j`` and ``reentries``, the next ``slot``, the dropped inner loops,
+    and optionally the sensor's last errors ``e_meas`` and the reconstructor's numbers.
+
+    The surface test (:attr:`ShapingResult.surface_converged`): the piston-free max of ``A r - A r_d``
+    over the pupil within ``controller.surface_tol`` of the target surface's PV. With the wavefront
+    sensor, ``converged`` needs it as well as every channel's estimate within tolerance.
 
     One builder for a threaded run (:meth:`Run.result`) and the parts of a segmented one assembled.
     """
@@ -211,8 +239,19 @@ def build_result(mirror: Mirror, plan: Plan, status: np.ndarray, pulses: np.ndar
     if drops:
         notes.append(f"{drops} inner loops dropped on full memory stacks")
     slots_used = int(slot) - 1
+    kind = m.spec.sensor["kind"]
+    surf_max = float(np.abs(ctrl - ctrl.mean()).max()) if ctrl.size else 0.0
+    pv_of = plan.target_surface if plan.target_surface is not None else goal
+    surf_tol = float(m.spec.controller["surface_tol"]) * (float(np.ptp(pv_of)) if pv_of.size else 0.0)
+    surf_ok = surf_max <= surf_tol
+    converged = bool(np.all(status[healthy] == CONVERGED))
+    if kind == "wavefront":
+        converged = converged and surf_ok
+    est = (float(np.abs(e_meas[healthy]).max()) if healthy.any() else 0.0) if e_meas is not None else None
     return ShapingResult(
-        converged=bool(np.all(status[healthy] == CONVERGED)), channels=m.channels, drivers=m.drivers,
+        converged=converged, sensor=kind, surface_max_nm=surf_max, surface_tol_nm=surf_tol,
+        surface_converged=bool(surf_ok), estimated_max_abs_error_nm=est, reconstructor=dict(reconstructor or {}),
+        channels=m.channels, drivers=m.drivers,
         slots=slots_used, pulses=int(pulses.sum()), mirror_time_s=slots_used * float(m.spec.pulse["tau_s"]),
         surface=m.grid.image(surf), target_surface=tgt_img, target_rms_nm=target_rms, residual_rms_nm=res_rms,
         residual_pv_nm=res_pv, fit_rms_nm=fit, grid_fit_rms_nm=grid_fit, control_rms_nm=control_rms,

@@ -234,11 +234,15 @@ def test_wavefront_sensor_run_and_its_bad_input(here):
     meas, true = g["measured"][:], g["true"][:]
     ok = np.isfinite(meas)
     assert ok.any() and not np.allclose(meas[ok], true[ok])
+    # and per slot: the true errors beside the estimated ones
+    assert g["true_rms_error"].shape == g["rms_error"].shape == (d["slots"],)
+    assert g["true_max_abs_error"][-1] == pytest.approx(d["max_abs_error_nm"])
     assert "surface max" in _run("run", "tiny.toml", "--target", "Z4=50", "--no-store", "--sensor",
                                  "wavefront").stdout
     # the remnant sensor's scenario keeps no wavefront keys
     _run("run", "tiny.toml", "--target", "Z4=50", "--out", "R.zarr", "--json")
-    assert "kind" not in dict(zarr.open_group(str(here / "R.zarr"), mode="r").attrs)["scenario"]["sensor"]
+    rg = zarr.open_group(str(here / "R.zarr"), mode="r")
+    assert "kind" not in dict(rg.attrs)["scenario"]["sensor"] and "true_rms_error" not in rg
     coarse = TINY.format(max_pulses=60).replace("[sensor]", "[surface]\npixels_per_pitch = 0.5\n\n[sensor]")
     (here / "coarse.toml").write_text(coarse)
     for args, fragment in ((["tiny.toml", "--sensor", "eyes"], "sensor.kind must be one of"),

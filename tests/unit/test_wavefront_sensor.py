@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from remnant.control.scheduler import _PIXEL_DROP_KEY, _PIXEL_KEY, _normal, _uniform
-from remnant.mirror.arrayfile import validate
+from remnant.mirror.arrayfile import load_array, validate
 from remnant.mirror.model import build_mirror
 from remnant.run.plan import plan_run
 from remnant.run.resume import checkpoint_of, restore_state
@@ -18,6 +18,28 @@ SPEC = {
     "crosstalk": {"neighbour": 0.05}, "sensor": {"kind": "wavefront", "noise_nm": 0.0},
     "controller": {"tol_nm": 1.0, "max_pulses": 60},
 }
+
+WF_TOML = """\
+name = "wf"
+[geometry]
+nx = 6
+ny = 6
+pitch_mm = 1.0
+[material]
+name = "paper"
+gain_spread = 0.03
+seed = 2
+[drivers]
+count = 3
+[pulse]
+clamp_V = [-850.0, 1400.0]
+[crosstalk]
+neighbour = 0.05
+[sensor]
+kind = "wavefront"
+noise_nm = 0.2
+dropout = 0.002
+"""
 
 
 def _start(seed=0, **sensor):
@@ -33,20 +55,43 @@ def _pixel_noise(seed, slot, P, sigma, dropout=0.0):
     return n, kept
 
 
-@pytest.mark.parametrize("dropout", [0.0, 0.2])
-def test_first_estimates_are_R_applied_to_hashed_pixel_noise(dropout):
-    """At slot 0 every estimate is R[j] (A g + n - A r_d) over the kept pixels, with n hashed per pixel."""
-    m, plan, bank, run = _start(seed=5, noise_nm=0.7, dropout=dropout)
+def test_first_estimates_are_R_applied_to_hashed_pixel_noise():
+    """At slot 0 every estimate is R[j] (A g + n - A r_d), with n hashed per (seed, slot, pixel)."""
+    m, plan, bank, run = _start(seed=5, noise_nm=0.7)
     R = run.reconstructor.matrix()
     A = m.influence
-    n, kept = _pixel_noise(5, 0, A.shape[0], 0.7, dropout)
-    resid = (A @ bank.output + n - A @ plan.remnant_target) * kept
-    np.testing.assert_allclose(run.state.e_meas, R @ resid, rtol=1e-10, atol=1e-9)
-    if dropout:
-        assert not kept.all()
+    n, _ = _pixel_noise(5, 0, A.shape[0], 0.7)
+    np.testing.assert_allclose(run.state.e_meas, R @ (A @ bank.output + n - A @ plan.remnant_target),
+                               rtol=1e-10, atol=1e-9)
     # the noise is the pixels' through R (correlated between neighbours), not one number per channel
-    est_noise = R @ (n * kept)
+    est_noise = R @ n
     assert np.abs(est_noise).max() > 0.05
+    C = np.corrcoef(np.stack([R @ _pixel_noise(5, s, A.shape[0], 1.0)[0] for s in range(200)]).T)
+    assert abs(C[0, 1]) > 0.1  # neighbours 0 and 1 share pixels
+
+
+def test_a_slot_refreshes_the_moved_channels_and_a_dropped_pixel_holds_its_readers():
+    m, plan, bank, run = _start(seed=2, noise_nm=0.4, dropout=0.03)
+    R = run.reconstructor.matrix().tocsr()
+    A = m.influence.tocsc()
+    before, g0 = run.state.e_meas.copy(), bank.output
+    block, _ = run.step(1)
+    g1 = bank.output
+    n, kept = _pixel_noise(2, 1, A.shape[0], 0.4, 0.03)
+    assert not kept.all()
+    moved = np.unique(A[:, np.flatnonzero(g1 != g0)].nonzero()[0])
+    touched = set(np.flatnonzero(g1 != g0)) | set(block.channel[block.channel >= 0])
+    readers = set(A.tocsr()[moved].nonzero()[1]) | touched
+    fresh = R @ (A @ g1 + n - A @ plan.remnant_target)
+    held = 0
+    for j in range(m.channels):
+        row = R[j].indices
+        if j in readers and kept[row].all():
+            assert run.state.e_meas[j] == pytest.approx(fresh[j], abs=1e-9)
+        else:  # not moved, or it reads a dropped pixel: its last estimate stays
+            assert run.state.e_meas[j] == before[j]
+            held += j in readers
+    assert held > 0 and len(readers) > held
 
 
 def test_every_estimate_stays_fresh_through_the_slots():
@@ -93,3 +138,59 @@ def test_converges_with_the_wavefront_sensor():
     assert r.max_abs_error_nm < 2.0  # the truth, through R A's leak and the noise
     assert r.surface_max_nm <= r.surface_tol_nm
     assert r.reconstructor["nnz"] > 0 and 0 < r.reconstructor["leak"] < 1
+
+
+def test_true_errors_beside_the_estimates():
+    m, plan, bank, run = _start(noise_nm=0.3)
+    block, _ = run.step(9)
+    t = bank.output - plan.remnant_target
+    assert block.true_rms_error[-1] == pytest.approx(np.sqrt(np.mean(t * t)), rel=1e-12)
+    assert block.true_max_abs_error[-1] == pytest.approx(np.abs(t).max(), rel=1e-12)
+    # the estimated ones are the sensor's, not the truth
+    assert block.rms_error[-1] != pytest.approx(block.true_rms_error[-1], rel=1e-6)
+    m, plan, bank, run = _start(kind="remnant")
+    assert run.step(3)[0].true_rms_error is None
+
+
+class _Killed(BaseException):
+    pass
+
+
+def test_store_resume_equals_uninterrupted(tmp_path):
+    """Killed after some chunks and resumed, a wavefront run writes the store an uninterrupted one does,
+    the true errors beside the estimated ones included."""
+    from remnant.io.record import ZarrRecorder, open_run
+    from remnant.shaping import resume_run
+    from resume_helpers import assert_same_store
+
+    class Quiet(ZarrRecorder):
+        def fail(self, reason):
+            pass
+
+        def close(self):
+            pass
+
+    (tmp_path / "wf.toml").write_text(WF_TOML)
+    spec = load_array(tmp_path / "wf.toml")
+
+    def run(path, rec_cls=ZarrRecorder, progress=None):
+        rec = rec_cls(str(path), overwrite=True, chunk_slots=8, shard_slots=32)
+        return shape(spec, "Z4=60", seed=4, observer=rec, chunk=8, snapshot_every=40, progress=progress)
+
+    ref = run(tmp_path / "ref.zarr")
+    calls = []
+
+    def kill(run_, block):
+        calls.append(1)
+        if len(calls) == 7:
+            raise _Killed
+
+    with pytest.raises(_Killed):
+        run(tmp_path / "k.zarr", Quiet, kill)
+    res = resume_run(str(tmp_path / "k.zarr"))
+    assert res.slots == ref.slots and np.array_equal(res.remnant, ref.remnant)
+    assert_same_store(str(tmp_path / "ref.zarr"), str(tmp_path / "k.zarr"))
+    st = open_run(tmp_path / "ref.zarr")
+    true, est = st.array("true_rms_error"), st.array("rms_error")
+    assert true.shape == est.shape == (ref.slots,) and np.isfinite(true).all()
+    assert true[-1] == pytest.approx(np.sqrt(np.mean(ref.error ** 2)), rel=1e-9)

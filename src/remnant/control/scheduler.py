@@ -161,23 +161,24 @@ _PIXEL_DROP_KEY = (1 << 52) + (1 << 50)
 
 
 @inline_kernel
-def _estimate(j, slot, seed, sensor, wf):
-    """The wavefront sensor's estimate of channel ``j``'s error: ``R[j, :] (h - A r_d)`` at ``slot``.
+def _estimate(j, slot, seed, sensor, wf, allow_dropout):
+    """The wavefront sensor's estimate of channel ``j``'s error: ``(R[j, :] (h - A r_d), ok)`` at ``slot``.
 
-    ``h`` is the surface ``wf.surf`` plus noise ``sensor[0] * N(0, 1)`` hashed per ``(seed, slot, pixel)``;
-    a pixel dropped (probability ``sensor[1]``, hashed the same way) is left out of the sum, as if it
-    read the goal surface. Every channel that reads a pixel in a slot reads the same value.
+    ``h`` is the surface ``wf.surf`` plus noise ``sensor[0] * N(0, 1)`` hashed per ``(seed, slot, pixel)``.
+    Every channel that reads a pixel in a slot reads the same value. A pixel drops out with
+    probability ``sensor[1]`` (hashed the same way); a channel whose row reads a dropped pixel gets
+    no estimate in that slot (``ok`` False), as a remnant reading that drops out.
     """
     acc = 0.0
     for q in range(wf.ptr[j], wf.ptr[j + 1]):
         p = wf.pix[q]
-        if sensor[1] > 0.0 and _uniform(seed, slot, p + _PIXEL_DROP_KEY) < sensor[1]:
-            continue
+        if allow_dropout and sensor[1] > 0.0 and _uniform(seed, slot, p + _PIXEL_DROP_KEY) < sensor[1]:
+            return np.nan, False
         h = wf.surf[p]
         if sensor[0] > 0.0:
             h += sensor[0] * _normal(seed, slot, p + _PIXEL_KEY)
         acc += wf.r_val[q] * (h - wf.goal[p])
-    return acc
+    return acc, True
 
 
 @parallel_kernel
@@ -192,9 +193,9 @@ def _surface_rows(row_ptr, row_ch, row_val, g, out):
 
 @parallel_kernel
 def _estimate_many(seed, slot, sensor, wf, out):
-    """``out[c]`` = the wavefront sensor's estimate of every channel's error at ``slot``."""
+    """``out[c]`` = the wavefront sensor's estimate of every channel's error at ``slot`` (no dropouts)."""
     for c in prange(out.shape[0]):
-        out[c] = _estimate(c, slot, seed, sensor, wf)
+        out[c] = _estimate(c, slot, seed, sensor, wf, False)[0]
 
 
 @inline_kernel
@@ -250,8 +251,9 @@ Wiring = namedtuple("Wiring", "seg_ch_ptr seg_ch seg_drv_ptr drv_ch_ptr drv_ch d
 #: trace column of each channel (-1: not traced).
 Work = namedtuple("Work", "inp touched stack trace_of")
 #: What ``_run_slots`` writes per slot: per (slot, driver) ``channel, w, measured, true, error``; per
-#: (slot, segment) ``sum_e2, conv, max_e``; per (slot, traced channel) ``trace``.
-SlotRecord = namedtuple("SlotRecord", "channel w measured true error sum_e2 conv max_e trace")
+#: (slot, segment) ``sum_e2, conv, max_e``; per (slot, traced channel) ``trace``; per (slot, segment) the
+#: true errors' ``true_sum_e2, true_max_e`` (the wavefront sensor's runs; NaN with the remnant sensor).
+SlotRecord = namedtuple("SlotRecord", "channel w measured true error sum_e2 conv max_e trace true_sum_e2 true_max_e")
 #: The wavefront sensor as ``_run_slots`` takes it (``remnant.mirror.reconstructor``): ``on`` (0: the remnant
 #: sensor, and the arrays are unused), the influence matrix in CSC (``ptr, pix, a_val``) with the
 #: reconstructor's rows on the same positions (``r_val``), the influence matrix in CSR (``row_ptr, row_ch,
@@ -299,6 +301,7 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
     S, P, depth, last, drops = bank.stack, bank.psum, bank.depth, bank.last, bank.drops
     rec_ch, rec_w, rec_meas, rec_true, rec_err = rec.channel, rec.w, rec.measured, rec.true, rec.error
     rec_sum_e2, rec_conv_seg, rec_maxe_seg, rec_trace = rec.sum_e2, rec.conv, rec.max_e, rec.trace
+    rec_true_sum, rec_true_max = rec.true_sum_e2, rec.true_max_e
     wf_on, wf_ptr, wf_pix, wf_row_ptr, wf_row_ch, wf_row_val = wf.on, wf.ptr, wf.pix, wf.row_ptr, wf.row_ch, wf.row_val
     wf_seg_of, wf_surf, wf_g_now = wf.seg_of, wf.surf, wf.g_now
     nseg = seg_ch_ptr.shape[0] - 1
@@ -450,9 +453,9 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                     touched[c] = 0
                     if wf_on:
                         g = wf_g_now[c]
-                        e, re, ok = _judge(c, _estimate(c, slot, seed, sensor, wf) + target[c], True, target, tol,
-                                           max_pulses, e_meas, status, seg_sum_e2, seg_conv, g_idx, drv_active,
-                                           driver_of, pulses)
+                        x, ok = _estimate(c, slot, seed, sensor, wf, True)
+                        e, re, ok = _judge(c, x + target[c], ok, target, tol, max_pulses, e_meas, status, seg_sum_e2,
+                                           seg_conv, g_idx, drv_active, driver_of, pulses)
                     else:
                         amp = inp[c]
                         inp[c] = 0.0
@@ -548,6 +551,16 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
             rec_sum_e2[s, g_idx] = seg_sum_e2[g_idx]
             rec_conv_seg[s, g_idx] = seg_conv[g_idx]
             rec_maxe_seg[s, g_idx] = seg_maxe[g_idx]
+            t2, tmax = np.nan, np.nan
+            if wf_on:  # the true errors beside the estimated ones (the cache holds every remnant)
+                t2, tmax = 0.0, 0.0
+                for k in range(c0, c1):
+                    c = seg_ch[k]
+                    x = wf_g_now[c] - target[c]
+                    t2 += x * x
+                    tmax = max(tmax, abs(x))
+            rec_true_sum[s, g_idx] = t2
+            rec_true_max[s, g_idx] = tmax
 
 
 @dataclass

@@ -31,13 +31,16 @@ from ..errors import InputError
 from ..preisach.bank import BankState
 
 __all__ = ["RunInfo", "SlotBlock", "Snapshot", "Traces", "RunSummary", "Observer", "NullObserver",
-           "CollectingObserver", "Broadcast", "ENGINE_STATE_FIELDS", "SLOT_FIELDS_2D", "SLOT_FIELDS_1D"]
+           "CollectingObserver", "Broadcast", "ENGINE_STATE_FIELDS", "SLOT_FIELDS_2D", "SLOT_FIELDS_1D",
+           "SLOT_FIELDS_TRUE"]
 
 #: The arrays of an engine state, as ``remnant.preisach.bank.BankState`` declares them.
 ENGINE_STATE_FIELDS = tuple(array_fields(BankState))
 #: Per-slot arrays of shape (S, D), and of shape (S,), in a :class:`SlotBlock`.
 SLOT_FIELDS_2D = ("channel", "w", "measured", "true", "error")
 SLOT_FIELDS_1D = ("rms_error", "max_abs_error", "converged")
+#: Per-slot arrays (S,) that only a wavefront-sensor run has: the true errors beside the estimated ones.
+SLOT_FIELDS_TRUE = ("true_rms_error", "true_max_abs_error")
 
 
 @dataclass(frozen=True)
@@ -105,7 +108,9 @@ class SlotBlock:
     ``channel[s, d]`` is the channel driver ``d`` pulsed in slot ``slot[s]``, or -1 if it idled;
     ``w``, ``measured``, ``true`` and ``error`` (measured - target, nm) belong to that pulse.
     ``rms_error``, ``max_abs_error`` and ``converged`` (channels within tolerance) describe
-    all channels after the slot.
+    all channels after the slot, as the sensor reports them. With the wavefront sensor, whose
+    errors are estimates, ``true_rms_error`` and ``true_max_abs_error`` (S,) give the true ones
+    beside them (true remnant - target over all channels); None with the remnant sensor.
     """
 
     slot: np.ndarray
@@ -117,6 +122,8 @@ class SlotBlock:
     rms_error: np.ndarray
     max_abs_error: np.ndarray
     converged: np.ndarray
+    true_rms_error: np.ndarray | None = None
+    true_max_abs_error: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(np.shape(self.slot)[0])
@@ -127,7 +134,9 @@ class SlotBlock:
             if np.shape(getattr(self, name)) != (s, drivers):
                 raise InputError(f"SlotBlock.{name} has shape {np.shape(getattr(self, name))}, "
                                  f"expected {(s, drivers)}")
-        for name in SLOT_FIELDS_1D:
+        for name in SLOT_FIELDS_1D + SLOT_FIELDS_TRUE:
+            if getattr(self, name, None) is None and name in SLOT_FIELDS_TRUE:
+                continue
             if np.shape(getattr(self, name)) != (s,):
                 raise InputError(f"SlotBlock.{name} has shape {np.shape(getattr(self, name))}, expected {(s,)}")
         if s > 1 and np.any(np.diff(self.slot) != 1):

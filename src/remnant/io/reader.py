@@ -8,7 +8,7 @@ import numpy as np
 
 from ..errors import InputError, StoreError
 from .checkpoints import read_checkpoint_pointer
-from .layout import FINAL, FORMAT, SLOT_1D, SLOT_2D
+from .layout import FINAL, FORMAT, SLOT_1D, SLOT_1D_TRUE, SLOT_2D
 from .observers import ENGINE_STATE_FIELDS, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
 
 __all__ = ["RunStore", "open_run", "read_engine_state", "read_controller_state"]
@@ -81,14 +81,16 @@ class RunStore:
     def slot_arrays(self, start: int = 0, stop: int | None = None) -> dict:
         """The per-slot arrays for rows ``start:stop`` (row indices, not global slot numbers)."""
         sl = slice(start, stop)
-        return {name: self.array(name, sl) for name in ("slot",) + tuple(SLOT_2D) + tuple(SLOT_1D)}
+        extra = tuple(n for n in SLOT_1D_TRUE if n in self.group)  # a wavefront-sensor run's true errors
+        return {name: self.array(name, sl) for name in ("slot",) + tuple(SLOT_2D) + tuple(SLOT_1D) + extra}
 
     def slot_blocks(self, rows: int | None = None):
         """Iterate over the slots as :class:`SlotBlock` of ``rows`` rows (default: one shard)."""
         rows = int(rows or self.attrs.get("chunking", {}).get("shard_slots", 65536))
         for a in range(0, self.n_slots, rows):
             d = self.slot_arrays(a, a + rows)
-            yield SlotBlock(slot=d["slot"], **{f: d[name] for name, (f, *_) in {**SLOT_2D, **SLOT_1D}.items()})
+            yield SlotBlock(slot=d["slot"], **{f: d[name] for name, (f, *_) in {**SLOT_2D, **SLOT_1D,
+                                                                              **SLOT_1D_TRUE}.items() if name in d})
 
     def snapshots(self):
         """Iterate over the snapshots as :class:`Snapshot`."""

@@ -76,7 +76,7 @@ from .checkpoints import load_checkpoint as _load_checkpoint
 from .checkpoints import read_checkpoint_pointer
 from .checkpoints import remove_partials as _remove_partials
 from .checkpoints import write_pointer as _write_pointer
-from .layout import FINAL, FORMAT, FORMAT_VERSION, SLOT_1D, SLOT_2D
+from .layout import FINAL, FORMAT, FORMAT_VERSION, SLOT_2D, slot_1d
 from .observers import SLOT_FIELDS_2D, NullObserver, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
 from .paths import check_store_target
 from .reader import RunStore, open_run, read_controller_state, read_engine_state  # re-exported: the reader
@@ -231,6 +231,7 @@ class ZarrRecorder(NullObserver):
             return self._reopen(info)
         check_store_target(self.path, self.overwrite)
         self._choose_chunks(info)
+        self._slot_1d = slot_1d(info.scenario)
         n, d = int(info.channels), int(info.drivers)
         h, w = len(info.pixel_y_mm), len(info.pixel_x_mm)
         cc = self.channel_chunk
@@ -250,7 +251,7 @@ class ZarrRecorder(NullObserver):
         self._array("slot", (0,), "int64", ("slot",), (cs,), (ss,), fill=-1, doc="global slot index")
         for name, (_, dt, fill, units) in SLOT_2D.items():
             self._array(name, (0, d), dt, ("slot", "driver"), (cs, d), (ss, d), fill, units)
-        for name, (_, dt, fill, units) in SLOT_1D.items():
+        for name, (_, dt, fill, units) in self._slot_1d.items():
             self._array(name, (0,), dt, ("slot",), (cs,), (ss,), fill, units)
         # per channel, known at the start
         pos = np.asarray(info.positions_mm, dtype=np.float64)
@@ -302,10 +303,11 @@ class ZarrRecorder(NullObserver):
         if k == 0:
             return
         cat = {f: np.concatenate([np.asarray(getattr(b, f)) for b in self._buf], axis=0)
-               for f in ("slot",) + tuple(v[0] for v in SLOT_2D.values()) + tuple(v[0] for v in SLOT_1D.values())}
+               for f in ("slot",) + tuple(v[0] for v in SLOT_2D.values())
+               + tuple(v[0] for v in self._slot_1d.values())}
         g = self._group
         g["slot"].append(cat["slot"][:k].astype(np.int64, copy=False), axis=0)
-        for name, (field, dt, _, _) in {**SLOT_2D, **SLOT_1D}.items():
+        for name, (field, dt, _, _) in {**SLOT_2D, **self._slot_1d}.items():
             g[name].append(cat[field][:k].astype(dt, copy=False), axis=0)
         self._written += k
         rest = total - k
@@ -494,8 +496,8 @@ class ZarrRecorder(NullObserver):
 
     def _pending(self) -> dict:
         """The buffered slot rows as one dict of arrays (SlotBlock field names)."""
-        names = ("slot",) + tuple(v[0] for v in SLOT_2D.values()) + tuple(v[0] for v in SLOT_1D.values())
-        dts = {"slot": "int64", **{v[0]: v[1] for v in {**SLOT_2D, **SLOT_1D}.values()}}
+        names = ("slot",) + tuple(v[0] for v in SLOT_2D.values()) + tuple(v[0] for v in self._slot_1d.values())
+        dts = {"slot": "int64", **{v[0]: v[1] for v in {**SLOT_2D, **self._slot_1d}.values()}}
         d = int(self._info.drivers)
         out = {}
         for f in names:
@@ -561,7 +563,8 @@ class ZarrRecorder(NullObserver):
         attrs["resumes"] = list(attrs.get("resumes", [])) + [{"slot": int(meta["slot"]), "at": utc_now()}]
         g.attrs.put(jsonable(attrs))
         rows, snaps = int(meta["slots_written"]), int(meta["snapshots"])
-        for name in ("slot",) + tuple(SLOT_2D) + tuple(SLOT_1D):
+        self._slot_1d = slot_1d(info.scenario)
+        for name in ("slot",) + tuple(SLOT_2D) + tuple(self._slot_1d):
             g[name].resize((rows,) + g[name].shape[1:])
         for name in ("snapshot_slot", "remnant", "surface"):
             g[name].resize((snaps,) + g[name].shape[1:])

@@ -6,6 +6,8 @@ the viewer opens on ``time``, the one timeline on which every panel has data)::
     /info                 TextDocument (static): array, scenario, versions, what was reduced
     /residual/rms         Scalars per slot: RMS of the measured errors over all channels [nm]
     /residual/max_abs     Scalars per slot: max |e| [nm]
+    /residual/true_rms, /residual/true_max_abs   with the wavefront sensor, whose errors are estimates:
+                          the true errors beside them (true remnant - target) [nm]
     /residual_log10/rms, /residual_log10/max_abs   the same as log10(nm) (Rerun has no log axis),
                           so that convergence far below the first errors stays visible
     /converged            Scalars per slot: channels within tolerance
@@ -414,6 +416,11 @@ class RerunViewer(NullObserver):
              columns=rr.Scalars.columns(scalars=_log10_nm(np.asarray(block.rms_error)[keep])))
         send("/residual_log10/max_abs", indexes=idx,
              columns=rr.Scalars.columns(scalars=_log10_nm(np.asarray(block.max_abs_error)[keep])))
+        if block.true_rms_error is not None:  # the wavefront sensor: the true errors beside the estimated ones
+            for name, a in (("true_rms", block.true_rms_error), ("true_max_abs", block.true_max_abs_error)):
+                a = np.asarray(a, dtype=np.float64)[keep]
+                send(f"/residual/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=a))
+                send(f"/residual_log10/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=_log10_nm(a)))
         send("/converged", indexes=idx,
              columns=rr.Scalars.columns(scalars=np.asarray(block.converged, dtype=np.float64)[keep]))
         ch = np.asarray(block.channel)[keep].astype(np.float64)

@@ -89,6 +89,7 @@ class Run:
         conv = np.empty((nslots, G), dtype=np.int64)
         maxe = np.empty((nslots, G))
         amp = np.zeros((nslots, self.traced.size))
+        true_sum, true_max = np.empty((nslots, G)), np.empty((nslots, G))
         lo, hi = m.clamp
         cap_f = float(m.spec.pulse["capacitance_nF"]) * 1e-9
         law = Law(self.seed, POLICIES[self.policy], RULES[self.rule], REVERSALS[self.reversal], self.plan.lam,
@@ -96,7 +97,7 @@ class Run:
                   m.c_all)
         wiring = Wiring(m.seg_ch_ptr, m.seg_ch, m.seg_drv_ptr, m.drv_ch_ptr, m.drv_ch, m.driver_of, m.xt_ptr,
                         m.xt_idx, m.xt_val)
-        rec_ = SlotRecord(rec_ch, *rec, sum_e2, conv, maxe, amp)
+        rec_ = SlotRecord(rec_ch, *rec, sum_e2, conv, maxe, amp, true_sum, true_max)
         if not self._synced:
             sync_wavefront(self.wavefront, b.output)
             self._synced = True
@@ -113,7 +114,10 @@ class Run:
         block = SlotBlock(slot=slots, channel=rec_ch[:used], w=rec[0][:used], measured=rec[1][:used],
                           true=rec[2][:used], error=rec[3][:used],
                           rms_error=np.sqrt(np.maximum(sum_e2[:used].sum(axis=1), 0.0) / N),
-                          max_abs_error=maxe[:used].max(axis=1), converged=conv[:used].sum(axis=1))
+                          max_abs_error=maxe[:used].max(axis=1), converged=conv[:used].sum(axis=1),
+                          **({} if not self.wavefront.on else {
+                              "true_rms_error": np.sqrt(true_sum[:used].sum(axis=1) / N),
+                              "true_max_abs_error": true_max[:used].max(axis=1)}))
         return block, self._traces(slots, amp[:used])
 
     def _traces(self, slots: np.ndarray, amp: np.ndarray) -> Traces:
@@ -238,6 +242,9 @@ def build_result(mirror: Mirror, plan: Plan, status: np.ndarray, pulses: np.ndar
                      "targets re-solved without them")
     if drops:
         notes.append(f"{drops} inner loops dropped on full memory stacks")
+    if reconstructor and reconstructor.get("leak", 0.0) >= 0.5:
+        notes.append(f"the reconstructor's leak is {reconstructor['leak']:.2f} (R A is far from the identity, "
+                     "so each estimate mixes in its neighbours' errors); raise surface.pixels_per_pitch")
     slots_used = int(slot) - 1
     kind = m.spec.sensor["kind"]
     surf_max = float(np.abs(ctrl - ctrl.mean()).max()) if ctrl.size else 0.0

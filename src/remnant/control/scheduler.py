@@ -44,6 +44,12 @@ The slot loop runs inside one numba kernel (parallel over segments, which
 share nothing); the Python side calls it once per chunk of slots so that
 observers and progress bars see the run as it goes.
 
+With the wavefront sensor (``[sensor] kind = "wavefront"``, the :class:`Wavefront` pack) the
+sensor reads the surface instead: the slot's pulses move the pupil pixels, and every channel whose
+reconstructor row reads a moved pixel gets a fresh estimate ``R (h - A r_d)`` (:func:`_estimate`),
+with pixel noise and dropouts hashed per ``(seed, slot, pixel)``; the law then takes it as the
+channel's reading.
+
 Sensor noise, dropouts and outliers are counter-based hashes of ``(seed, slot,
 channel)``, so a run is bit-identical whatever the thread count and can be
 resumed at any chunk. Channels excluded by faults (dead, or on a failed driver

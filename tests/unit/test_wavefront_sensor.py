@@ -194,3 +194,40 @@ def test_store_resume_equals_uninterrupted(tmp_path):
     true, est = st.array("true_rms_error"), st.array("rms_error")
     assert true.shape == est.shape == (ref.slots,) and np.isfinite(true).all()
     assert true[-1] == pytest.approx(np.sqrt(np.mean(ref.error ** 2)), rel=1e-9)
+
+
+def test_viewer_shows_true_beside_estimated(tmp_path, monkeypatch):
+    pytest.importorskip("datafusion", reason="reading .rrd files needs rerun-sdk[catalog]")
+    from rerun.chunk import RrdReader
+
+    from remnant.io.observers import Broadcast
+    from remnant.io.record import ZarrRecorder, open_run
+    from remnant.io.viewer import RerunViewer, replay
+
+    monkeypatch.delenv("RERUN", raising=False)
+    spec = validate({**SPEC, "sensor": {"kind": "wavefront", "noise_nm": 0.2}})
+    store = str(tmp_path / "wf.zarr")
+    with Broadcast([ZarrRecorder(store), RerunViewer(rrd=tmp_path / "wf.rrd")]) as obs:
+        shape(spec, "Z4=60", seed=1, observer=obs)
+    want = open_run(store).array("true_rms_error")
+    v = RerunViewer(rrd=tmp_path / "replay.rrd")
+    replay(store, v)
+    v.close()
+    for rrd in ("wf.rrd", "replay.rrd"):
+        st = RrdReader(str(tmp_path / rrd)).stream().collect()
+        assert {"/residual/true_rms", "/residual/true_max_abs", "/residual/rms"} <= set(st.schema().entity_paths())
+        df = st.reader("slot", contents="/residual/true_rms").to_pandas()
+        col = "/residual/true_rms:Scalars:scalars"
+        got = np.array([np.asarray(x, dtype=float)[0] for x in df[df[col].notna()].sort_values("slot")[col]])
+        np.testing.assert_allclose(got, want)
+
+
+def test_a_mirror_without_pixels_has_no_wavefront_sensor():
+    from remnant.errors import InputError
+    from remnant.run.parts import sub_mirror
+    from remnant.run.sensing import reconstructor_of
+
+    spec = validate({**SPEC, "geometry": {**SPEC["geometry"], "segments": [2, 1]}})
+    part, _, _ = sub_mirror(spec, 0, 1)  # a part of a segmented run: no pixel grid
+    with pytest.raises(InputError, match="needs a mirror with a pixel grid"):
+        reconstructor_of(part)

@@ -205,15 +205,6 @@ def _estimate_many(seed, slot, sensor, wf, out):
 
 
 @inline_kernel
-def _measure(c, g, slot, seed, sensor, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_conv, g_idx,
-             drv_active, driver_of, pulses):
-    """Take a reading of channel ``c``; update its error and status. Returns ``(e, reentered, ok)``."""
-    y, ok = _sense(g, slot, seed, c, sensor, True)
-    return _judge(c, y, ok, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_conv, g_idx, drv_active,
-                  driver_of, pulses)
-
-
-@inline_kernel
 def _judge(c, y, ok, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_conv, g_idx, drv_active, driver_of,
            pulses):
     """Channel ``c`` read ``y`` (``ok``: a reading came): update its error and status; ``(e, reentered, ok)``."""
@@ -424,54 +415,48 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                             stack[c0 + nt] = c
                             nt += 1
                         inp[c] += c_all * (sum_w - own)
-                if wf_on:
-                    # 2w. the engine pulses every touched channel, the surface moves; every channel whose
-                    # reconstructor row reads a moved pixel joins the touched ones for a fresh estimate
-                    nt0 = nt
-                    for k in range(nt0):
-                        c = stack[c0 + k]
-                        amp = inp[c]
-                        inp[c] = 0.0
-                        if trace_of[c] >= 0:
-                            rec_trace[s, trace_of[c]] = amp
-                        g = _pulse_one(c, amp, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops)
-                        if touched[c] >= 2:
-                            pulses[c] += 1
-                        if g != wf_g_now[c]:
-                            wf_g_now[c] = g
-                            # each pixel it moves is summed again from its row (not incremented), so the
-                            # surface stays the same function of the remnants as after a resume
-                            for q in range(wf_ptr[c], wf_ptr[c + 1]):
-                                px = wf_pix[q]
-                                acc = 0.0
-                                for q2 in range(wf_row_ptr[px], wf_row_ptr[px + 1]):
-                                    j = wf_row_ch[q2]
-                                    acc += wf_row_val[q2] * wf_g_now[j]
-                                    if touched[j] == 0 and wf_seg_of[j] == g_idx:
-                                        touched[j] = 1
-                                        stack[c0 + nt] = j
-                                        nt += 1
-                                wf_surf[px] = acc
-                # 2. the engine pulses every touched channel; the sensor measures it
+                # 2. the engine pulses every touched channel (its remnant waits in ``inp`` for the reading);
+                # with the wavefront sensor the pixels it moves are summed again from their rows (not
+                # incremented, so the surface stays the same function of the remnants as after a resume),
+                # and every channel whose reconstructor row reads a moved pixel joins the touched ones
+                nt0 = nt
+                for k in range(nt0):
+                    c = stack[c0 + k]
+                    amp = inp[c]
+                    if trace_of[c] >= 0:
+                        rec_trace[s, trace_of[c]] = amp
+                    g = _pulse_one(c, amp, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops)
+                    inp[c] = g
+                    if touched[c] >= 2:
+                        pulses[c] += 1
+                    if wf_on and g != wf_g_now[c]:
+                        wf_g_now[c] = g
+                        for q in range(wf_ptr[c], wf_ptr[c + 1]):
+                            px = wf_pix[q]
+                            acc = 0.0
+                            for q2 in range(wf_row_ptr[px], wf_row_ptr[px + 1]):
+                                j = wf_row_ch[q2]
+                                acc += wf_row_val[q2] * wf_g_now[j]
+                                if touched[j] == 0 and wf_seg_of[j] == g_idx:
+                                    touched[j] = 1
+                                    stack[c0 + nt] = j
+                                    nt += 1
+                            wf_surf[px] = acc
+                # 3. the sensor reads them: each one's remnant, or the wavefront sensor's estimate
                 for k in range(nt):
                     c = stack[c0 + k]
                     pulsed_here = touched[c] - 2
                     touched[c] = 0
+                    g = inp[c]
+                    inp[c] = 0.0
                     if wf_on:
                         g = wf_g_now[c]
                         x, ok = _estimate(c, slot, seed, sensor, wf, True)
-                        e, re, ok = _judge(c, x + target[c], ok, target, tol, max_pulses, e_meas, status, seg_sum_e2,
-                                           seg_conv, g_idx, drv_active, driver_of, pulses)
+                        y = x + target[c]
                     else:
-                        amp = inp[c]
-                        inp[c] = 0.0
-                        if trace_of[c] >= 0:
-                            rec_trace[s, trace_of[c]] = amp
-                        g = _pulse_one(c, amp, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops)
-                        if pulsed_here >= 0:
-                            pulses[c] += 1
-                        e, re, ok = _measure(c, g, slot, seed, sensor, target, tol, max_pulses, e_meas, status,
-                                             seg_sum_e2, seg_conv, g_idx, drv_active, driver_of, pulses)
+                        y, ok = _sense(g, slot, seed, c, sensor, True)
+                    e, re, ok = _judge(c, y, ok, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_conv, g_idx,
+                                       drv_active, driver_of, pulses)
                     seg_reentries[g_idx] += re
                     if ok:  # keep the segment's max |e| without rescanning every slot
                         x = abs(e)
@@ -545,7 +530,7 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                                 w_next[c] = edge + (w_last[c] - edge) * abs(e) / (abs(e) + abs(e_own))
                         w_prev[c] = np.nan
                         boost[c] = 1.0
-            # 3. per-slot summary of the segment (rescan for max |e| only when its holder fell)
+            # 4. per-slot summary of the segment (rescan for max |e| only when its holder fell)
             if dirty:
                 maxe = -1.0
                 for k in range(c0, c1):

@@ -29,6 +29,11 @@ def _arrays_dir() -> Path:
 ARRAYS_DIR = _arrays_dir()
 
 _MATERIALS = ("paper", "classical", "butterfly", "pnzt")
+#: ``[sensor] kind``: the per-channel remnant reading, or the surface through a reconstructor (see
+#: :mod:`remnant.mirror.reconstructor`); ``"slopes"`` (Shack-Hartmann) is named but not implemented
+SENSOR_KINDS = ("remnant", "wavefront", "slopes")
+#: the [sensor] keys that only the wavefront sensor reads (a remnant run's scenario leaves them out)
+WAVEFRONT_KEYS = ("kind", "regularisation", "reach_pitches")
 
 
 def _num(lo=None, hi=None, lo_open=False, hi_open=False, integer=False):
@@ -151,11 +156,14 @@ SCHEMA: dict[str, dict[str, tuple[Callable, Any]]] = {
         "pupil_radius_mm": (_num(0, lo_open=True), None),
     },
     "sensor": {
+        "kind": (_choice(*SENSOR_KINDS), "remnant"),
         "noise_nm": (_num(0), 0.0),
         "dropout": (_num(0, 1, hi_open=True), 0.0),
         "outliers": (_num(0, 1, hi_open=True), 0.0),
         "outlier_nm": (_num(0), 50.0),
         "readings": (_choice(1, 3), 1),
+        "regularisation": (_num(0), 1e-5),
+        "reach_pitches": (_num(0, 8, lo_open=True), 3.5),
     },
     "faults": {
         "dead_channels": (_int_list, []),
@@ -179,6 +187,7 @@ SCHEMA: dict[str, dict[str, tuple[Callable, Any]]] = {
         "model": (_text, None),
         "model_gain": (_num(0, lo_open=True), 1.0),
         "w0": (_num(), None),
+        "surface_tol": (_num(0, 1, lo_open=True), 0.01),
     },
 }
 
@@ -289,6 +298,7 @@ def validate(data: dict, source: Path | None = None, text: str = "") -> ArraySpe
     if not lo < 0 < hi:
         raise InputError(f"{where}pulse.clamp_V must straddle 0 ([beta2 < 0, alpha2 > 0]), got {[lo, hi]}")
     _check_controller(out["controller"], lo, hi, where)
+    _check_sensor(out["sensor"], where)
     spec = ArraySpec(name=out[""]["name"], description=out[""]["description"], source=source, text=text,
                      **{sec: out[sec] for sec in sections})
     model = out["controller"]["model"]
@@ -302,6 +312,16 @@ def validate(data: dict, source: Path | None = None, text: str = "") -> ArraySpe
     if model is not None and model.endswith(".npz") and not spec.resolve(model).is_file():
         raise InputError(f"{where}controller.model: file {spec.resolve(model)} does not exist")
     return spec
+
+
+def _check_sensor(se: dict, where: str) -> None:
+    """The sensor kind against the keys that only the remnant sensor knows."""
+    if se["kind"] == "slopes":
+        raise InputError(f"{where}sensor.kind = 'slopes' (Shack-Hartmann slopes) is not implemented; use "
+                         "'wavefront' (the surface on the pupil pixels) or 'remnant'")
+    if se["kind"] == "wavefront" and (se["outliers"] or se["readings"] != 1):
+        raise InputError(f"{where}sensor.outliers and sensor.readings apply to the remnant sensor only; with "
+                         "sensor.kind = 'wavefront' set outliers = 0 and readings = 1 (or drop them)")
 
 
 def _check_controller(ctl: dict, lo: float, hi: float, where: str) -> None:

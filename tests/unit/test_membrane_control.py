@@ -41,6 +41,20 @@ def test_hdm5x5_converges_on_zernike_modes_of_100nm_pv(mode, policy):
     assert 80 <= np.nanmax(r.target_surface) - np.nanmin(r.target_surface) <= 105
 
 
+@pytest.mark.parametrize("mode", ["Z4", "Z5", "Z7"])
+def test_hdm5x5_converges_with_the_wavefront_sensor(mode):
+    """The same modes with the errors estimated from the measured surface (the reconstructor), not read."""
+    spec = load_array("hdm-5x5").with_changes(sensor={"kind": "wavefront"})
+    r = shape(spec, f"{mode}={PV100[mode]:.4f}", seed=0)
+    tol, noise = spec.controller["tol_nm"], spec.sensor["noise_nm"]
+    assert r.sensor == "wavefront" and r.converged and r.surface_converged
+    # the true errors, which the controller never saw, are within tolerance up to the estimate's error
+    assert np.abs(r.error).max() <= tol + 3 * noise, r.max_abs_error_nm
+    assert r.residual_rms_nm <= r.fit_rms_nm + 1.0
+    # the surface test is over the pupil: 1 % of the mode's 100 nm PV there (pixel centres reach ~90-100 nm)
+    assert 0.8 <= r.surface_tol_nm <= 1.0 and r.surface_max_nm <= r.surface_tol_nm
+
+
 def test_rise_needs_an_initial_history_on_a_rising_branch():
     spec = load_array("hdm-5x5")
     with pytest.raises(InputError) as err:

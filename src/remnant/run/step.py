@@ -277,8 +277,10 @@ def build_result(mirror: Mirror, plan: Plan, status: np.ndarray, pulses: np.ndar
     e_reset = reset_energy_by_driver(m)
     e_pulses, e_xt = (np.asarray(a, dtype=np.float64).copy() for a in energy)
     kind = m.spec.sensor["kind"]
-    surf_max = float(np.abs(ctrl - ctrl.mean()).max()) if ctrl.size else 0.0
-    pv_of = plan.target_surface if plan.target_surface is not None else goal
+    in_pupil = m.grid.in_pupil  # the surface test, like the residual, is over the optical pupil
+    on = ctrl[in_pupil]
+    surf_max = float(np.abs(on - on.mean()).max()) if on.size else 0.0
+    pv_of = (plan.target_surface if plan.target_surface is not None else goal)[in_pupil]
     surf_tol = float(m.spec.controller["surface_tol"]) * (float(np.ptp(pv_of)) if pv_of.size else 0.0)
     surf_ok = surf_max <= surf_tol
     converged = bool(np.all(status[healthy] == CONVERGED))

@@ -108,9 +108,12 @@ def jsonable(obj):
 
 
 def _compressors():
+    """Blosc/zstd, then a CRC-32C after every chunk: a cut or altered chunk fails to decode."""
     from zarr.codecs import BloscCodec
 
-    return (BloscCodec(cname="zstd", clevel=3, shuffle="shuffle"),)
+    from .integrity import checksum_codec
+
+    return (BloscCodec(cname="zstd", clevel=3, shuffle="shuffle"), checksum_codec())
 
 
 def default_chunk_slots(drivers: int) -> int:

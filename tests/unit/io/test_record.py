@@ -248,3 +248,20 @@ def test_describe(run, store_path):
     d = _complete_store(store_path, run).describe()
     assert d["status"] == "complete" and d["slots"] == 300 and d["channels_converged"] == 30
     json.dumps(d)
+
+
+def test_every_array_carries_a_crc32c_and_a_flipped_bit_fails_to_read(run, store_path):
+    st = _complete_store(store_path, run, shard_slots=64, chunk_slots=16)
+    arrays = dict(_all_arrays(st.group))
+    assert len(arrays) > 20
+    for name, arr in arrays.items():
+        codecs = [type(c).__name__ for c in arr.compressors]
+        assert "Crc32cCodec" in codecs, (name, codecs)
+    # flip one bit in the middle of a chunk of final_remnant: reading it raises instead of returning numbers
+    folder = os.path.join(store_path, "final_remnant", "c")
+    chunk = os.path.join(folder, sorted(os.listdir(folder))[0])
+    data = bytearray(open(chunk, "rb").read())
+    data[len(data) // 2] ^= 0x10
+    open(chunk, "wb").write(bytes(data))
+    with pytest.raises(Exception, match="(?i)checksum|crc|decompress|blosc"):
+        zarr.open_array(store_path, path="final_remnant", mode="r")[...]

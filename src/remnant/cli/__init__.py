@@ -331,7 +331,7 @@ class _Progress:
 
 
 def _run_local(spec, target, seed, clamp, traced, out_path, no_store, overwrite, rrd_path, spawn, connect, quiet,
-               as_json):
+               as_json, checkpoint_every=None):
     """`remnant run` in this process, with the store and viewer as observers."""
     from ..io.observers import Broadcast
     from ..shaping import shape
@@ -345,7 +345,7 @@ def _run_local(spec, target, seed, clamp, traced, out_path, no_store, overwrite,
         if store:
             from ..io.record import ZarrRecorder
 
-            observers.append(ZarrRecorder(store, overwrite=overwrite))
+            observers.append(ZarrRecorder(store, overwrite=overwrite, checkpoint_seconds=checkpoint_every))
         if rrd_path or spawn or connect:
             if rrd_path:
                 _check_writable(rrd_path)
@@ -460,11 +460,15 @@ def _cold_cache_note() -> None:
 @click.option("--dask", "dask_address", default=None, metavar="local:N|tcp://HOST:PORT",
               help="Run the segments as Dask tasks: a LocalCluster of N worker processes, or an existing "
                    "scheduler. The result equals the single-process run bit for bit.")
+@click.option("--checkpoint-every", "checkpoint_every", type=click.FloatRange(min=0, min_open=True), default=5.0,
+              show_default=True, metavar="SECONDS",
+              help="Checkpoint the store at the first chunk boundary after this much wall time (and after "
+                   "every written shard), so `remnant resume` continues from there.")
 @click.option("--segments-per-task", type=click.IntRange(1), default=None,
               help="With --dask: segments per task  [default: about two tasks per worker]")
 def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, connect, rule, policy, tol, max_pulses,
             seed, clamp, dead, fail_driver, dropout, outliers, noise, trace, as_json, quiet, dask_address=None,
-            segments_per_task=None):
+            segments_per_task=None, checkpoint_every=5.0):
     """Shape a mirror: reset, solve remnant targets, multiplexed recursive control.
 
     With no ARRAY it runs the embedded default, dm-32x32 with a defocus
@@ -509,7 +513,7 @@ def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, conne
         if rrd_path is None and default:
             rrd_path = "run.rrd"
         result = _run_local(spec, target, seed, clamp, traced, out_path, no_store, overwrite, rrd_path, spawn,
-                            connect, quiet, as_json)
+                            connect, quiet, as_json, checkpoint_every)
     _print_result(result, spec.name, as_json, store=None if no_store else out_path, rrd=rrd_path)
 
 
@@ -554,9 +558,14 @@ def inspect_cmd(store, as_json):
       remnant inspect run.zarr
       remnant inspect run.zarr --json
     """
+    from ..io.integrity import StoreDamagedError, verify_run_store
     from ..io.record import open_run
 
-    info = open_run(store).describe()
+    st = open_run(store)
+    damage = verify_run_store(st.path)
+    if damage:
+        raise StoreDamagedError(st.path, damage, f"`remnant verify {store}` lists every damaged array")
+    info = st.describe()
     if as_json:
         _dump_json(info)
         return
@@ -690,6 +699,46 @@ def identify_cmd(loops, levels, method, prior, lam, design, umin, umax, out_path
             click.echo(line)
 
 
+# -- verify: is a run store whole? ---------------------------------------------------------------
+
+
+@cli.command("verify")
+@click.argument("store", type=click.Path())
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def verify_cmd(store, as_json):
+    """Check a run store (RUN.zarr): every committed chunk present and its CRC-32C intact.
+
+    \b
+    A finished store is checked against the list of chunks written at its end,
+    a running, failed or interrupted one against its last checkpoint's; every
+    array is read back. One line per damaged array.
+    Exit status: 0 intact, 2 damaged (or not a run store).
+    Example:
+      remnant verify run.zarr
+    """
+    import time
+
+    from ..io.integrity import verify_run_store
+    from ..io.record import open_run
+
+    st = open_run(store)
+    t0 = time.perf_counter()
+    damage = verify_run_store(st.path)
+    wall = time.perf_counter() - t0
+    if as_json:
+        _dump_json({"store": store, "status": st.status, "ok": not damage, "seconds": round(wall, 3),
+                    "damage": [{"array": d.array, "problem": d.problem} for d in damage]})
+    else:
+        for d in damage:
+            click.echo(f"damaged: {d}")
+        if not damage:
+            click.echo(f"{store}: intact (status {st.status}; checked in {wall:.2f} s)")
+    if damage:
+        raise UserError(f"run store {store} is damaged ({len(damage)} array(s)); "
+                        + ("`remnant resume --force` may continue it from an intact checkpoint"
+                           if st.status != "complete" or st.has("checkpoint") else "run it again"))
+
+
 # -- resume: continue a run store from its last checkpoint -------------------------------------
 
 
@@ -697,17 +746,26 @@ def identify_cmd(loops, levels, method, prior, lam, design, umin, umax, out_path
 @click.argument("store", type=click.Path())
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object with the result.")
 @click.option("--quiet", is_flag=True, help="No progress line.")
-def resume_cmd(store, as_json, quiet):
+@click.option("--force", is_flag=True,
+              help="Resume a store that reads complete but still holds a checkpoint, or pass over a damaged "
+                   "last checkpoint for the previous one.")
+@click.option("--checkpoint-every", "checkpoint_every", type=click.FloatRange(min=0, min_open=True), default=None,
+              metavar="SECONDS", help="Wall-time checkpoint interval  [default: the run's]")
+def resume_cmd(store, as_json, quiet, force, checkpoint_every):
     """Continue a run store (RUN.zarr) that died or was interrupted, from its last checkpoint.
 
     \b
     The mirror is rebuilt from the array text and scenario kept in the store;
     the run goes on with the same chunks and snapshots, so the finished store
     equals the one an uninterrupted run with the same seed writes.
+    The checkpoint, and the rows it committed, are verified first: a lost, cut
+    or altered chunk is refused (exit 2, naming the array); --force then
+    resumes from the previous checkpoint when that one is intact.
     Exit status: 0 converged, 1 ended without converging, 2 a complete store,
-    no checkpoint, or not a run store.
-    Example:
+    no checkpoint, a damaged store, or not a run store.
+    Examples:
       remnant resume run.zarr
+      remnant resume run.zarr --force
     """
     from ..io.record import open_run
     from ..shaping import resume_run
@@ -716,9 +774,8 @@ def resume_cmd(store, as_json, quiet):
     progress = _Progress(enabled=not quiet and not as_json and sys.stderr.isatty())
     try:
         with _store_lock(store):  # no other run or resume may write it meanwhile
-            if open_run(store).status == "complete":
-                raise UserError(f"run store {store} is complete: there is nothing to resume")
-            result = resume_run(store, progress=progress)
+            kw = {} if checkpoint_every is None else {"checkpoint_seconds": checkpoint_every}
+            result = resume_run(store, progress=progress, force=force, **kw)
     except KeyboardInterrupt as exc:
         progress.close()
         raise _interrupted(exc, store) from None

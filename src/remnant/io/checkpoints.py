@@ -14,7 +14,7 @@ import numpy as np
 from ..errors import StoreError
 
 __all__ = ["POINTER_GROUP", "POINTER", "CK_GROUPS", "CK_SECTIONS", "write_pointer", "read_checkpoint_pointer",
-           "load_checkpoint", "drop_checkpoints", "remove_partials"]
+           "load_checkpoint", "drop_checkpoints", "remove_partials", "choose_checkpoint"]
 
 
 POINTER_GROUP = "checkpoint"  # a group whose attributes are the pointer {"group", "seq", "slot"}
@@ -106,3 +106,39 @@ def remove_partials(path: str) -> None:
                     os.remove(os.path.join(root, f))
                 except OSError:
                     pass
+
+
+def choose_checkpoint(path: str, force: bool = False) -> str:
+    """The checkpoint group a resume starts from, verified; raise when it is damaged.
+
+    The pointer's checkpoint, when it verifies (:func:`remnant.io.integrity.verify_checkpoint`).
+    Otherwise :class:`~remnant.io.integrity.StoreDamagedError` naming the damage, unless ``force``
+    and the other group holds the previous checkpoint (seq one less) and that one verifies: then
+    the pointer is switched to it (one ``os.replace``) and its name returned.
+    """
+    from .integrity import StoreDamagedError, verify_checkpoint
+
+    ptr = read_checkpoint_pointer(path)
+    name = ptr.get("group") if ptr else None
+    if name not in CK_GROUPS:
+        raise StoreError(f"run store {path}: the checkpoint pointer names {name!r}, which is no checkpoint")
+    damage = verify_checkpoint(path, name)
+    if not damage:
+        return name
+    other = CK_GROUPS[1 - CK_GROUPS.index(name)]
+    meta = {}
+    try:
+        with open(os.path.join(path, other, "zarr.json")) as f:
+            meta = dict(json.load(f).get("attributes") or {})
+    except (OSError, ValueError, TypeError, AttributeError):
+        pass
+    previous_ok = meta.get("seq") == ptr.get("seq", 0) - 1 and not verify_checkpoint(path, other)
+    if force and previous_ok:
+        write_pointer(path, {"group": other, "seq": meta["seq"], "slot": meta["slot"]})
+        return other
+    if previous_ok:
+        hint = (f"`remnant resume --force {path}` continues it from the previous checkpoint "
+                f"(slot {meta['slot']})")
+    else:
+        hint = "no good checkpoint is left: run it again with `remnant run ... --overwrite`"
+    raise StoreDamagedError(path, damage, hint)

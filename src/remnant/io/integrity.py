@@ -25,7 +25,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Damage", "StoreDamagedError", "manifest", "manifest_digest", "verify", "checksum_codec"]
+from ..errors import StoreError
+
+__all__ = ["Damage", "StoreDamagedError", "manifest", "manifest_digest", "verify", "checksum_codec",
+           "STORE_SKIP", "store_manifest", "verify_checkpoint", "verify_run_store"]
+
+#: the checkpoint groups and the pointer group: they have manifests of their own (or hold no arrays)
+STORE_SKIP = ("checkpoint_a", "checkpoint_b", "checkpoint")
 
 
 def checksum_codec():
@@ -46,7 +52,7 @@ class Damage:
         return f"{self.array}: {self.problem}"
 
 
-class StoreDamagedError(ValueError):
+class StoreDamagedError(StoreError):
     """A run store's data do not match what was committed (a lost, truncated or altered chunk).
 
     Attributes
@@ -122,7 +128,7 @@ def manifest_digest(arrays: dict) -> str:
 
 
 def verify(root, committed: dict | None = None, under: str = "", skip: tuple[str, ...] = (),
-           read: bool = True) -> list[Damage]:
+           read: bool = True, limits: dict | None = None, ignore: tuple[str, ...] = ()) -> list[Damage]:
     """What is wrong in a store, or ``[]``.
 
     Parameters
@@ -137,6 +143,11 @@ def verify(root, committed: dict | None = None, under: str = "", skip: tuple[str
     read : bool
         Read every array below ``under`` back in full, so that a chunk whose checksum fails (or
         that cannot be decoded) is found.
+    limits : dict, optional
+        ``{array: (axis, n)}``: read (and check) only the first ``n`` entries along ``axis`` of
+        these arrays (the rows a checkpoint committed; what lies beyond is cut on resume).
+    ignore : tuple of str
+        Arrays whose damage does not matter (a resume rewrites them whole).
     """
     import zarr
 
@@ -157,12 +168,16 @@ def verify(root, committed: dict | None = None, under: str = "", skip: tuple[str
                 damage.append(Damage(array, f"{len(lost)} chunk file(s) lost (first: {lost[0]})"))
     if read:
         lost_arrays = {d.array for d in damage}
+        limits = limits or {}
         for array in _arrays(root, under, skip):
-            if array in lost_arrays:
+            if array in lost_arrays or array in ignore:
                 continue
             try:
                 a = zarr.open_array(store=root, path=array, mode="r")
-                if a.ndim == 0 or a.shape[0] == 0:
+                if array in limits:
+                    axis, n = limits[array]
+                    np.asarray(a[(slice(None),) * int(axis) + (slice(0, int(n)),)])
+                elif a.ndim == 0 or a.shape[0] == 0:
                     np.asarray(a[...])
                 else:  # in blocks of whole chunks along the first axis, so that memory stays bounded
                     block = max(1, int(a.chunks[0])) * max(1, (1 << 24) // max(a.nbytes // a.shape[0], 1)
@@ -171,4 +186,88 @@ def verify(root, committed: dict | None = None, under: str = "", skip: tuple[str
                         np.asarray(a[i:i + block])
             except Exception as exc:  # a failed checksum, a cut chunk, unreadable metadata
                 damage.append(Damage(array, f"cannot be read back ({type(exc).__name__}: {exc})"))
+    return [d for d in damage if d.array not in ignore]
+
+
+def store_manifest(root) -> dict:
+    """The manifest of a run store's own arrays (the checkpoint groups left out)."""
+    return manifest(root, skip=STORE_SKIP)
+
+
+def _attrs(root, group: str = "") -> dict:
+    try:
+        with open(os.path.join(os.fspath(root), group, "zarr.json"), "rb") as f:
+            return dict(json.load(f).get("attributes") or {})
+    except (OSError, ValueError, AttributeError, TypeError):
+        return {}
+
+
+#: what a resume rewrites whole (the final arrays and states), so their damage does not stop it
+REWRITTEN = ("final_remnant", "final_error", "pulse_count", "final_converged")
+REWRITTEN_GROUPS = ("engine_state", "controller_state")
+
+
+def _rewritten(root) -> tuple[str, ...]:
+    extra = [a for g in REWRITTEN_GROUPS for a in _arrays(root, g)] if os.path.isdir(root) else []
+    return REWRITTEN + tuple(extra)
+
+
+def verify_checkpoint(root, group: str, read: bool = True) -> list[Damage]:
+    """What is wrong with checkpoint ``group`` (``checkpoint_a`` or ``checkpoint_b``) for a resume from it.
+
+    Its own arrays must match its manifest and read back; the store's arrays must still hold
+    every chunk file the checkpoint committed, and their rows up to the checkpoint (slots,
+    snapshots, trace samples) must read back. Rows beyond it, and the final arrays, are
+    rewritten by the resume, so their damage does not count.
+    """
+    root = os.fspath(root)
+    meta = _attrs(root, group)
+    m = meta.get("manifest")
+    if not isinstance(m, dict) or "seq" not in meta:
+        return [Damage(group, "the checkpoint is incomplete (no manifest)")]
+    damage = verify(root, m.get("group"), under=group, read=read)
+    rows, snaps, tl = int(meta.get("slots_written", 0)), int(meta.get("snapshots", 0)), meta.get("trace_len")
+    limits = {name: (0, rows) for name in ("slot", "pulsed_channel", "w", "measured", "true", "error",
+                                            "rms_error", "max_abs_error", "converged")}
+    limits.update({name: (0, snaps) for name in ("snapshot_slot", "remnant", "surface")})
+    if tl is not None:
+        limits.update({"time": (0, int(tl)), "trace_u": (1, int(tl)), "trace_y": (1, int(tl))})
+    ignore = _rewritten(root)
+    committed = m.get("store")
+    arrays = committed.get("arrays") if isinstance(committed, dict) else None
+    if not isinstance(arrays, dict) or manifest_digest(arrays) != committed.get("digest"):
+        damage.append(Damage(f"{group} (manifest)", "the recorded list of chunks does not match its digest"))
+        arrays = arrays if isinstance(arrays, dict) else {}
+    arrays = {k: v for k, v in arrays.items() if k not in ignore}
+    committed = {"arrays": arrays, "digest": manifest_digest(arrays)}
+    damage += verify(root, committed, skip=STORE_SKIP, read=read, limits=limits, ignore=ignore)
     return damage
+
+
+def verify_run_store(root, read: bool = True) -> list[Damage]:
+    """What is wrong in a run store, or ``[]`` (what ``remnant verify`` reports).
+
+    A finished store is checked against the manifest ``finish`` wrote; a running, failed or
+    interrupted store against its last checkpoint's (see :func:`verify_checkpoint`). With
+    ``read`` every array (every committed row) is read back, so a chunk whose CRC-32C fails is
+    found. A store that holds neither (killed before its first checkpoint) is only read back.
+    """
+    from .checkpoints import read_checkpoint_pointer
+
+    root = os.fspath(root)
+    attrs = _attrs(root)
+    try:
+        ptr = read_checkpoint_pointer(root)
+    except StoreError:
+        return [Damage("checkpoint", "the checkpoint pointer cannot be read")]
+    if ptr is not None:
+        name = ptr.get("group")
+        if name not in STORE_SKIP[:2] or not os.path.isdir(os.path.join(root, name)):
+            return [Damage(str(name), "the checkpoint the pointer names is missing")]
+        meta = _attrs(root, name)
+        if meta.get("seq") != ptr.get("seq"):
+            return [Damage(name, f"the checkpoint does not match its pointer (seq {meta.get('seq')} != "
+                                 f"{ptr.get('seq')})")]
+        return verify_checkpoint(root, name, read=read)
+    # a store of an earlier format (or killed before its first checkpoint) has no manifest: read only
+    return verify(root, attrs.get("manifest"), skip=STORE_SKIP, read=read)

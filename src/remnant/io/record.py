@@ -61,6 +61,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import time
 import warnings
 from datetime import UTC, datetime
 
@@ -76,6 +77,8 @@ from .checkpoints import load_checkpoint as _load_checkpoint
 from .checkpoints import read_checkpoint_pointer
 from .checkpoints import remove_partials as _remove_partials
 from .checkpoints import write_pointer as _write_pointer
+from .integrity import manifest as _manifest
+from .integrity import store_manifest as _store_manifest
 from .layout import FINAL, FORMAT, FORMAT_VERSION, SLOT_1D, SLOT_2D
 from .observers import SLOT_FIELDS_2D, NullObserver, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
 from .paths import check_store_target
@@ -142,6 +145,10 @@ class ZarrRecorder(NullObserver):
     checkpoint_every : int, optional
         Slots between checkpoints (taken at the first chunk boundary after that many slots).
         Default (None): after every chunk in which whole shards were written. 0: no checkpoints.
+    checkpoint_seconds : float, optional
+        Also checkpoint at the first chunk boundary after this many seconds of wall time since
+        the last checkpoint (the buffered rows go into the checkpoint), so that a resume continues
+        mid-run even when a shard holds the whole run. Default (None): by slots only.
 
     Errors raised here propagate to the run (the recorder is ``critical``).
     To continue a run that died, use :meth:`ZarrRecorder.resume_from` (``remnant resume``).
@@ -151,7 +158,7 @@ class ZarrRecorder(NullObserver):
 
     def __init__(self, path, overwrite: bool = False, shard_slots: int | None = None,
                  chunk_slots: int | None = None, channel_chunk: int | None = None,
-                 checkpoint_every: int | None = None):
+                 checkpoint_every: int | None = None, checkpoint_seconds: float | None = None):
         self.path = os.fspath(path)
         self.overwrite = bool(overwrite)
         if checkpoint_every is not None and (not isinstance(checkpoint_every, (int, np.integer))
@@ -159,6 +166,12 @@ class ZarrRecorder(NullObserver):
             raise InputError(f"ZarrRecorder checkpoint_every must be a non-negative integer, got "
                              f"{checkpoint_every!r}")
         self.checkpoint_every = None if checkpoint_every is None else int(checkpoint_every)
+        if checkpoint_seconds is not None and (isinstance(checkpoint_seconds, bool) or not isinstance(
+                checkpoint_seconds, (int, float, np.integer, np.floating)) or not checkpoint_seconds > 0):
+            raise InputError(f"ZarrRecorder checkpoint_seconds must be a positive number of seconds, got "
+                             f"{checkpoint_seconds!r}")
+        self.checkpoint_seconds = None if checkpoint_seconds is None else float(checkpoint_seconds)
+        self._ck_time = time.monotonic()
         self._resume = None  # the checkpoint being resumed from (resume_from)
         self._ck_seq = 0
         self._ck_slot = 0
@@ -239,15 +252,16 @@ class ZarrRecorder(NullObserver):
         cc = self.channel_chunk
         versions = dict(info.versions)
         versions.setdefault("zarr", zarr.__version__)
-        self._group = g = zarr.open_group(self.path, mode="w", zarr_format=3)
-        g.attrs.update(jsonable({
+        # the attributes go in the group's first and only metadata write (zarr's attrs.update
+        # rewrites zarr.json once per key: a Ctrl-C between two would leave half of them)
+        self._group = zarr.open_group(self.path, mode="w", zarr_format=3, attributes=jsonable({
             "format": FORMAT, "format_version": FORMAT_VERSION, "status": "running", "reason": "",
             "array_name": info.array_name, "array_toml": info.array_toml, "scenario": info.scenario,
             "seed": int(info.seed), "versions": versions, "channels": n, "drivers": d,
             "tau_s": float(info.tau_s), "started_at": utc_now(),
             "chunking": {"chunk_slots": self.chunk_slots, "shard_slots": self.shard_slots,
                          "channel_chunk": cc},
-            "checkpointing": {"every": self.checkpoint_every},
+            "checkpointing": {"every": self.checkpoint_every, "seconds": self.checkpoint_seconds},
         }))
         cs, ss = self.chunk_slots, self.shard_slots
         self._array("slot", (0,), "int64", ("slot",), (cs,), (ss,), fill=-1, doc="global slot index")
@@ -380,8 +394,8 @@ class ZarrRecorder(NullObserver):
                 for key, value in state.items():
                     dims = decl[key].dims if key in decl else ()
                     self._state_array(grp, key, np.asarray(value), n, cc, dims[1] if len(dims) > 1 else None)
-        g.attrs.update(jsonable({"summary": summary.scalars(), "slots_written": self._written,
-                                  "snapshots": self._snapshots, "finished_at": utc_now()}))
+        g.update_attributes(jsonable({"summary": summary.scalars(), "slots_written": self._written,
+                                      "snapshots": self._snapshots, "finished_at": utc_now()}))
         # every final array is written: the checkpoints go (a resume of a store killed from
         # here on only finalizes it), then the metadata is consolidated and the status set
         _drop_checkpoints(self.path, self._group)
@@ -395,8 +409,8 @@ class ZarrRecorder(NullObserver):
         self._array(key, a.shape, a.dtype.str if a.dtype.kind != "b" else "bool", dims,
                     (cc,) + a.shape[1:], fill=np.nan if a.dtype.kind == "f" else None, group=group, data=a)
 
-    def _end(self, status: str, reason: str) -> None:
-        """Consolidate once, then write the final status as the very last thing."""
+    def _end(self, status: str, reason: str, with_manifest: bool = True) -> None:
+        """Consolidate once, then write the final status (with the store's manifest) as the very last thing."""
         import zarr
 
         with warnings.catch_warnings():
@@ -404,7 +418,10 @@ class ZarrRecorder(NullObserver):
             # consolidate_metadata returns the group with the consolidated view; writing
             # attributes through the old handle would drop the consolidated metadata again.
             self._group = zarr.consolidate_metadata(self.path, zarr_format=3)
-        self._group.attrs.update({"status": status, "reason": reason})
+        final = {"status": status, "reason": reason}
+        if with_manifest:  # the chunk files of every array, so that `remnant verify` finds a lost one
+            final["manifest"] = _store_manifest(self.path)
+        self._group = self._group.update_attributes(final)  # one metadata write
         self.status = status
 
     def fail(self, reason: str) -> None:
@@ -416,11 +433,11 @@ class ZarrRecorder(NullObserver):
         except Exception as exc:  # the store may be what failed; still try to say so
             reason = f"{reason} (and buffered slots were lost: {exc})"
         try:
-            self._group.attrs.update({"finished_at": utc_now(), "slots_written": self._written,
-                                      "snapshots": self._snapshots})
-            self._end("failed", str(reason))
+            self._group.update_attributes({"finished_at": utc_now(), "slots_written": self._written,
+                                           "snapshots": self._snapshots})
+            self._end("failed", str(reason), with_manifest=False)
         except Exception:
-            self._group.attrs.update({"status": "failed", "reason": str(reason)})
+            self._group.update_attributes({"status": "failed", "reason": str(reason)})
             self.status = "failed"
 
     def close(self) -> None:
@@ -450,6 +467,8 @@ class ZarrRecorder(NullObserver):
             due = self._written != self._ck_written
         else:
             due = slot - self._ck_slot >= self.checkpoint_every
+        if self.checkpoint_seconds is not None and slot != self._ck_slot:
+            due = due or time.monotonic() - self._ck_time >= self.checkpoint_seconds
         if not (force or due):
             return False
         self._write_checkpoint(ck, slot)
@@ -482,14 +501,17 @@ class ZarrRecorder(NullObserver):
         traced = np.asarray(ck["traced"], dtype=np.int64)
         self._array("traced", traced.shape, "int64", ("trace_channel",), group=grp, data=traced)
         trace_len = int(g["time"].shape[0]) if self._traced is not None else None
+        # what this checkpoint committed: its own chunk files and the store's (verified on resume)
+        mf = {"group": _manifest(self.path, under=name), "store": _store_manifest(self.path)}
         # the attributes go last: a group whose seq matches the pointer is complete
         grp.attrs.put(jsonable({
             "seq": seq, "slot": slot, "slots_written": self._written, "pending": self._buffered,
             "snapshots": self._snapshots, "trace_len": trace_len, "next_snap": int(ck["next_snap"]),
             "chunk": int(ck["chunk"]), "snapshot_every": int(ck["snapshot_every"]), "fields": fields,
-            "written_at": utc_now()}))
+            "written_at": utc_now(), "manifest": mf}))
         _write_pointer(self.path, {"group": name, "seq": seq, "slot": slot})
         self._ck_seq, self._ck_slot, self._ck_written = seq, slot, self._written
+        self._ck_time = time.monotonic()
 
     def _ck_array(self, group, key, a, dims, chunks):
         dt = "bool" if a.dtype.kind == "b" else a.dtype.str
@@ -510,7 +532,7 @@ class ZarrRecorder(NullObserver):
         return out
 
     @classmethod
-    def resume_from(cls, path) -> ZarrRecorder:
+    def resume_from(cls, path, force: bool = False, checkpoint_seconds=...) -> ZarrRecorder:
         """A recorder that continues the run store at ``path`` from its last checkpoint.
 
         Its :attr:`resume_state` holds the checkpoint (``meta``, ``engine``, ``trace_engine``,
@@ -518,22 +540,46 @@ class ZarrRecorder(NullObserver):
         the slot, snapshot and trace arrays back to the checkpoint and restores the buffered
         rows. A store killed inside ``finish`` (final arrays written, checkpoints already gone)
         has :attr:`finalize_only` set: :meth:`finalize` just writes its final status.
-        ``ValueError`` for a complete store, a store with no checkpoint, or a torn pointer.
+
+        The checkpoint and the rows it committed are verified first
+        (:func:`remnant.io.integrity.verify_checkpoint`): a lost, cut or altered chunk raises
+        :class:`~remnant.io.integrity.StoreDamagedError` naming the array. With ``force`` a
+        store that reads ``complete`` but still holds a checkpoint is resumed, and a damaged
+        last checkpoint is passed over for the previous one when that one verifies.
+        ``checkpoint_seconds`` overrides the wall-time checkpoint interval the run stored.
+        ``InputError`` for a complete store, a store with no checkpoint, or a torn pointer.
         """
         import zarr
 
+        from .checkpoints import choose_checkpoint
+
         store = open_run(path)
-        if store.status == "complete":
-            raise InputError(f"run store {store.path} is complete: there is nothing to resume")
+        ptr = read_checkpoint_pointer(store.path)
+        if store.status == "complete" and not force:
+            hint = (f"; it still holds a checkpoint at slot {ptr.get('slot')}, so it did not end as a run ends: "
+                    f"`remnant resume --force {store.path}` continues it from there") if ptr else ""
+            raise InputError(f"run store {store.path} is complete: there is nothing to resume{hint}")
         ch = store.attrs.get("chunking", {})
-        every = store.attrs.get("checkpointing", {}).get("every")
+        cking = store.attrs.get("checkpointing", {})
+        every = cking.get("every")
+        seconds = cking.get("seconds") if checkpoint_seconds is ... else checkpoint_seconds
         rec = cls(path, overwrite=True, shard_slots=ch.get("shard_slots"), chunk_slots=ch.get("chunk_slots"),
-                  channel_chunk=ch.get("channel_chunk"), checkpoint_every=every)
+                  channel_chunk=ch.get("channel_chunk"), checkpoint_every=every, checkpoint_seconds=seconds)
         group = zarr.open_group(rec.path, mode="r", use_consolidated=False)
         rec.finalize_only = False
+        if ptr is not None:
+            choose_checkpoint(rec.path, force)  # verifies; may switch the pointer to the previous one
+        elif store.status == "complete":
+            raise InputError(f"run store {store.path} is complete and keeps no checkpoint to resume from: "
+                             f"run it again with `remnant run ... --overwrite`")
         ck = _load_checkpoint(rec.path, group)
         if ck is None:
             if store.summary is not None and "engine_state" in group:
+                from .integrity import StoreDamagedError, verify
+
+                damage = verify(rec.path, None, skip=_CK_GROUPS + ("checkpoint",))
+                if damage:
+                    raise StoreDamagedError(rec.path, damage, "run it again with `remnant run ... --overwrite`")
                 rec.finalize_only = True
                 rec.resume_state = None
                 return rec
@@ -558,7 +604,7 @@ class ZarrRecorder(NullObserver):
         self.chunk_slots, self.shard_slots = int(ch["chunk_slots"]), int(ch["shard_slots"])
         self.channel_chunk = int(ch["channel_chunk"])
         # status first, in one metadata write that also drops a stale consolidated view
-        for key in ("summary", "finished_at", "slots_written", "snapshots"):
+        for key in ("summary", "finished_at", "slots_written", "snapshots", "manifest"):
             attrs.pop(key, None)
         attrs.update(status="running", reason="")
         attrs["resumes"] = list(attrs.get("resumes", [])) + [{"slot": int(meta["slot"]), "at": utc_now()}]

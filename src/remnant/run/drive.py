@@ -144,7 +144,8 @@ def drive(run: Run, obs, chunk: int, snapshot_every: int, next_snap: int, progre
     return result
 
 
-def resume_run(path, observers=(), progress=None) -> ShapingResult | None:
+def resume_run(path, observers=(), progress=None, force: bool = False,
+               checkpoint_seconds=...) -> ShapingResult | None:
     """Continue the run store at ``path`` from its last checkpoint to the end of the run.
 
     The mirror is rebuilt from the stored array text and scenario, the plan re-made (it is
@@ -153,13 +154,17 @@ def resume_run(path, observers=(), progress=None) -> ShapingResult | None:
     appending to the store. The final store equals the one an uninterrupted run writes. Extra
     ``observers`` (a viewer) see the resumed part only. Returns the result, or None when the
     store had been killed inside ``finish`` and only needed its final status written.
+    The checkpoint is verified first (a damaged one raises
+    :class:`~remnant.io.integrity.StoreDamagedError`); ``force`` resumes a store marked complete
+    that still holds a checkpoint, or passes over a damaged last checkpoint for the previous one.
+    ``checkpoint_seconds`` overrides the stored wall-time checkpoint interval.
     ``ValueError`` when the store is complete, has no checkpoint, or does not match the rebuild.
     """
     from ..io.record import ZarrRecorder, open_run
 
     t0 = time.perf_counter()
     store = open_run(path)
-    rec = ZarrRecorder.resume_from(path)
+    rec = ZarrRecorder.resume_from(path, force=force, checkpoint_seconds=checkpoint_seconds)
     if rec.finalize_only:
         rec.finalize()
         return None

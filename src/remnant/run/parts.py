@@ -313,8 +313,9 @@ class SegmentedRecorder(ZarrRecorder):
                 g[name].append(values, axis=0)
         self._written = int(slots)
         self.snapshot(final)
-        g.attrs.update(jsonable({"summary": summary.scalars(), "slots_written": self._written,
-                                  "snapshots": self._snapshots, "finished_at": utc_now(), "distributed": extra}))
+        g.update_attributes(jsonable({"summary": summary.scalars(), "slots_written": self._written,
+                                      "snapshots": self._snapshots, "finished_at": utc_now(),
+                                      "distributed": extra}))
         self._end(summary.status, summary.reason or "")
 
     def close(self) -> None:

@@ -169,7 +169,7 @@ def test_resume_refuses_complete_missing_and_uncheckpointed_stores(spec, ref, tm
     path = tmp_path / "k.zarr"
     with pytest.raises(Killed):
         _run(spec, path, KilledRecorder, progress=_kill_after_chunks(6), checkpoint_every=0)
-    assert pointer(path) is None and root_attrs(path)["checkpointing"] == {"every": 0}
+    assert pointer(path) is None and root_attrs(path)["checkpointing"] == {"every": 0, "seconds": None}
     with pytest.raises(ValueError, match="no checkpoint"):
         resume_run(str(path))
 

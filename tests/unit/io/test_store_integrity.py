@@ -1,0 +1,153 @@
+"""Checked stores end to end: manifests at checkpoints and at the end, `remnant verify`, refusals, --force.
+
+One reference run and one run 'killed' mid-way (an exception no observer hears about, as a
+SIGKILL) of the small resume array; every damaged case works on a copy of the killed store.
+"""
+
+import json
+import os
+import shutil
+
+import pytest
+from click.testing import CliRunner
+
+from remnant.cli import cli
+from remnant.io.integrity import StoreDamagedError, verify_run_store
+from remnant.io.record import ZarrRecorder
+from remnant.mirror.arrayfile import load_array
+from remnant.shaping import resume_run, shape
+from resume_helpers import ARRAY_TOML, SEED, TARGET, assert_same_store, pointer, root_attrs
+
+
+class Killed(BaseException):
+    pass
+
+
+class KilledRecorder(ZarrRecorder):
+    def fail(self, reason):
+        pass
+
+    def close(self):
+        pass
+
+
+def _run(spec, path, rec_cls=ZarrRecorder, kill_after=None):
+    calls = []
+
+    def progress(run, block):
+        calls.append(1)
+        if len(calls) == kill_after:
+            raise Killed
+
+    rec = rec_cls(str(path), overwrite=True, chunk_slots=8, shard_slots=32)
+    return shape(spec, TARGET, seed=SEED, observer=rec, chunk=8, snapshot_every=40,
+                 progress=progress if kill_after else None)
+
+
+@pytest.fixture(scope="module")
+def stores(tmp_path_factory):
+    root = tmp_path_factory.mktemp("integrity")
+    (root / "array.toml").write_text(ARRAY_TOML)
+    spec = load_array(root / "array.toml")
+    ref, killed = root / "ref.zarr", root / "killed.zarr"
+    _run(spec, ref)
+    with pytest.raises(Killed):
+        _run(spec, killed, KilledRecorder, kill_after=14)
+    return str(ref), str(killed)
+
+
+def _copy(src, tmp_path, name="s.zarr"):
+    dst = str(tmp_path / name)
+    shutil.copytree(src, dst)
+    return dst
+
+
+def _chunk(store, array):
+    folder = os.path.join(store, array, "c")
+    for d, _, files in sorted(os.walk(folder)):
+        if files:
+            return os.path.join(d, sorted(files)[0])
+    raise AssertionError(f"{array} has no chunk file")
+
+
+def _damage(path, how):
+    b = bytearray(open(path, "rb").read())
+    if how == "delete":
+        os.remove(path)
+        return
+    if how == "truncate":
+        b = b[: len(b) // 2]
+    else:
+        b[len(b) // 2] ^= 0x04
+    open(path, "wb").write(bytes(b))
+
+
+def test_complete_store_keeps_a_manifest_and_verifies(stores):
+    ref, killed = stores
+    a = root_attrs(ref)
+    assert a["status"] == "complete" and set(a["manifest"]) == {"arrays", "digest"}
+    assert "error" in a["manifest"]["arrays"] and "engine_state/depth" in a["manifest"]["arrays"]
+    assert verify_run_store(ref) == [] and verify_run_store(killed) == []
+    ck = root_attrs(killed)  # the killed run's checkpoint records its own chunks and the store's
+    meta = json.load(open(os.path.join(killed, pointer(killed)["group"], "zarr.json")))["attributes"]
+    assert set(meta["manifest"]) == {"group", "store"} and ck["status"] == "running"
+    r = CliRunner().invoke(cli, ["verify", ref])
+    assert r.exit_code == 0 and "intact" in r.output, r.output
+
+
+@pytest.mark.parametrize("array,how", [("error", "delete"), ("error", "truncate"), ("rms_error", "flip")])
+def test_damaged_complete_store_is_named_by_verify_and_inspect(stores, tmp_path, array, how):
+    store = _copy(stores[0], tmp_path)
+    _damage(_chunk(store, array), how)
+    damage = verify_run_store(store)
+    assert [d.array for d in damage] == [array], damage
+    r = CliRunner().invoke(cli, ["verify", store])
+    assert r.exit_code == 2 and f"damaged: {array}: " in r.output, r.output
+    r = CliRunner().invoke(cli, ["inspect", store])
+    assert r.exit_code == 2 and array in r.output and "Traceback" not in r.output, r.output
+    r = CliRunner().invoke(cli, ["resume", store, "--force"])
+    assert r.exit_code == 2 and "no checkpoint" in r.output, r.output
+
+
+@pytest.mark.parametrize("array,how", [("engine/depth", "delete"), ("scheduler/w_next", "truncate"),
+                                       ("engine/stack", "flip")])
+def test_resume_refuses_a_damaged_checkpoint_naming_the_array(stores, tmp_path, array, how):
+    store = _copy(stores[1], tmp_path)
+    group = pointer(store)["group"]
+    _damage(_chunk(store, f"{group}/{array}"), how)
+    with pytest.raises(StoreDamagedError, match=f"{group}/{array}"):
+        resume_run(store)
+    r = CliRunner().invoke(cli, ["resume", store])
+    assert r.exit_code == 2 and f"{group}/{array}" in r.output and "--force" in r.output, r.output
+    assert root_attrs(store)["status"] == "running"  # nothing was written
+
+
+def test_resume_refuses_lost_committed_rows(stores, tmp_path):
+    store = _copy(stores[1], tmp_path)
+    os.remove(_chunk(store, "error"))  # a shard of rows the checkpoint had committed
+    r = CliRunner().invoke(cli, ["resume", store, "--force"])
+    assert r.exit_code == 2 and "error: 1 chunk file(s) lost" in r.output, r.output
+
+
+def test_force_resumes_from_the_previous_checkpoint_and_ends_equal(stores, tmp_path):
+    ref, killed = stores
+    store = _copy(killed, tmp_path)
+    ptr = pointer(store)
+    _damage(_chunk(store, f"{ptr['group']}/engine/depth"), "delete")
+    r = CliRunner().invoke(cli, ["resume", store, "--force", "--quiet"])
+    assert r.exit_code == 0, r.output
+    assert root_attrs(store)["resumes"][-1]["slot"] < ptr["slot"]  # the previous checkpoint
+    assert assert_same_store(ref, store) > 40
+
+
+def test_store_marked_complete_by_hand_is_recovered_with_force(stores, tmp_path):
+    ref, killed = stores
+    store = _copy(killed, tmp_path)
+    doc = json.load(open(os.path.join(store, "zarr.json")))
+    doc["attributes"]["status"] = "complete"
+    json.dump(doc, open(os.path.join(store, "zarr.json"), "w"))
+    r = CliRunner().invoke(cli, ["resume", store])
+    assert r.exit_code == 2 and "--force" in r.output, r.output
+    result = resume_run(store, force=True)
+    assert result is not None and root_attrs(store)["status"] == "complete"
+    assert_same_store(ref, store)

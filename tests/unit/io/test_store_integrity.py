@@ -45,10 +45,15 @@ def _run(spec, path, rec_cls=ZarrRecorder, kill_after=None):
 
 
 @pytest.fixture(scope="module")
-def stores(tmp_path_factory):
-    root = tmp_path_factory.mktemp("integrity")
+def spec(tmp_path_factory):
+    root = tmp_path_factory.mktemp("array")
     (root / "array.toml").write_text(ARRAY_TOML)
-    spec = load_array(root / "array.toml")
+    return load_array(root / "array.toml")
+
+
+@pytest.fixture(scope="module")
+def stores(spec, tmp_path_factory):
+    root = tmp_path_factory.mktemp("integrity")
     ref, killed = root / "ref.zarr", root / "killed.zarr"
     _run(spec, ref)
     with pytest.raises(Killed):
@@ -151,3 +156,29 @@ def test_store_marked_complete_by_hand_is_recovered_with_force(stores, tmp_path)
     result = resume_run(store, force=True)
     assert result is not None and root_attrs(store)["status"] == "complete"
     assert_same_store(ref, store)
+
+
+def test_wall_time_checkpoints_let_a_resume_continue_mid_run(spec, tmp_path):
+    """With the default chunking one shard holds the whole run: only wall-time checkpoints come mid-run."""
+    import time
+
+    ref, path = str(tmp_path / "ref.zarr"), str(tmp_path / "k.zarr")
+    shape(spec, TARGET, seed=SEED, observer=ZarrRecorder(ref), chunk=8, snapshot_every=40)
+    calls = []
+
+    def slow(run, block):
+        calls.append(1)
+        time.sleep(0.02)
+        if len(calls) == 20:
+            raise Killed
+
+    with pytest.raises(Killed):
+        shape(spec, TARGET, seed=SEED, observer=KilledRecorder(path, checkpoint_seconds=0.05), chunk=8,
+              snapshot_every=40, progress=slow)
+    ck = pointer(path)
+    assert root_attrs(path)["checkpointing"] == {"every": None, "seconds": 0.05}
+    assert 8 * 5 < ck["slot"] <= 20 * 8 + 1  # after slot 1: a wall-time checkpoint of buffered rows
+    assert 2 < ck["seq"] < 20  # every ~3 chunks, not after every one
+    result = resume_run(path)
+    assert result is not None and root_attrs(path)["resumes"][0]["slot"] == ck["slot"]
+    assert_same_store(ref, path)

@@ -82,6 +82,8 @@ from .integrity import store_manifest as _store_manifest
 from .layout import FINAL, FORMAT, FORMAT_VERSION, SLOT_1D, SLOT_2D
 from .observers import SLOT_FIELDS_2D, NullObserver, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
 from .paths import check_store_target
+from .provenance import changed as _changed
+from .provenance import provenance_of as _provenance_of
 from .reader import RunStore, open_run, read_controller_state, read_engine_state  # re-exported: the reader
 
 __all__ = ["ZarrRecorder", "RunStore", "open_run", "read_engine_state", "read_controller_state",
@@ -117,6 +119,12 @@ def _compressors():
     from .integrity import checksum_codec
 
     return (BloscCodec(cname="zstd", clevel=3, shuffle="shuffle"), checksum_codec())
+
+
+def _remnant_version() -> str:
+    from .. import __version__
+
+    return str(__version__)
 
 
 def default_chunk_slots(drivers: int) -> int:
@@ -254,7 +262,7 @@ class ZarrRecorder(NullObserver):
         versions.setdefault("zarr", zarr.__version__)
         # the attributes go in the group's first and only metadata write (zarr's attrs.update
         # rewrites zarr.json once per key: a Ctrl-C between two would leave half of them)
-        self._group = zarr.open_group(self.path, mode="w", zarr_format=3, attributes=jsonable({
+        attrs = jsonable({
             "format": FORMAT, "format_version": FORMAT_VERSION, "status": "running", "reason": "",
             "array_name": info.array_name, "array_toml": info.array_toml, "scenario": info.scenario,
             "seed": int(info.seed), "versions": versions, "channels": n, "drivers": d,
@@ -262,7 +270,9 @@ class ZarrRecorder(NullObserver):
             "chunking": {"chunk_slots": self.chunk_slots, "shard_slots": self.shard_slots,
                          "channel_chunk": cc},
             "checkpointing": {"every": self.checkpoint_every, "seconds": self.checkpoint_seconds},
-        }))
+        })
+        attrs["provenance"] = _provenance_of(attrs)  # what a resume checks the store against
+        self._group = zarr.open_group(self.path, mode="w", zarr_format=3, attributes=attrs)
         cs, ss = self.chunk_slots, self.shard_slots
         self._array("slot", (0,), "int64", ("slot",), (cs,), (ss,), fill=-1, doc="global slot index")
         for name, (_, dt, fill, units) in SLOT_2D.items():
@@ -554,6 +564,14 @@ class ZarrRecorder(NullObserver):
         from .checkpoints import choose_checkpoint
 
         store = open_run(path)
+        edited = _changed(store.attrs)
+        if edited:
+            raise InputError(f"cannot resume {store.path}: its {', '.join(edited)} changed since the run started "
+                             f"(the store's provenance digest no longer matches); run it again with `remnant run`")
+        old, new = store.versions.get("remnant"), _remnant_version()
+        if old and old != new:
+            warnings.warn(f"run store {store.path} was written by remnant {old}; it is resumed by remnant {new}, "
+                          f"so the resumed slots may differ from an uninterrupted run", stacklevel=2)
         ptr = read_checkpoint_pointer(store.path)
         if store.status == "complete" and not force:
             hint = (f"; it still holds a checkpoint at slot {ptr.get('slot')}, so it did not end as a run ends: "
@@ -607,7 +625,8 @@ class ZarrRecorder(NullObserver):
         for key in ("summary", "finished_at", "slots_written", "snapshots", "manifest"):
             attrs.pop(key, None)
         attrs.update(status="running", reason="")
-        attrs["resumes"] = list(attrs.get("resumes", [])) + [{"slot": int(meta["slot"]), "at": utc_now()}]
+        attrs["resumes"] = list(attrs.get("resumes", [])) + [{"slot": int(meta["slot"]), "at": utc_now(),
+                                                               "remnant": _remnant_version()}]
         g.attrs.put(jsonable(attrs))
         rows, snaps = int(meta["slots_written"]), int(meta["snapshots"])
         for name in ("slot",) + tuple(SLOT_2D) + tuple(SLOT_1D):

@@ -182,3 +182,36 @@ def test_wall_time_checkpoints_let_a_resume_continue_mid_run(spec, tmp_path):
     result = resume_run(path)
     assert result is not None and root_attrs(path)["resumes"][0]["slot"] == ck["slot"]
     assert_same_store(ref, path)
+
+
+def _edit(store, fn):
+    p = os.path.join(store, "zarr.json")
+    doc = json.load(open(p))
+    fn(doc["attributes"])
+    json.dump(doc, open(p, "w"))
+
+
+@pytest.mark.parametrize("edit,named", [
+    (lambda a: a.update(array_toml=a["array_toml"].replace("neighbour = 0.08", "neighbour = 0.09")),
+     "array text [crosstalk]"),
+    (lambda a: a.update(tau_s=0.002), "tau_s"),
+    (lambda a: a.update(array_toml=a["array_toml"].replace("tau_s = 0.001", "tau_s = 0.002")), "array text [pulse]"),
+    (lambda a: a["scenario"].update(seed=8), "scenario.seed"),
+    (lambda a: a.update(seed=8), "seed"),
+    (lambda a: a["scenario"].update(tol_nm=2.0), "scenario.tol_nm"),
+    (lambda a: a["scenario"].update(policy="worst-first"), "scenario.policy"),
+    (lambda a: a["scenario"].update(noise_nm=0.5), "scenario.noise_nm"),
+])
+def test_resume_refuses_an_edited_scenario_or_array_text(stores, tmp_path, edit, named):
+    store = _copy(stores[1], tmp_path)
+    _edit(store, edit)
+    r = CliRunner().invoke(cli, ["resume", store])
+    assert r.exit_code == 2 and f"its {named} changed" in r.output, r.output
+    assert len(r.output.strip().splitlines()) == 1
+
+
+def test_resume_warns_when_another_version_wrote_the_store(stores, tmp_path):
+    store = _copy(stores[1], tmp_path)
+    _edit(store, lambda a: a["versions"].update(remnant="0.0.1"))
+    with pytest.warns(UserWarning, match="written by remnant 0.0.1"):
+        ZarrRecorder.resume_from(store)

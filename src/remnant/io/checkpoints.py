@@ -14,7 +14,8 @@ import numpy as np
 from ..errors import StoreError
 
 __all__ = ["POINTER_GROUP", "POINTER", "CK_GROUPS", "CK_SECTIONS", "write_pointer", "read_checkpoint_pointer",
-           "load_checkpoint", "drop_checkpoints", "remove_partials", "choose_checkpoint"]
+           "load_checkpoint", "drop_checkpoints", "remove_partials", "choose_checkpoint", "staging_path",
+           "trash_path", "discard"]
 
 
 POINTER_GROUP = "checkpoint"  # a group whose attributes are the pointer {"group", "seq", "slot"}
@@ -41,10 +42,20 @@ def write_pointer(path: str, obj: dict) -> None:
     plain group, with the pointer as its attributes).
     """
     folder = os.path.join(path, POINTER_GROUP)
-    os.makedirs(folder, exist_ok=True)
+    doc = {"zarr_format": 3, "node_type": "group", "attributes": obj}
+    if not os.path.isdir(folder):  # the first one: built beside the store, renamed in whole
+        stage = staging_path(path)
+        discard(stage, trash_path(path))
+        os.makedirs(stage)
+        with open(os.path.join(stage, "zarr.json"), "w") as f:
+            json.dump(doc, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.rename(stage, folder)
+        _fsync_dir(path)
+        return
     final = os.path.join(path, POINTER)
     tmp = final + ".tmp"
-    doc = {"zarr_format": 3, "node_type": "group", "attributes": obj}
     with open(tmp, "w") as f:
         json.dump(doc, f)
         f.flush()
@@ -84,21 +95,47 @@ def load_checkpoint(path: str, group) -> dict | None:
     return out
 
 
-def drop_checkpoints(path: str, group) -> None:
-    """Remove the pointer (first: from then on there is no checkpoint), then both groups."""
+def staging_path(path: str) -> str:
+    """Where a checkpoint is built before it is renamed into the store (beside it: ``RUN.zarr.ckpt``)."""
+    return os.path.normpath(os.fspath(path)) + ".ckpt"
+
+
+def trash_path(path: str) -> str:
+    """Where a folder leaving a store goes before it is deleted (``RUN.zarr.trash``, beside it)."""
+    return os.path.normpath(os.fspath(path)) + ".trash"
+
+
+def discard(folder: str, trash: str) -> None:
+    """Delete ``folder`` (if any) by first renaming it to ``trash`` (one ``os.rename``), then removing that.
+
+    With ``trash`` beside the store, a kill during the removal leaves the half-deleted tree
+    there, never a folder inside the store that zarr would list as an unknown node.
+    """
     import shutil
 
+    if not os.path.lexists(folder):
+        return
+    shutil.rmtree(trash, ignore_errors=True)
+    os.rename(folder, trash)
+    shutil.rmtree(trash, ignore_errors=True)
+
+
+def drop_checkpoints(path: str, group=None) -> None:
+    """Remove the pointer (first: from then on there is no checkpoint), then both groups."""
     p = os.path.join(path, POINTER)
     if os.path.exists(p):
         os.remove(p)
-    shutil.rmtree(os.path.join(path, POINTER_GROUP), ignore_errors=True)
-    for name in CK_GROUPS:
-        if name in group:
-            del group[name]
+    for name in (POINTER_GROUP,) + CK_GROUPS:
+        discard(os.path.join(path, name), trash_path(path))
 
 
 def remove_partials(path: str) -> None:
-    """Delete the temporary files a killed writer left (zarr's ``*.partial``, the pointer's ``.tmp``)."""
+    """Delete the temporary files a killed writer left (zarr's ``*.partial``, the pointer's ``.tmp``,
+    a checkpoint being built or removed beside the store)."""
+    import shutil
+
+    for extra in (staging_path(path), trash_path(path)):
+        shutil.rmtree(extra, ignore_errors=True)
     for root, _, files in os.walk(path):
         for f in files:
             if f.endswith(".partial") or f == "zarr.json.tmp":

@@ -72,12 +72,16 @@ from ..declare import array_fields
 from ..errors import InputError
 from ..preisach.bank import BankState
 from .checkpoints import CK_GROUPS as _CK_GROUPS
+from .checkpoints import discard as _discard
 from .checkpoints import drop_checkpoints as _drop_checkpoints
 from .checkpoints import load_checkpoint as _load_checkpoint
 from .checkpoints import read_checkpoint_pointer
 from .checkpoints import remove_partials as _remove_partials
+from .checkpoints import staging_path as _staging_path
+from .checkpoints import trash_path as _trash_path
 from .checkpoints import write_pointer as _write_pointer
 from .integrity import manifest as _manifest
+from .integrity import manifest_digest as _manifest_digest
 from .integrity import store_manifest as _store_manifest
 from .layout import FINAL, FORMAT, FORMAT_VERSION, SLOT_1D, SLOT_2D
 from .observers import SLOT_FIELDS_2D, NullObserver, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
@@ -485,11 +489,17 @@ class ZarrRecorder(NullObserver):
         return True
 
     def _write_checkpoint(self, ck: dict, slot: int) -> None:
+        import zarr
+
         g, info = self._group, self._info
         n, d = int(info.channels), int(info.drivers)
         seq = self._ck_seq + 1
         name = _CK_GROUPS[seq % 2]  # never the group the pointer names
-        grp = g.create_group(name, overwrite=True)
+        # built whole in a staging folder beside the store, then renamed into place: inside the
+        # store a checkpoint group is always a complete Zarr group (never a folder zarr warns about)
+        stage = _staging_path(self.path)
+        _discard(stage, _trash_path(self.path))
+        grp = zarr.open_group(stage, mode="w", zarr_format=3)
         fields = {}
         for section in ("engine", "trace_engine", "scheduler"):
             sub = grp.create_group(section)
@@ -512,13 +522,16 @@ class ZarrRecorder(NullObserver):
         self._array("traced", traced.shape, "int64", ("trace_channel",), group=grp, data=traced)
         trace_len = int(g["time"].shape[0]) if self._traced is not None else None
         # what this checkpoint committed: its own chunk files and the store's (verified on resume)
-        mf = {"group": _manifest(self.path, under=name), "store": _store_manifest(self.path)}
+        own = {f"{name}/{a}": keys for a, keys in _manifest(stage)["arrays"].items()}
+        mf = {"group": {"arrays": own, "digest": _manifest_digest(own)}, "store": _store_manifest(self.path)}
         # the attributes go last: a group whose seq matches the pointer is complete
         grp.attrs.put(jsonable({
             "seq": seq, "slot": slot, "slots_written": self._written, "pending": self._buffered,
             "snapshots": self._snapshots, "trace_len": trace_len, "next_snap": int(ck["next_snap"]),
             "chunk": int(ck["chunk"]), "snapshot_every": int(ck["snapshot_every"]), "fields": fields,
             "written_at": utc_now(), "manifest": mf}))
+        _discard(os.path.join(self.path, name), _trash_path(self.path))  # the older one: renamed out, removed
+        os.rename(stage, os.path.join(self.path, name))
         _write_pointer(self.path, {"group": name, "seq": seq, "slot": slot})
         self._ck_seq, self._ck_slot, self._ck_written = seq, slot, self._written
         self._ck_time = time.monotonic()

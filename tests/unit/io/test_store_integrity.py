@@ -215,3 +215,43 @@ def test_resume_warns_when_another_version_wrote_the_store(stores, tmp_path):
     _edit(store, lambda a: a["versions"].update(remnant="0.0.1"))
     with pytest.warns(UserWarning, match="written by remnant 0.0.1"):
         ZarrRecorder.resume_from(store)
+
+
+def _list_everything(store):
+    import warnings
+
+    import xarray as xr
+    import zarr
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # "Object at checkpoint_a is not recognized ..." would raise
+        g = zarr.open_group(store, mode="r", use_consolidated=False)
+        members = dict(g.members(max_depth=None))
+        xr.open_datatree(store, engine="zarr", consolidated=False)
+    return members
+
+
+PER_CHECKPOINT = 5 + 5 + 9 + 9  # arrays of a checkpoint: engine, trace engine, scheduler, pending (about)
+
+
+def test_checkpoint_groups_are_zarr_groups_even_when_killed_mid_checkpoint(spec, stores, tmp_path, monkeypatch):
+    members = _list_everything(stores[1])
+    assert {"checkpoint", "checkpoint_a", "checkpoint_b", "checkpoint_a/engine/depth"} <= set(members)
+    path = str(tmp_path / "k.zarr")
+    calls = []
+    real = ZarrRecorder._ck_array
+
+    def dying(self, *a, **kw):  # killed while the 3rd checkpoint is half built
+        calls.append(1)
+        if len(calls) == 2 * PER_CHECKPOINT + 5:
+            raise Killed
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(KilledRecorder, "_ck_array", dying)
+    with pytest.raises(Killed):
+        _run(spec, path, KilledRecorder)
+    monkeypatch.undo()
+    assert os.path.isdir(path + ".ckpt") and pointer(path)["seq"] >= 1  # the half-built one is beside the store
+    _list_everything(path)
+    assert verify_run_store(path) == []
+    assert ZarrRecorder.resume_from(path).resume_state["meta"]["seq"] == pointer(path)["seq"]

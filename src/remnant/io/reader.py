@@ -159,16 +159,41 @@ class RunStore:
         consolidated = self.group.metadata.consolidated_metadata is not None
         return xr.open_zarr(self.path, consolidated=consolidated)
 
+    #: the root attributes every run store has from its start (written in one metadata write)
+    REQUIRED = ("status", "array_name", "channels", "drivers", "tau_s", "seed", "scenario", "chunking")
+
     def describe(self) -> dict:
-        """A JSON-able overview (what ``remnant inspect`` prints)."""
+        """A JSON-able overview (what ``remnant inspect`` prints).
+
+        A store in any state gets one: a run killed mid-write (slot arrays of unequal lengths)
+        is summarized up to its shortest slot array. A store that cannot be summarized (missing
+        attributes or arrays, unreadable chunks) raises :class:`~remnant.errors.StoreError` with
+        one line saying what is wrong.
+        """
+        missing = [k for k in self.REQUIRED if k not in self.attrs]
+        if missing:
+            raise StoreError(f"run store {self.path} lacks the attributes {', '.join(missing)} (its start was "
+                             f"interrupted or its zarr.json edited): run it again with `remnant run ... --overwrite`")
+        try:
+            return self._describe()
+        except StoreError:
+            raise
+        except Exception as exc:  # a damaged store can fail anywhere in zarr or its codecs: say so, in one line
+            raise StoreError(f"run store {self.path} cannot be summarized ({type(exc).__name__}: {exc}); "
+                             f"`remnant verify {self.path}` names the damaged arrays") from None
+
+    def _describe(self) -> dict:
         s = self.summary or {}
         out = {"path": self.path, "status": self.status, "reason": self.reason, "array": self.array_name,
                "channels": self.channels, "drivers": self.drivers, "tau_s": self.tau_s, "seed": self.seed,
-               "slots": self.n_slots, "snapshots": self.n_snapshots,
+               "slots": self.n_slots, "snapshots": self.n_snapshots,  # rows of `slot` (and `snapshot_slot`)
                "traced_channels": int(self.group["trace_channel"].shape[0]) if "trace_channel" in self.group else 0,
                "started_at": self.attrs.get("started_at"), "finished_at": self.attrs.get("finished_at")}
-        if self.n_slots:
-            last = self.n_slots - 1
+        # a run killed between two appends can leave the slot arrays of unequal lengths: the last
+        # row all of them hold
+        rows = min(int(self.group[k].shape[0]) for k in ("slot", "rms_error", "converged"))
+        if rows:
+            last = rows - 1
             out["last_slot"] = int(self.group["slot"][last])
             out["last_rms_error_nm"] = float(self.group["rms_error"][last])
             out["last_converged"] = int(self.group["converged"][last])

@@ -63,11 +63,12 @@ class RunStore:
 
     @property
     def n_slots(self) -> int:
-        return int(self.group["slot"].shape[0])
+        """Rows of the ``slot`` array (0 when a store interrupted at its start lacks it)."""
+        return int(self.group["slot"].shape[0]) if "slot" in self.group else 0
 
     @property
     def n_snapshots(self) -> int:
-        return int(self.group["snapshot_slot"].shape[0])
+        return int(self.group["snapshot_slot"].shape[0]) if "snapshot_slot" in self.group else 0
 
     def has(self, name: str) -> bool:
         return name in self.group
@@ -191,7 +192,7 @@ class RunStore:
                "started_at": self.attrs.get("started_at"), "finished_at": self.attrs.get("finished_at")}
         # a run killed between two appends can leave the slot arrays of unequal lengths: the last
         # row all of them hold
-        rows = min(int(self.group[k].shape[0]) for k in ("slot", "rms_error", "converged"))
+        rows = min(int(self.group[k].shape[0]) if k in self.group else 0 for k in ("slot", "rms_error", "converged"))
         if rows:
             last = rows - 1
             out["last_slot"] = int(self.group["slot"][last])

@@ -277,6 +277,7 @@ class ZarrRecorder(NullObserver):
         })
         attrs["provenance"] = _provenance_of(attrs)  # what a resume checks the store against
         self._group = zarr.open_group(self.path, mode="w", zarr_format=3, attributes=attrs)
+        self._info, self.status = info, "running"  # from here on fail() can mark the store failed
         cs, ss = self.chunk_slots, self.shard_slots
         self._array("slot", (0,), "int64", ("slot",), (cs,), (ss,), fill=-1, doc="global slot index")
         for name, (_, dt, fill, units) in SLOT_2D.items():

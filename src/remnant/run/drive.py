@@ -94,8 +94,12 @@ def shape(spec: ArraySpec, target: str, seed: int = 0, observer=None, chunk: int
     run.timing.update(build_s=t1 - t0, plan_s=time.perf_counter() - t1)
     obs = observer
     if obs is not None:
-        obs.start(run_info(run, scenario_of(spec, target, seed)))
-        obs.snapshot(Snapshot(slot=0, remnant=bank.output, surface=mirror.grid.image(mirror.surface(bank.output))))
+        try:  # an interruption while the store is created marks it failed, as one in the loop does
+            obs.start(run_info(run, scenario_of(spec, target, seed)))
+            obs.snapshot(Snapshot(slot=0, remnant=bank.output, surface=mirror.grid.image(mirror.surface(bank.output))))
+        except BaseException as exc:
+            _fail(obs, exc)
+            raise
     return drive(run, obs, chunk, snapshot_every, snapshot_every, progress, t0, first_checkpoint=True)
 
 
@@ -132,16 +136,23 @@ def drive(run: Run, obs, chunk: int, snapshot_every: int, next_snap: int, progre
             obs.snapshot(Snapshot(slot=result.slots, remnant=result.remnant, surface=result.surface))
             obs.finish(run_summary(run, result))
     except BaseException as exc:
-        if obs is not None and hasattr(obs, "fail"):
-            if isinstance(exc, KeyboardInterrupt):
-                from .._signals import signal_name
-
-                reason = f"interrupted ({signal_name(getattr(exc, 'signum', 2))})"
-            else:
-                reason = f"{type(exc).__name__}: {exc}"
-            obs.fail(reason)
+        if obs is not None:
+            _fail(obs, exc)
         raise
     return result
+
+
+def _fail(obs, exc: BaseException) -> None:
+    """Tell the observers the run failed, with the signal's name for an interruption."""
+    if not hasattr(obs, "fail"):
+        return
+    if isinstance(exc, KeyboardInterrupt):
+        from .._signals import signal_name
+
+        reason = f"interrupted ({signal_name(getattr(exc, 'signum', 2))})"
+    else:
+        reason = f"{type(exc).__name__}: {exc}"
+    obs.fail(reason)
 
 
 def resume_run(path, observers=(), progress=None, force: bool = False,

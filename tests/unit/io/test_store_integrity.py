@@ -255,3 +255,27 @@ def test_checkpoint_groups_are_zarr_groups_even_when_killed_mid_checkpoint(spec,
     _list_everything(path)
     assert verify_run_store(path) == []
     assert ZarrRecorder.resume_from(path).resume_state["meta"]["seq"] == pointer(path)["seq"]
+
+
+def test_ctrl_c_during_store_creation_leaves_whole_attributes_and_status_failed(tmp_path, monkeypatch):
+    (tmp_path / "array.toml").write_text(ARRAY_TOML)
+    store = str(tmp_path / "s.zarr")
+    real, calls = ZarrRecorder._array, []
+
+    def interrupted(self, *a, **kw):  # Ctrl-C while the arrays of the new store are being created
+        calls.append(1)
+        if len(calls) == 6:
+            raise KeyboardInterrupt
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(ZarrRecorder, "_array", interrupted)
+    r = CliRunner().invoke(cli, ["run", str(tmp_path / "array.toml"), "--target", TARGET, "--out", store, "--quiet"])
+    monkeypatch.undo()
+    assert r.exit_code == 130 and "marked failed" in r.output, r.output
+    a = root_attrs(store)
+    assert a["status"] == "failed" and a["reason"] == "interrupted (SIGINT)", a
+    from remnant.io.reader import RunStore
+
+    assert set(RunStore.REQUIRED) <= set(a) and "provenance" in a
+    r = CliRunner().invoke(cli, ["inspect", store])
+    assert r.exit_code == 0 and "failed" in r.output, r.output

@@ -360,6 +360,8 @@ def _run_local(spec, target, seed, clamp, traced, out_path, no_store, overwrite,
             except KeyboardInterrupt as exc:
                 progress.close()
                 raise _interrupted(exc, store) from None
+            except OSError as exc:  # a full disk, an I/O error: one line, the store marked failed
+                raise _os_error(exc, store) from None
             finally:
                 progress.close()
 
@@ -391,6 +393,21 @@ def _interrupted(exc: KeyboardInterrupt, store) -> Interrupted:
     if store:
         return Interrupted(f"{sig}; the store {store} is marked failed; continue it with `remnant resume {store}`")
     return Interrupted(sig)
+
+
+def _os_error(exc: OSError, store) -> UserError:
+    """An environment error during a run (ENOSPC, EIO, ...): what happened, the store's state, what to do."""
+    if not store:
+        return UserError(str(exc))
+    from ..io.checkpoints import read_checkpoint_pointer
+
+    try:
+        resumable = read_checkpoint_pointer(store) is not None
+    except (OSError, ValueError):
+        resumable = False
+    then = (f"once that is mended (space freed, device back) continue it with `remnant resume {store}`" if resumable
+            else "it stopped before its first checkpoint: run it again once that is mended")
+    return UserError(f"the run stopped: {exc}; the store {store} is marked failed; {then}")
 
 
 def _run_dask(spec, target, seed, clamp, address, segments_per_task, out_path, overwrite):
@@ -779,6 +796,8 @@ def resume_cmd(store, as_json, quiet, force, checkpoint_every):
     except KeyboardInterrupt as exc:
         progress.close()
         raise _interrupted(exc, store) from None
+    except OSError as exc:
+        raise _os_error(exc, store) from None
     finally:
         progress.close()
     if result is None:

@@ -93,6 +93,7 @@ from .reader import RunStore, open_run, read_controller_state, read_engine_state
 __all__ = ["ZarrRecorder", "RunStore", "open_run", "read_engine_state", "read_controller_state",
            "read_checkpoint_pointer", "FORMAT", "FORMAT_VERSION"]
 
+_RESERVE_BYTES = 256 * 1024  # kept beside the store while it is written, freed to record a failure on a full disk
 _CHUNK_BYTES = 512 * 1024  # target size of one per-slot chunk (uncompressed)
 _CHUNKS_PER_SHARD = 8
 
@@ -123,6 +124,26 @@ def _compressors():
     from .integrity import checksum_codec
 
     return (BloscCodec(cname="zstd", clevel=3, shuffle="shuffle"), checksum_codec())
+
+
+def reserve_path(path) -> str:
+    """The spare file beside a store being written (``RUN.zarr.reserve``): room to record a failure."""
+    return os.path.normpath(os.fspath(path)) + ".reserve"
+
+
+def _make_reserve(path) -> None:
+    try:
+        with open(reserve_path(path), "wb") as f:
+            f.write(b"\0" * _RESERVE_BYTES)
+    except OSError:  # no room even for that: the run will find out on its first write
+        _drop_reserve(path)
+
+
+def _drop_reserve(path) -> None:
+    try:
+        os.remove(reserve_path(path))
+    except OSError:
+        pass
 
 
 def _remnant_version() -> str:
@@ -278,6 +299,7 @@ class ZarrRecorder(NullObserver):
         attrs["provenance"] = _provenance_of(attrs)  # what a resume checks the store against
         self._group = zarr.open_group(self.path, mode="w", zarr_format=3, attributes=attrs)
         self._info, self.status = info, "running"  # from here on fail() can mark the store failed
+        _make_reserve(self.path)
         cs, ss = self.chunk_slots, self.shard_slots
         self._array("slot", (0,), "int64", ("slot",), (cs,), (ss,), fill=-1, doc="global slot index")
         for name, (_, dt, fill, units) in SLOT_2D.items():
@@ -430,6 +452,8 @@ class ZarrRecorder(NullObserver):
 
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*[Cc]onsolidated metadata.*")
+            # an array folder a full disk left without its metadata (a failed run's; verify names it)
+            warnings.filterwarnings("ignore", message=".*not recognized as a component of a Zarr hierarchy.*")
             # consolidate_metadata returns the group with the consolidated view; writing
             # attributes through the old handle would drop the consolidated metadata again.
             self._group = zarr.consolidate_metadata(self.path, zarr_format=3)
@@ -438,30 +462,67 @@ class ZarrRecorder(NullObserver):
             final["manifest"] = _store_manifest(self.path)
         self._group = self._group.update_attributes(final)  # one metadata write
         self.status = status
+        _drop_reserve(self.path)
 
     def fail(self, reason: str) -> None:
-        """Mark the run failed (after writing what is buffered). Safe to call at any point."""
+        """Mark the run failed (then write what is buffered). Safe to call at any point; never raises.
+
+        The status goes first, in one small metadata write, so that even a full disk (where the
+        buffered rows can no longer be written) leaves the store ``failed`` with the reason. When
+        that write itself finds no space, what the resume does not need is removed first (a
+        checkpoint being built, the older checkpoint, temporary files) and the write is retried.
+        """
         if self._group is None or self.status != "running":
             return
+        reason = str(reason)
+        mark = {"status": "failed", "reason": reason, "finished_at": utc_now()}
+        try:
+            self._group.update_attributes(mark)
+        except OSError:
+            self._free_space()
+            try:
+                self._group.update_attributes(mark)
+            except OSError:
+                pass
+        self.status = "failed"
         try:
             self._flush_slots(whole_shards_only=False)
-        except Exception as exc:  # the store may be what failed; still try to say so
+        except Exception as exc:  # the store may be what failed
             reason = f"{reason} (and buffered slots were lost: {exc})"
         try:
-            self._group.update_attributes({"finished_at": utc_now(), "slots_written": self._written,
-                                           "snapshots": self._snapshots})
-            self._end("failed", str(reason), with_manifest=False)
+            self._group.update_attributes({"slots_written": self._written, "snapshots": self._snapshots})
+            self._end("failed", reason, with_manifest=False)
         except Exception:
-            self._group.update_attributes({"status": "failed", "reason": str(reason)})
+            try:
+                self._group.update_attributes({"status": "failed", "reason": reason})
+            except Exception:
+                pass
             self.status = "failed"
+        _drop_reserve(self.path)
+
+    def _free_space(self) -> None:
+        """Remove what a resume does not need: temporary files, a half-built and the older checkpoint."""
+        _drop_reserve(self.path)
+        try:
+            _remove_partials(self.path)
+            ptr = read_checkpoint_pointer(self.path)
+            if ptr is not None and ptr.get("group") in _CK_GROUPS:
+                other = _CK_GROUPS[1 - _CK_GROUPS.index(ptr["group"])]
+                _discard(os.path.join(self.path, other), _trash_path(self.path))
+        except Exception:
+            pass
 
     def close(self) -> None:
         """Write what is buffered. A store closed without ``finish`` stays ``running``."""
         if self.closed:
             return
         self.closed = True
-        if self._group is not None and self.status == "running":
-            self._flush_slots(whole_shards_only=False)
+        try:
+            if self._group is not None and self.status == "running":
+                self._flush_slots(whole_shards_only=False)
+        finally:
+            if self._group is not None:
+                _drop_reserve(self.path)
 
     # -- checkpoints and resume -----------------------------------------------------------------
     def checkpoint(self, ck: dict, force: bool = False) -> bool:
@@ -672,6 +733,7 @@ class ZarrRecorder(NullObserver):
         self._group, self._info = g, info
         self._resume = None
         self.status = "running"
+        _make_reserve(self.path)
 
     def finalize(self) -> str:
         """Finish a store killed inside ``finish`` (see :meth:`resume_from`); return its status."""

@@ -477,7 +477,7 @@ def _cold_cache_note() -> None:
 @click.option("--dask", "dask_address", default=None, metavar="local:N|tcp://HOST:PORT",
               help="Run the segments as Dask tasks: a LocalCluster of N worker processes, or an existing "
                    "scheduler. The result equals the single-process run bit for bit.")
-@click.option("--checkpoint-every", "checkpoint_every", type=click.FloatRange(min=0, min_open=True), default=1.0,
+@click.option("--checkpoint-every", "checkpoint_every", type=click.FloatRange(min=0, min_open=True), default=2.0,
               show_default=True, metavar="SECONDS",
               help="Checkpoint the store at the first chunk boundary after this much wall time (and after "
                    "every written shard), so `remnant resume` continues from there.")
@@ -485,7 +485,7 @@ def _cold_cache_note() -> None:
               help="With --dask: segments per task  [default: about two tasks per worker]")
 def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, connect, rule, policy, tol, max_pulses,
             seed, clamp, dead, fail_driver, dropout, outliers, noise, trace, as_json, quiet, dask_address=None,
-            segments_per_task=None, checkpoint_every=1.0):
+            segments_per_task=None, checkpoint_every=2.0):
     """Shape a mirror: reset, solve remnant targets, multiplexed recursive control.
 
     With no ARRAY it runs the embedded default, dm-32x32 with a defocus

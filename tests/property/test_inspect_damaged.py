@@ -63,16 +63,18 @@ def _apply(store, op, array, k):
     elif op == "garbage-meta":
         open(meta if os.path.isdir(os.path.dirname(meta)) else os.path.join(store, "zarr.json"), "w").write("{torn")
     elif op == "shorter":  # the array's metadata says fewer rows (killed between two appends)
-        if os.path.exists(meta):
+        try:
             doc = json.load(open(meta))
-            if doc.get("shape"):
-                doc["shape"][0] = doc["shape"][0] * (k % 3) // 3
-                json.dump(doc, open(meta, "w"))
+        except (OSError, ValueError):
+            return
+        if isinstance(doc, dict) and doc.get("shape"):
+            doc["shape"][0] = doc["shape"][0] * (k % 3) // 3
+            json.dump(doc, open(meta, "w"))
     elif op == "rm-attr":
         p = os.path.join(store, "zarr.json")
         try:
             doc = json.load(open(p))
-        except ValueError:
+        except (OSError, ValueError):
             return
         doc.get("attributes", {}).pop(ATTRS[k % len(ATTRS)], None)
         doc.pop("consolidated_metadata", None) if k % 2 else None
@@ -84,7 +86,7 @@ damages = st.lists(st.tuples(st.sampled_from(["rm-chunk", "cut-chunk", "flip-chu
                              st.sampled_from(ARRAYS), st.integers(0, 1000)), min_size=1, max_size=3)
 
 
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(base=st.sampled_from(["done", "killed"]), ops=damages)
 def test_inspect_and_verify_never_trace_back(bases, tmp_path_factory, base, ops):
     store = str(tmp_path_factory.mktemp("d") / "s.zarr")

@@ -31,7 +31,7 @@ class KilledRecorder(ZarrRecorder):
         pass
 
 
-def _run(spec, path, rec_cls=ZarrRecorder, kill_after=None):
+def _run(spec, path, rec_cls=ZarrRecorder, kill_after=None, **kw):
     calls = []
 
     def progress(run, block):
@@ -39,7 +39,7 @@ def _run(spec, path, rec_cls=ZarrRecorder, kill_after=None):
         if len(calls) == kill_after:
             raise Killed
 
-    rec = rec_cls(str(path), overwrite=True, chunk_slots=8, shard_slots=32)
+    rec = rec_cls(str(path), overwrite=True, chunk_slots=8, shard_slots=32, **kw)
     return shape(spec, TARGET, seed=SEED, observer=rec, chunk=8, snapshot_every=40,
                  progress=progress if kill_after else None)
 
@@ -55,9 +55,9 @@ def spec(tmp_path_factory):
 def stores(spec, tmp_path_factory):
     root = tmp_path_factory.mktemp("integrity")
     ref, killed = root / "ref.zarr", root / "killed.zarr"
-    _run(spec, ref)
-    with pytest.raises(Killed):
-        _run(spec, killed, KilledRecorder, kill_after=14)
+    _run(spec, ref, checkpoint_every=0)  # the same store; no checkpoints, a faster test
+    with pytest.raises(Killed):  # checkpoints every 64 slots (8 chunks): the last at slot 193
+        _run(spec, killed, KilledRecorder, kill_after=26, checkpoint_every=64)  # of ~35 chunks: short resumes
     return str(ref), str(killed)
 
 
@@ -158,28 +158,38 @@ def test_store_marked_complete_by_hand_is_recovered_with_force(stores, tmp_path)
     assert_same_store(ref, store)
 
 
-def test_wall_time_checkpoints_let_a_resume_continue_mid_run(spec, tmp_path):
-    """With the default chunking one shard holds the whole run: only wall-time checkpoints come mid-run."""
-    import time
+def test_wall_time_checkpoints_let_a_resume_continue_mid_run(spec, tmp_path, monkeypatch):
+    """With the default chunking one shard holds the whole run: only wall-time checkpoints come mid-run.
+
+    The recorder's clock is a fake one that every chunk advances by 0.02 s: a checkpoint every 0.05 s
+    is then due after every third chunk, whatever the machine's load.
+    """
+    import types
+
+    from remnant.io import record
 
     ref, path = str(tmp_path / "ref.zarr"), str(tmp_path / "k.zarr")
     shape(spec, TARGET, seed=SEED, observer=ZarrRecorder(ref), chunk=8, snapshot_every=40)
+    clock = [0.0]
+    monkeypatch.setattr(record, "time", types.SimpleNamespace(monotonic=lambda: clock[0]))
     calls = []
 
-    def slow(run, block):
+    def tick(run, block):
         calls.append(1)
-        time.sleep(0.02)
-        if len(calls) == 20:
+        clock[0] += 0.02
+        if len(calls) == 12:
             raise Killed
 
     with pytest.raises(Killed):
         shape(spec, TARGET, seed=SEED, observer=KilledRecorder(path, checkpoint_seconds=0.05), chunk=8,
-              snapshot_every=40, progress=slow)
+              snapshot_every=40, progress=tick)
+    monkeypatch.undo()
     ck = pointer(path)
     assert root_attrs(path)["checkpointing"] == {"every": None, "seconds": 0.05}
-    assert 8 * 5 < ck["slot"] <= 20 * 8 + 1  # after slot 1: a wall-time checkpoint of buffered rows
-    assert 2 < ck["seq"] < 20  # every ~3 chunks, not after every one
-    result = resume_run(path)
+    # slot 1, then after chunks 4, 7 and 10 (a chunk's checkpoint is offered before its tick)
+    assert ck["seq"] == 4
+    assert ck["slot"] == 8 * 10 + 1  # mid-run, with the buffered rows of a partial shard inside
+    result = resume_run(path, checkpoint_seconds=None)  # (no more checkpoints: a shorter test)
     assert result is not None and root_attrs(path)["resumes"][0]["slot"] == ck["slot"]
     assert_same_store(ref, path)
 

@@ -565,12 +565,17 @@ def _check_writable(path) -> None:
 @cli.command("inspect")
 @click.argument("store", type=click.Path())
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of the table.")
-def inspect_cmd(store, as_json):
+@click.option("--no-read", "no_read", is_flag=True,
+              help="Check only that every committed chunk file is there, without reading the store back "
+                   "(for a big store; `remnant verify` reads it all).")
+def inspect_cmd(store, as_json, no_read=False):
     """Summarize a run store (RUN.zarr): status, array, sizes, convergence, residual.
 
     \b
     Status is 'running' for a run that is going on or died without finishing,
-    'complete' or 'failed' (with the reason) once it ended.
+    'complete' or 'failed' (with the reason) once it ended. The store is
+    verified first (as `remnant verify` does): a damaged one is refused with
+    exit 2, naming the damaged arrays.
     Examples:
       remnant inspect run.zarr
       remnant inspect run.zarr --json
@@ -579,7 +584,7 @@ def inspect_cmd(store, as_json):
     from ..io.record import open_run
 
     st = open_run(store)
-    damage = verify_run_store(st.path)
+    damage = verify_run_store(st.path, read=not no_read)
     if damage:
         raise StoreDamagedError(st.path, damage, f"`remnant verify {store}` lists every damaged array")
     info = st.describe()

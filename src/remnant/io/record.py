@@ -27,10 +27,15 @@ blocks are buffered in memory and written as whole shards (the last, partial sha
 Channel-dim arrays are chunked by ``channel_chunk`` (no sharding), so a process that owns a
 range of whole ``channel_chunk`` blocks can write it without corrupting its neighbours.
 
-Lifecycle: ``start`` writes status ``running``; ``finish`` flushes everything, writes the final
-arrays, consolidates the metadata once, and only then writes status ``complete`` (or ``failed``
-if the summary says so). ``fail(reason)`` (or an exception in a ``with`` block) writes ``failed``.
-A store whose run died before ``finish`` reads ``running``.
+Lifecycle: ``start`` writes the root attributes whole, in the group's first metadata write
+(status ``running``, and ``provenance``: digests of the array text, scenario, seed, tau_s and
+sizes, which a resume checks, see :mod:`.provenance`); ``finish`` flushes everything, writes the
+final arrays, consolidates the metadata once, and only then writes status ``complete`` (or
+``failed`` if the summary says so) together with ``manifest``, the chunk files of every array
+(:mod:`.integrity`). ``fail(reason)`` (or an exception in a ``with`` block) writes ``failed`` first,
+then what is buffered; while the store is written a spare file ``RUN.zarr.reserve`` beside it
+keeps room to record that on a full disk. A store whose run died before ``finish`` reads
+``running``. Every array carries a CRC-32C after each chunk.
 
 Checkpoints (crash safety and resume): while the run goes, the recorder commits its progress
 in steps. A checkpoint holds everything a resume needs at one chunk boundary (slot ``S``, the
@@ -42,18 +47,22 @@ in its attributes the lengths of the slot, snapshot and trace arrays at that mom
 loop's position (``next_snap``, ``chunk``, ``snapshot_every``)::
 
       checkpoint_a/, checkpoint_b/   alternating; attributes seq, slot, slots_written, snapshots,
-                                     trace_len, next_snap, chunk, snapshot_every, written_at
+                                     trace_len, next_snap, chunk, snapshot_every, written_at, and
+                                     manifest {group, store}: the chunk files it and the store held
       checkpoint/                    the pointer: a group whose attributes are {"group", "seq", "slot"},
                                      its zarr.json written by tmp file + fsync + os.replace
 
-Checkpoint ``k`` is written into the group the pointer does not name (cleared first), its
-attributes last, and only then does the pointer switch to it (one ``os.replace``), so a SIGKILL
+Checkpoint ``k`` is built whole in ``RUN.zarr.ckpt`` beside the store (its attributes last),
+the group the pointer does not name is renamed out (``RUN.zarr.trash``) and removed, the new one
+renamed in, and only then does the pointer switch to it (one ``os.replace``), so a SIGKILL
 at any moment leaves the pointer naming a complete checkpoint. Committed slot, snapshot and trace
 rows are never rewritten (appends only add rows beyond them; zarr's LocalStore writes every file
 through a temporary file and a rename), so the store up to the checkpoint's lengths stays
 consistent with it; :meth:`ZarrRecorder.resume_from` cuts whatever lies beyond. One checkpoint is
 taken at the start, then one after every chunk in which whole shards were written (or every
-``checkpoint_every`` slots). ``finish`` removes the checkpoints before the final status.
+``checkpoint_every`` slots), and one at the first chunk boundary after ``checkpoint_seconds`` of
+wall time. ``finish`` removes the checkpoints before the final status. :meth:`resume_from`
+verifies the checkpoint against its manifest first.
 """
 
 from __future__ import annotations

@@ -289,3 +289,12 @@ def test_ctrl_c_during_store_creation_leaves_whole_attributes_and_status_failed(
     assert set(RunStore.REQUIRED) <= set(a) and "provenance" in a
     r = CliRunner().invoke(cli, ["inspect", store])
     assert r.exit_code == 0 and "failed" in r.output, r.output
+
+
+def test_inspect_no_read_checks_the_manifest_only(stores, tmp_path):
+    store = _copy(stores[0], tmp_path)
+    _damage(_chunk(store, "rms_error"), "flip")  # found only by reading back
+    assert CliRunner().invoke(cli, ["inspect", store, "--no-read"]).exit_code == 0
+    os.remove(_chunk(store, "error"))  # found by the manifest
+    r = CliRunner().invoke(cli, ["inspect", store, "--no-read"])
+    assert r.exit_code == 2 and "error: 1 chunk file(s) lost" in r.output, r.output

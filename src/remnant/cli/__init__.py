@@ -581,13 +581,17 @@ def inspect_cmd(store, as_json, no_read=False):
       remnant inspect run.zarr --json
     """
     from ..io.integrity import StoreDamagedError, verify_run_store
+    from ..io.lock import active_writer
     from ..io.record import open_run
 
     st = open_run(store)
-    damage = verify_run_store(st.path, read=not no_read)
+    writer = active_writer(st.path)  # a run writing it now: its files change under a check, so none is made
+    damage = [] if writer else verify_run_store(st.path, read=not no_read)
     if damage:
         raise StoreDamagedError(st.path, damage, f"`remnant verify {store}` lists every damaged array")
     info = st.describe()
+    if writer:
+        info["verified"] = f"no: being written by pid {writer.get('pid')} on {writer.get('host')}"
     if as_json:
         _dump_json(info)
         return
@@ -602,7 +606,7 @@ def inspect_cmd(store, as_json, no_read=False):
                 ("re-entries", "reentries"), ("unreachable", "unreachable"),
                 ("last slot", "last_slot"), ("RMS after last slot [nm]", "last_rms_error_nm"),
                 ("converged after last slot", "last_converged"), ("checkpoint at slot", "checkpoint_slot"),
-                ("started", "started_at"), ("finished", "finished_at")]
+                ("started", "started_at"), ("finished", "finished_at"), ("verified", "verified")]
     rows += [(label, info[key]) for label, key in optional if info.get(key) is not None]
     rows += [("scenario", info["scenario"]), ("versions", info["versions"])]
     width = max(len(label) for label, _ in rows)
@@ -741,9 +745,14 @@ def verify_cmd(store, as_json):
     import time
 
     from ..io.integrity import verify_run_store
+    from ..io.lock import active_writer
     from ..io.record import open_run
 
     st = open_run(store)
+    writer = active_writer(st.path)
+    if writer:
+        raise UserError(f"run store {store} is being written by pid {writer.get('pid')} on {writer.get('host')} "
+                        f"(since {writer.get('started_at')}): verify it once that run has ended")
     t0 = time.perf_counter()
     damage = verify_run_store(st.path)
     wall = time.perf_counter() - t0

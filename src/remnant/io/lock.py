@@ -68,6 +68,32 @@ def _read_holder(fd: int) -> dict:
         return {}
 
 
+def active_writer(store_path) -> dict | None:
+    """The holder ``{"pid", "host", "started_at", "command"}`` of a store's lock while it is alive, else None.
+
+    Reads the lock file only (it never takes the lock, so it cannot make a starting run fail):
+    a holder on this host whose process is gone is a stale lock, and None. A holder on another
+    host is taken as alive.
+    """
+    try:
+        with open(lock_path(store_path), "rb") as f:
+            obj = json.loads(f.read(65536).decode("utf-8") or "{}")
+    except (OSError, ValueError):
+        return None
+    if not isinstance(obj, dict) or "pid" not in obj:
+        return None
+    if obj.get("host") == socket.gethostname():
+        try:
+            os.kill(int(obj["pid"]), 0)
+        except ProcessLookupError:
+            return None
+        except (PermissionError, ValueError, TypeError, OverflowError):
+            pass
+        if int(obj.get("pid", -1)) == os.getpid():
+            return None  # this process writes it (a test, a notebook): its own reads are consistent
+    return obj
+
+
 class StoreLock:
     """An exclusive, non-blocking lock on a run store, held for the whole run.
 

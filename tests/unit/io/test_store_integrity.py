@@ -298,3 +298,28 @@ def test_inspect_no_read_checks_the_manifest_only(stores, tmp_path):
     os.remove(_chunk(store, "error"))  # found by the manifest
     r = CliRunner().invoke(cli, ["inspect", store, "--no-read"])
     assert r.exit_code == 2 and "error: 1 chunk file(s) lost" in r.output, r.output
+
+
+def test_a_store_being_written_is_not_verified_under_its_writer(stores, tmp_path):
+    """A live writer (another process holding the lock) changes the files under a check: inspect says it
+    did not verify, verify refuses; once the writer is gone (killed: a stale lock file), both check."""
+    import signal
+    import subprocess
+    import sys
+
+    store = _copy(stores[1], tmp_path)
+    code = ("import sys, time\nfrom remnant.io.lock import StoreLock\n"
+            "lk = StoreLock(sys.argv[1]).acquire(); print('held', flush=True); time.sleep(60)")
+    holder = subprocess.Popen([sys.executable, "-c", code, store], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        r = CliRunner().invoke(cli, ["inspect", store])
+        assert r.exit_code == 0 and f"no: being written by pid {holder.pid}" in r.output, r.output
+        r = CliRunner().invoke(cli, ["verify", store])
+        assert r.exit_code == 2 and "is being written by pid" in r.output, r.output
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait()
+    assert os.path.exists(store + ".lock")  # stale
+    r = CliRunner().invoke(cli, ["verify", store])
+    assert r.exit_code == 0 and "intact" in r.output, r.output

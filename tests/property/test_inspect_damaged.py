@@ -19,7 +19,7 @@ from remnant.cli import cli
 from remnant.io.record import ZarrRecorder
 from synthetic_run import play, synthetic_run
 
-ARRAYS = ("slot", "rms_error", "converged", "error", "w", "remnant", "snapshot_slot", "final_remnant",
+ARRAYS = ("slot", "rms_error", "converged", "driver_error", "driver_w", "remnant", "snapshot_slot", "final_remnant",
           "final_converged", "trace_u", "time", "channel", "x_mm")
 ATTRS = ("channels", "drivers", "status", "summary", "chunking", "scenario", "tau_s", "manifest")
 

@@ -202,14 +202,15 @@ def _attrs(root, group: str = "") -> dict:
         return {}
 
 
-#: what a resume rewrites whole (the final arrays and states), so their damage does not stop it
-REWRITTEN = ("final_remnant", "final_error", "pulse_count", "final_converged")
 REWRITTEN_GROUPS = ("engine_state", "controller_state")
 
 
 def _rewritten(root) -> tuple[str, ...]:
+    """What a resume rewrites whole (the final arrays and states), so their damage does not stop it."""
+    from .layout import DRIVER_FINAL, FINAL
+
     extra = [a for g in REWRITTEN_GROUPS for a in _arrays(root, g)] if os.path.isdir(root) else []
-    return REWRITTEN + tuple(extra)
+    return tuple(FINAL) + tuple(DRIVER_FINAL) + tuple(extra)
 
 
 def verify_checkpoint(root, group: str, read: bool = True) -> list[Damage]:
@@ -227,9 +228,10 @@ def verify_checkpoint(root, group: str, read: bool = True) -> list[Damage]:
         return [Damage(group, "the checkpoint is incomplete (no manifest)")]
     damage = verify(root, m.get("group"), under=group, read=read)
     rows, snaps, tl = int(meta.get("slots_written", 0)), int(meta.get("snapshots", 0)), meta.get("trace_len")
-    limits = {name: (0, rows) for name in ("slot", "pulsed_channel", "w", "measured", "true", "error",
-                                            "rms_error", "max_abs_error", "converged")}
-    limits.update({name: (0, snaps) for name in ("snapshot_slot", "remnant", "surface")})
+    from .layout import SLOT_1D, SLOT_2D
+
+    limits = {name: (0, rows) for name in ("slot",) + tuple(SLOT_2D) + tuple(SLOT_1D)}
+    limits.update({name: (0, snaps) for name in ("snapshot", "snapshot_slot", "remnant", "surface")})
     if tl is not None:
         limits.update({"time": (0, int(tl)), "trace_u": (1, int(tl)), "trace_y": (1, int(tl))})
     ignore = _rewritten(root)

@@ -91,7 +91,7 @@ def test_complete_store_keeps_a_manifest_and_verifies(stores):
     ref, killed = stores
     a = root_attrs(ref)
     assert a["status"] == "complete" and set(a["manifest"]) == {"arrays", "digest"}
-    assert "error" in a["manifest"]["arrays"] and "engine_state/depth" in a["manifest"]["arrays"]
+    assert "driver_error" in a["manifest"]["arrays"] and "engine_state/depth" in a["manifest"]["arrays"]
     assert verify_run_store(ref) == [] and verify_run_store(killed) == []
     ck = root_attrs(killed)  # the killed run's checkpoint records its own chunks and the store's
     meta = json.load(open(os.path.join(killed, pointer(killed)["group"], "zarr.json")))["attributes"]
@@ -100,7 +100,7 @@ def test_complete_store_keeps_a_manifest_and_verifies(stores):
     assert r.exit_code == 0 and "intact" in r.output, r.output
 
 
-@pytest.mark.parametrize("array,how", [("error", "delete"), ("error", "truncate"), ("rms_error", "flip")])
+@pytest.mark.parametrize("array,how", [("driver_error", "delete"), ("driver_error", "truncate"), ("rms_error", "flip")])
 def test_damaged_complete_store_is_named_by_verify_and_inspect(stores, tmp_path, array, how):
     store = _copy(stores[0], tmp_path)
     _damage(_chunk(store, array), how)
@@ -129,9 +129,9 @@ def test_resume_refuses_a_damaged_checkpoint_naming_the_array(stores, tmp_path, 
 
 def test_resume_refuses_lost_committed_rows(stores, tmp_path):
     store = _copy(stores[1], tmp_path)
-    os.remove(_chunk(store, "error"))  # a shard of rows the checkpoint had committed
+    os.remove(_chunk(store, "driver_error"))  # a shard of rows the checkpoint had committed
     r = CliRunner().invoke(cli, ["resume", store, "--force"])
-    assert r.exit_code == 2 and "error: 1 chunk file(s) lost" in r.output, r.output
+    assert r.exit_code == 2 and "driver_error: 1 chunk file(s) lost" in r.output, r.output
 
 
 def test_force_resumes_from_the_previous_checkpoint_and_ends_equal(stores, tmp_path):
@@ -295,9 +295,9 @@ def test_inspect_no_read_checks_the_manifest_only(stores, tmp_path):
     store = _copy(stores[0], tmp_path)
     _damage(_chunk(store, "rms_error"), "flip")  # found only by reading back
     assert CliRunner().invoke(cli, ["inspect", store, "--no-read"]).exit_code == 0
-    os.remove(_chunk(store, "error"))  # found by the manifest
+    os.remove(_chunk(store, "driver_error"))  # found by the manifest
     r = CliRunner().invoke(cli, ["inspect", store, "--no-read"])
-    assert r.exit_code == 2 and "error: 1 chunk file(s) lost" in r.output, r.output
+    assert r.exit_code == 2 and "driver_error: 1 chunk file(s) lost" in r.output, r.output
 
 
 def test_a_store_being_written_is_not_verified_under_its_writer(stores, tmp_path):

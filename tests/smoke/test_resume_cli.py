@@ -73,7 +73,8 @@ def test_sigkill_at_random_moments_then_resume_equals_uninterrupted(work):
                 continue
         r = cli(folder, "resume", store)
         assert r.returncode == 0, (r.stdout, r.stderr, where)
-        assert "resumed" in r.stdout and "converged" in r.stdout
+        # (a resume killed inside finish, after its checkpoints went, is only finalized by the next)
+        assert ("resumed" in r.stdout and "converged" in r.stdout) or "the run had ended" in r.stdout, where
         assert root_attrs(store)["status"] == "complete"
         assert len(root_attrs(store)["resumes"]) >= 1
         assert assert_same_store(ref, store) > 40, where

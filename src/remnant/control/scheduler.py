@@ -27,6 +27,9 @@ between its dead zone's edge and the last pulse (the secant through the two
 known errors). A segment stops when every channel is within tolerance or
 has used its pulse limit.
 
+``reversal="rise"`` (``laws._rising``) is the mirror image from the paper's ``I0``: ever higher
+pulses along the rising branch, one pulse to the history's last minimum on overshoot.
+
 With ``reversal="reset"`` (the one-sided approach of ``laws._one_sided``) a
 channel only ever goes deeper along its reset curve, and resets (one pulse to
 alpha2) when it overshoots. Its per-channel fields then mean: ``boost`` its
@@ -44,6 +47,12 @@ The slot loop runs inside one numba kernel (parallel over segments, which
 share nothing); the Python side calls it once per chunk of slots so that
 observers and progress bars see the run as it goes.
 
+With the wavefront sensor (``[sensor] kind = "wavefront"``, the :class:`Wavefront` pack) the
+sensor reads the surface instead: the slot's pulses move the pupil pixels, and every channel whose
+reconstructor row reads a moved pixel gets a fresh estimate ``R (h - A r_d)`` (:func:`_estimate`),
+with pixel noise and dropouts hashed per ``(seed, slot, pixel)``; the law then takes it as the
+channel's reading.
+
 Sensor noise, dropouts and outliers are counter-based hashes of ``(seed, slot,
 channel)``, so a run is bit-identical whatever the thread count and can be
 resumed at any chunk. Channels excluded by faults (dead, or on a failed driver
@@ -60,7 +69,7 @@ import numpy as np
 from .._jit import inline_kernel, parallel_kernel, prange
 from ..declare import array_field, array_fields, pack_type
 from ..preisach.kernels import _clip, _everett, _move
-from .laws import RESET_LEVEL, _dead_zone, _next_amplitude, _one_sided, _weak
+from .laws import RESET_LEVEL, _approach, _dead_zone, _next_amplitude, _weak
 
 ACTIVE, CONVERGED, EXHAUSTED, EXCLUDED = 0, 1, 2, 3
 POLICIES = {"round-robin": 0, "worst-first": 1}
@@ -155,11 +164,53 @@ def _pulse_one(i, w, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset
     return gain[i] * (P[i, K] + 2.0 * _everett(T, u_min, inv_du, n, zero, S[i, K])) + offset[i]
 
 
+# offsets of the wavefront sensor's random streams of one pixel (apart from every channel's streams)
+_PIXEL_KEY = 1 << 52
+_PIXEL_DROP_KEY = (1 << 52) + (1 << 50)
+
+
 @inline_kernel
-def _measure(c, g, slot, seed, sensor, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_conv, g_idx,
-             drv_active, driver_of, pulses):
-    """Take a reading of channel ``c``; update its error and status. Returns ``(e, reentered, ok)``."""
-    y, ok = _sense(g, slot, seed, c, sensor, True)
+def _estimate(j, slot, seed, sensor, wf, allow_dropout):
+    """The wavefront sensor's estimate of channel ``j``'s error: ``(R[j, :] (h - A r_d), ok)`` at ``slot``.
+
+    ``h`` is the surface ``wf.surf`` plus noise ``sensor[0] * N(0, 1)`` hashed per ``(seed, slot, pixel)``.
+    Every channel that reads a pixel in a slot reads the same value. A pixel drops out with
+    probability ``sensor[1]`` (hashed the same way); a channel whose row reads a dropped pixel gets
+    no estimate in that slot (``ok`` False), as a remnant reading that drops out.
+    """
+    acc = 0.0
+    for q in range(wf.ptr[j], wf.ptr[j + 1]):
+        p = wf.pix[q]
+        if allow_dropout and sensor[1] > 0.0 and _uniform(seed, slot, p + _PIXEL_DROP_KEY) < sensor[1]:
+            return np.nan, False
+        h = wf.surf[p]
+        if sensor[0] > 0.0:
+            h += sensor[0] * _normal(seed, slot, p + _PIXEL_KEY)
+        acc += wf.r_val[q] * (h - wf.goal[p])
+    return acc, True
+
+
+@parallel_kernel
+def _surface_rows(row_ptr, row_ch, row_val, g, out):
+    """``out[p] = sum_j A[p, j] g[j]`` row by row, in the order ``_run_slots`` sums a moved pixel."""
+    for p in prange(out.shape[0]):
+        acc = 0.0
+        for q in range(row_ptr[p], row_ptr[p + 1]):
+            acc += row_val[q] * g[row_ch[q]]
+        out[p] = acc
+
+
+@parallel_kernel
+def _estimate_many(seed, slot, sensor, wf, out):
+    """``out[c]`` = the wavefront sensor's estimate of every channel's error at ``slot`` (no dropouts)."""
+    for c in prange(out.shape[0]):
+        out[c] = _estimate(c, slot, seed, sensor, wf, False)[0]
+
+
+@inline_kernel
+def _judge(c, y, ok, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_conv, g_idx, drv_active, driver_of,
+           pulses):
+    """Channel ``c`` read ``y`` (``ok``: a reading came): update its error and status; ``(e, reentered, ok)``."""
     if not ok:
         return np.nan, 0, False
     e = y - target[c]
@@ -190,8 +241,8 @@ def _measure(c, g, slot, seed, sensor, target, tol, max_pulses, e_meas, status, 
 #: The control law and sensor, as ``_run_slots`` takes them: seed, ``POLICIES`` / ``RULES`` /
 #: ``REVERSALS`` codes, gain ``lambda``, sign of mu on Q, the largest sector bound, the clamp
 #: ``[lo, hi]`` (V), tolerance (nm), pulse limit, the sensor array (see ``_sense``), the capacitance
-#: (F) and the all-to-all crosstalk.
-Law = namedtuple("Law", "seed policy rule aware lam sign slope_max lo hi tol max_pulses sensor cap_f c_all")
+#: (F), the all-to-all crosstalk and the floor of ``reversal="rise"`` (the initial history's last minimum, V).
+Law = namedtuple("Law", "seed policy rule aware lam sign slope_max lo hi tol max_pulses sensor cap_f c_all floor")
 #: The mirror's wiring (``remnant.mirror.model.Mirror`` attributes of the same names): channels of each
 #: segment, drivers of each segment, channels of each driver, the driver of each channel, and the
 #: crosstalk rows (CSR).
@@ -200,19 +251,32 @@ Wiring = namedtuple("Wiring", "seg_ch_ptr seg_ch seg_drv_ptr drv_ch_ptr drv_ch d
 #: trace column of each channel (-1: not traced).
 Work = namedtuple("Work", "inp touched stack trace_of")
 #: What ``_run_slots`` writes per slot: per (slot, driver) ``channel, w, measured, true, error``; per
-#: (slot, segment) ``sum_e2, conv, max_e``; per (slot, traced channel) ``trace``.
-SlotRecord = namedtuple("SlotRecord", "channel w measured true error sum_e2 conv max_e trace")
+#: (slot, segment) ``sum_e2, conv, max_e``; per (slot, traced channel) ``trace``; per (slot, segment) the
+#: true errors' ``true_sum_e2, true_max_e`` (the wavefront sensor's runs; NaN with the remnant sensor).
+SlotRecord = namedtuple("SlotRecord", "channel w measured true error sum_e2 conv max_e trace true_sum_e2 true_max_e")
+#: The wavefront sensor as ``_run_slots`` takes it (``remnant.mirror.reconstructor``): ``on`` (0: the remnant
+#: sensor, and the arrays are unused), the influence matrix in CSC (``ptr, pix, a_val``) with the
+#: reconstructor's rows on the same positions (``r_val``), the influence matrix in CSR (``row_ptr, row_ch,
+#: row_val``: the channels each pixel sees), the segment of each channel, the goal surface ``A r_d`` (P,),
+#: and two caches derived from the engine state (rebuilt at the start and after a resume): the surface
+#: ``A r`` (P,) and each channel's remnant. (The kernel unpacks them before its ``prange``: read through
+#: the tuple inside the parallel loop, numba 0.68 lost the writes to ``g_now``.)
+Wavefront = namedtuple("Wavefront", "on ptr pix a_val r_val row_ptr row_ch row_val seg_of goal surf g_now")
 
 
 @parallel_kernel
-def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain, offset, rec):
+def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain, offset, rec, wf):
     """Run ``nslots`` slots from ``slot0`` on every segment (parallel over segments).
 
     The arguments come in packs (namedtuples, unpacked here at no cost): ``law`` (:class:`Law`),
     ``wiring`` (:class:`Wiring`), ``target`` (the remnant targets ``gamma_d``, (N,)), ``ctrl``
     (:data:`SchedulerPack`, the arrays of a :class:`SchedulerState`), ``work`` (:class:`Work`),
     ``grid`` (``ActuatorBank.kernel_grid()``), ``bank`` (:data:`~remnant.preisach.bank.BankPack`),
-    ``gain``, ``offset`` (per actuator) and ``rec`` (:class:`SlotRecord`).
+    ``gain``, ``offset`` (per actuator), ``rec`` (:class:`SlotRecord`) and ``wf`` (:class:`Wavefront`).
+
+    With the wavefront sensor (``wf.on``), the slot's pulses all go through the engine first and
+    move the surface; then every channel that was touched, or whose reconstructor row reads a pixel
+    that moved, gets a fresh estimate (:func:`_estimate`) and the law's update as a reading.
 
     Writes per slot and driver the pulsed channel (-1 when idle), ``w``, the
     measured and true remnant and the error; per slot and segment the sum of
@@ -224,6 +288,7 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
     seed, policy, rule, aware = law.seed, law.policy, law.rule, law.aware
     lam, sign, slope_max, lo, hi = law.lam, law.sign, law.slope_max, law.lo, law.hi
     tol, max_pulses, sensor, cap_f, c_all = law.tol, law.max_pulses, law.sensor, law.cap_f, law.c_all
+    floor = law.floor
     seg_ch_ptr, seg_ch, seg_drv_ptr = wiring.seg_ch_ptr, wiring.seg_ch, wiring.seg_drv_ptr
     drv_ch_ptr, drv_ch, driver_of = wiring.drv_ch_ptr, wiring.drv_ch, wiring.driver_of
     xt_ptr, xt_idx, xt_val = wiring.xt_ptr, wiring.xt_idx, wiring.xt_val
@@ -237,6 +302,9 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
     S, P, depth, last, drops = bank.stack, bank.psum, bank.depth, bank.last, bank.drops
     rec_ch, rec_w, rec_meas, rec_true, rec_err = rec.channel, rec.w, rec.measured, rec.true, rec.error
     rec_sum_e2, rec_conv_seg, rec_maxe_seg, rec_trace = rec.sum_e2, rec.conv, rec.max_e, rec.trace
+    rec_true_sum, rec_true_max = rec.true_sum_e2, rec.true_max_e
+    wf_on, wf_ptr, wf_pix, wf_row_ptr, wf_row_ch, wf_row_val = wf.on, wf.ptr, wf.pix, wf.row_ptr, wf.row_ch, wf.row_val
+    wf_seg_of, wf_surf, wf_g_now = wf.seg_of, wf.surf, wf.g_now
     nseg = seg_ch_ptr.shape[0] - 1
     for g_idx in prange(nseg):
         c0, c1 = seg_ch_ptr[g_idx], seg_ch_ptr[g_idx + 1]
@@ -302,7 +370,7 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                             nt += 1
                         inp[i] += xt_val[k] * w
                     drv_energy[d] += cap_f * w * w
-                if aware == 2:
+                if aware >= 2:
                     # the drivers of a slot pulse at once, so a pulsed channel also feels the crosstalk
                     # of the others (round-robin on interleaved drivers pulses row neighbours together:
                     # 2 c w more on dm-32x32). The controller knows the matrix: it takes that crosstalk
@@ -313,7 +381,7 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                     # held below alpha2 leaves relays off: a negative pulse next to a reset waits a slot.
                     for d in range(d0, d1):
                         p = rec_ch[s, d]
-                        if p < 0 or w_next[p] < RESET_LEVEL * hi:
+                        if aware != 2 or p < 0 or w_next[p] < RESET_LEVEL * hi:
                             continue
                         for k in range(xt_ptr[p], xt_ptr[p + 1]):
                             q = xt_idx[k]
@@ -351,22 +419,50 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                             stack[c0 + nt] = c
                             nt += 1
                         inp[c] += c_all * (sum_w - own)
-                # 2. the engine pulses every touched channel; the sensor measures it
+                # 2. the engine pulses every touched channel (its remnant waits in ``inp`` for the reading);
+                # with the wavefront sensor the pixels it moves are summed again from their rows (not
+                # incremented, so the surface stays the same function of the remnants as after a resume),
+                # and every channel whose reconstructor row reads a moved pixel joins the touched ones
+                nt0 = nt
+                for k in range(nt0):
+                    c = stack[c0 + k]
+                    amp = inp[c]
+                    if trace_of[c] >= 0:
+                        rec_trace[s, trace_of[c]] = amp
+                    g = _pulse_one(c, amp, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops)
+                    inp[c] = g
+                    if touched[c] >= 2:
+                        pulses[c] += 1
+                    else:  # reached only through crosstalk: C a^2 on its electrode, booked to its driver
+                        drv_xt_energy[driver_of[c]] += cap_f * amp * amp
+                    if wf_on and g != wf_g_now[c]:
+                        wf_g_now[c] = g
+                        for q in range(wf_ptr[c], wf_ptr[c + 1]):
+                            px = wf_pix[q]
+                            acc = 0.0
+                            for q2 in range(wf_row_ptr[px], wf_row_ptr[px + 1]):
+                                j = wf_row_ch[q2]
+                                acc += wf_row_val[q2] * wf_g_now[j]
+                                if touched[j] == 0 and wf_seg_of[j] == g_idx:
+                                    touched[j] = 1
+                                    stack[c0 + nt] = j
+                                    nt += 1
+                            wf_surf[px] = acc
+                # 3. the sensor reads them: each one's remnant, or the wavefront sensor's estimate
                 for k in range(nt):
                     c = stack[c0 + k]
                     pulsed_here = touched[c] - 2
                     touched[c] = 0
-                    amp = inp[c]
+                    g = inp[c]
                     inp[c] = 0.0
-                    if trace_of[c] >= 0:
-                        rec_trace[s, trace_of[c]] = amp
-                    g = _pulse_one(c, amp, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops)
-                    if pulsed_here >= 0:
-                        pulses[c] += 1
-                    else:  # reached only through crosstalk: C a^2 on its electrode, booked to its driver
-                        drv_xt_energy[driver_of[c]] += cap_f * amp * amp
-                    e, re, ok = _measure(c, g, slot, seed, sensor, target, tol, max_pulses, e_meas, status,
-                                         seg_sum_e2, seg_conv, g_idx, drv_active, driver_of, pulses)
+                    if wf_on:
+                        g = wf_g_now[c]
+                        x, ok = _estimate(c, slot, seed, sensor, wf, True)
+                        y = x + target[c]
+                    else:
+                        y, ok = _sense(g, slot, seed, c, sensor, True)
+                    e, re, ok = _judge(c, y, ok, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_conv, g_idx,
+                                       drv_active, driver_of, pulses)
                     seg_reentries[g_idx] += re
                     if ok:  # keep the segment's max |e| without rescanning every slot
                         x = abs(e)
@@ -388,12 +484,12 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                         rec_meas[s, d] = e + target[c]
                         rec_err[s, d] = e
                         wk = rec_w[s, d]
-                        if aware == 2:  # the one-sided approach: boost holds its slope estimate (nm/V), kicks
+                        if aware >= 2:  # the one-sided approach: boost holds its slope estimate (nm/V), kicks
                             # its re-approaches in a row that overshot, (w_prev, g_prev) a point of its reset
-                            # curve, w_last the shallowest depth that overshot
-                            w_next[c], boost[c], w_prev[c], g_prev[c], kicks[c], w_last[c] = _one_sided(
-                                wk, e, w_prev[c], g_prev[c], e + target[c], boost[c], kicks[c], w_last[c], lam, sign,
-                                slope_max, lo, hi, tol, S, c, depth[c])
+                            # curve (rising branch), w_last the shallowest depth (lowest height) that overshot
+                            w_next[c], boost[c], w_prev[c], g_prev[c], kicks[c], w_last[c] = _approach(
+                                aware, wk, e, w_prev[c], g_prev[c], e + target[c], boost[c], kicks[c], w_last[c], lam,
+                                sign, slope_max, lo, hi, floor, tol, S, c, depth[c])
                         else:
                             if aware and _weak(wk, w_prev[c], e + target[c], g_prev[c], target[c], sign):
                                 boost[c] = min(2.0 * boost[c], MAX_BOOST)
@@ -407,17 +503,21 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                         if status[c] == ACTIVE and pulses[c] >= max_pulses:
                             status[c] = EXHAUSTED
                             drv_active[driver_of[c]] -= 1
-                    elif pulses[c] > 0 and aware == 2:
+                    elif pulses[c] > 0 and aware >= 2:
                         # disturbed by crosstalk, one-sided approach: a lift (positive crosstalk) is wiped
                         # out by the next pulse down to the deepest input, so the error that counts is
                         # the one after its own last pulse; a fall (crosstalk deeper than that) is real.
                         # The last pair stays: both points are still on the channel's reset curve.
                         # Right after its reset pulse (kicks < 0) it keeps its re-approach from the overshoot.
+                        # (reversal="rise": mirrored, a fall is wiped out by the next pulse up, a lift is real)
                         if kicks[c] >= 0:
-                            e_eff = min(e * sign, (g_prev[c] - target[c]) * sign) * sign
-                            w_next[c] = _one_sided(w_prev[c], e_eff, np.nan, np.nan, e_eff + target[c], boost[c],
-                                                   kicks[c], w_last[c], lam, sign, slope_max, lo, hi, tol, S, c,
-                                                   depth[c])[0]
+                            if aware == 3:
+                                e_eff = max(e * sign, (g_prev[c] - target[c]) * sign) * sign
+                            else:
+                                e_eff = min(e * sign, (g_prev[c] - target[c]) * sign) * sign
+                            w_next[c] = _approach(aware, w_prev[c], e_eff, np.nan, np.nan, e_eff + target[c],
+                                                  boost[c], kicks[c], w_last[c], lam, sign, slope_max, lo, hi, floor,
+                                                  tol, S, c, depth[c])[0]
                     elif pulses[c] > 0:
                         # disturbed by crosstalk: the next pulse answers the new error, and the
                         # secant's last pair no longer describes this state. A channel not pulsed
@@ -440,7 +540,7 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                                 w_next[c] = edge + (w_last[c] - edge) * abs(e) / (abs(e) + abs(e_own))
                         w_prev[c] = np.nan
                         boost[c] = 1.0
-            # 3. per-slot summary of the segment (rescan for max |e| only when its holder fell)
+            # 4. per-slot summary of the segment (rescan for max |e| only when its holder fell)
             if dirty:
                 maxe = -1.0
                 for k in range(c0, c1):
@@ -452,6 +552,16 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
             rec_sum_e2[s, g_idx] = seg_sum_e2[g_idx]
             rec_conv_seg[s, g_idx] = seg_conv[g_idx]
             rec_maxe_seg[s, g_idx] = seg_maxe[g_idx]
+            t2, tmax = np.nan, np.nan
+            if wf_on:  # the true errors beside the estimated ones (the cache holds every remnant)
+                t2, tmax = 0.0, 0.0
+                for k in range(c0, c1):
+                    c = seg_ch[k]
+                    x = wf_g_now[c] - target[c]
+                    t2 += x * x
+                    tmax = max(tmax, abs(x))
+            rec_true_sum[s, g_idx] = t2
+            rec_true_max[s, g_idx] = tmax
 
 
 @dataclass

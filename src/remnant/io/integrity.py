@@ -228,9 +228,9 @@ def verify_checkpoint(root, group: str, read: bool = True) -> list[Damage]:
         return [Damage(group, "the checkpoint is incomplete (no manifest)")]
     damage = verify(root, m.get("group"), under=group, read=read)
     rows, snaps, tl = int(meta.get("slots_written", 0)), int(meta.get("snapshots", 0)), meta.get("trace_len")
-    from .layout import SLOT_1D, SLOT_2D
+    from .layout import SLOT_1D, SLOT_1D_TRUE, SLOT_2D
 
-    limits = {name: (0, rows) for name in ("slot",) + tuple(SLOT_2D) + tuple(SLOT_1D)}
+    limits = {name: (0, rows) for name in ("slot",) + tuple(SLOT_2D) + tuple(SLOT_1D) + tuple(SLOT_1D_TRUE)}
     limits.update({name: (0, snaps) for name in ("snapshot", "snapshot_slot", "remnant", "surface")})
     if tl is not None:
         limits.update({"time": (0, int(tl)), "trace_u": (1, int(tl)), "trace_y": (1, int(tl))})

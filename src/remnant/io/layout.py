@@ -21,8 +21,8 @@ import numpy as np
 
 from ..declare import FieldSpec, array_field, array_fields
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "RunStoreLayout", "STORE_FIELDS", "SLOT_2D", "SLOT_1D", "FINAL",
-           "DRIVER_FINAL", "cf_attrs"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "RunStoreLayout", "STORE_FIELDS", "SLOT_2D", "SLOT_1D", "SLOT_1D_TRUE",
+           "FINAL", "DRIVER_FINAL", "cf_attrs", "slot_1d"]
 
 FORMAT = "remnant-run"
 #: 2: the per-pulse arrays are named ``driver_*``, every array has units and long_name, ``snapshot`` and the
@@ -56,6 +56,9 @@ class RunStoreLayout:
     rms_error: np.ndarray = array_field("float64", _S, "nm", "RMS remnant error over all channels")
     max_abs_error: np.ndarray = array_field("float64", _S, "nm", "largest absolute remnant error")
     converged: np.ndarray = array_field("int64", _S, "1", "number of channels within tolerance")
+    # per slot, a wavefront-sensor run only: the true errors beside the estimated rms_error and max_abs_error
+    true_rms_error: np.ndarray = array_field("float64", _S, "nm", "true RMS remnant error over all channels")
+    true_max_abs_error: np.ndarray = array_field("float64", _S, "nm", "largest true absolute remnant error")
     # per channel, known at the start
     target_remnant: np.ndarray = array_field("float64", _C, "nm", "target remnant gamma_d")
     reachable_min: np.ndarray = array_field("float64", _C, "nm", "smallest reachable remnant gamma_min")
@@ -110,6 +113,19 @@ SLOT_2D = _table({"pulsed_channel": "channel", "driver_w": "w", "driver_measured
 #: per-slot arrays over (slot,)
 SLOT_1D = _table({"rms_error": "rms_error", "max_abs_error": "max_abs_error", "converged": "converged"},
                  {"rms_error": np.nan, "max_abs_error": np.nan, "converged": -1})
+#: per-slot arrays of a wavefront-sensor run only: the true errors beside the estimated ``rms_error`` and
+#: ``max_abs_error`` (a remnant-sensor store has none of them)
+SLOT_1D_TRUE = _table({"true_rms_error": "true_rms_error", "true_max_abs_error": "true_max_abs_error"},
+                      {"true_rms_error": np.nan, "true_max_abs_error": np.nan})
+
+
+def slot_1d(scenario: dict) -> dict:
+    """The per-slot (S,) arrays of a run with this scenario: :data:`SLOT_1D`, plus :data:`SLOT_1D_TRUE`
+    when its sensor is not the remnant sensor."""
+    kind = (scenario or {}).get("sensor", {}).get("kind", "remnant")
+    return {**SLOT_1D, **SLOT_1D_TRUE} if kind != "remnant" else dict(SLOT_1D)
+
+
 #: per-channel arrays written by finish: store name -> (RunSummary field, dtype, fill, units)
 FINAL = _table({"final_remnant": "final_remnant", "final_error": "error", "pulse_count": "pulse_count",
                 "final_converged": "converged_flag"},

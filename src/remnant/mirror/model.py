@@ -13,6 +13,7 @@ from ..preisach import materials as _materials
 from .arrayfile import ArraySpec
 from .geometry import Layout, make_layout
 from .influence import gaussian_influence, load_influence
+from .membrane import membrane_influence
 from .targets import PixelGrid, pixel_grid
 
 
@@ -217,6 +218,20 @@ def crosstalk_of(spec: ArraySpec, layout: Layout):
     return src.indptr.astype(np.int64), src.indices.astype(np.int64), src.data.astype(np.float64)
 
 
+#: the clamped edge's radius over the electrodes' extent by default (the authors' HDM: electrodes
+#: within 0.55 of the membrane radius)
+CLAMP_OVER_EXTENT = 1.0 / 0.55
+
+
+def membrane_clamp_radius(positions_mm: np.ndarray, pitch_mm: float, inf: dict) -> float:
+    """``influence.clamp_radius_mm``, by default :data:`CLAMP_OVER_EXTENT` times the electrodes' extent."""
+    if inf["clamp_radius_mm"] is not None:
+        return float(inf["clamp_radius_mm"])
+    half = float(inf["fill"]) * pitch_mm / 2
+    extent = float(np.max(np.hypot(np.abs(positions_mm[:, 0]) + half, np.abs(positions_mm[:, 1]) + half)))
+    return CLAMP_OVER_EXTENT * extent
+
+
 def build_mirror(spec: ArraySpec) -> Mirror:
     """Build the :class:`Mirror` an array file describes (validated spec in, arrays out)."""
     geo = spec.geometry
@@ -231,10 +246,15 @@ def build_mirror(spec: ArraySpec) -> Mirror:
     if rewired:
         drv_ch_ptr, drv_ch = driver_table(driver_of, layout.segments * drivers)
     xt_ptr, xt_idx, xt_val = crosstalk_of(spec, layout)
-    grid = pixel_grid(layout, float(spec.surface["pixels_per_pitch"]))
+    grid = pixel_grid(layout, float(spec.surface["pixels_per_pitch"]), spec.surface["pupil_radius_mm"])
     inf = spec.influence
     if inf["kind"] == "matrix":
         A = load_influence(spec.resolve(inf["matrix"]), grid.pixels, layout.count)
+    elif inf["kind"] == "membrane":
+        A = membrane_influence(layout.positions_mm, layout.pitch_mm, grid.x_mm, grid.y_mm, grid.index,
+                               float(inf["spring"]), float(inf["drive"]), float(inf["fill"]),
+                               membrane_clamp_radius(layout.positions_mm, layout.pitch_mm, inf),
+                               inf["window_pitches"])
     else:
         A = gaussian_influence(layout.positions_mm, grid.x_mm, grid.y_mm, layout.pitch_mm, float(inf["coupling"]),
                                float(inf["cutoff_pitches"]), grid.index)
@@ -273,18 +293,48 @@ def initial_bank(mirror: Mirror) -> ActuatorBank:
     return ActuatorBank(mirror.material, N, initial=initial_interface(mirror), gain=mirror.gain)
 
 
-def remnant_curve(mirror: Mirror) -> tuple[np.ndarray, np.ndarray]:
+def remnant_curve(mirror: Mirror, material: Material | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The nominal remnant curve ``gamma(w)`` of one pulse from the initial state (gain 1).
 
     After the reset it is flat for ``w >= 0``, so only ``[beta2, 0]`` is sampled;
     from another initial state the whole clamp range ``[beta2, alpha2]`` is.
+    ``material``: whose curve (default the plant's, ``mirror.material``; the controller's
+    model is :func:`controller_model`).
     """
     lo, hi = mirror.clamp
+    mat = mirror.material if material is None else material
     if mirror.spec.controller["initial"] == "reset":
         w = np.linspace(lo, 0.0, CURVE_POINTS)
-        probe = ActuatorBank(mirror.material, w.size, initial="negative")
+        probe = ActuatorBank(mat, w.size, initial="negative")
         probe.pulse(np.full(w.size, hi))
     else:
         w = np.linspace(lo, hi, 2 * CURVE_POINTS - 1)
-        probe = ActuatorBank(mirror.material, w.size, initial=initial_interface(mirror))
+        probe = ActuatorBank(mat, w.size, initial=initial_interface(mirror))
     return w, probe.pulse(w)
+
+
+def controller_model(mirror: Mirror) -> tuple[Material, float]:
+    """The controller's model of the material, ``(material, gain)``: ``controller.model`` and ``controller.model_gain``.
+
+    The model gives the first guesses and the slopes of the control law; the plant (``mirror.material``
+    with its per-actuator gains) is what the pulses act on. ``controller.model`` unset: the plant's
+    nominal material (gain ``controller.model_gain``, default 1); a library name or a ``.npz`` file
+    (``Material.save``) models another material. The plant's gain spread is never known to it.
+    """
+    c = mirror.spec.controller
+    name = c["model"]
+    if name is None:
+        mat = mirror.material
+    elif not name.endswith(".npz"):  # a library name (checked against the list when the file was read)
+        mat = getattr(_materials, name)()
+    else:
+        path = mirror.spec.resolve(name)
+        try:
+            mat = Material.load(path)
+        except Exception as exc:
+            raise InputError(f"controller.model: cannot read material file {path}: {exc}") from None
+    lo, hi = mirror.clamp
+    if lo < mat.u_min or hi > mat.u_max:
+        raise InputError(f"controller.model {name!r}: its input range [{mat.u_min:g}, {mat.u_max:g}] V does not "
+                         f"cover pulse.clamp_V = [{lo:g}, {hi:g}]; model a material with that range")
+    return mat, float(c["model_gain"])

@@ -18,11 +18,13 @@ from .geometry import Layout
 
 @dataclass(frozen=True)
 class PixelGrid:
-    """A regular grid of surface pixels over the mirror.
+    """A grid of surface pixels over the mirror: regular inside each segment (:func:`segment_pixel_axes`).
 
     Attributes
     ----------
     x_mm : ndarray, shape (W,)
+        Pixel centres along x, increasing; on a segmented mirror the step jumps between
+        columns of segments.
     y_mm : ndarray, shape (H,)
     mask : ndarray of bool, shape (H, W)
         Pixels inside an aperture.
@@ -31,7 +33,10 @@ class PixelGrid:
     segment : ndarray of int, shape (P,)
         Segment of each masked pixel.
     radius_mm : float
-        Radius of the disk the Zernike modes are defined on.
+        Radius of the disk the Zernike modes are defined on: the optical pupil's.
+    pupil : ndarray of bool, shape (P,), optional
+        Masked pixels inside the optical pupil (``surface.pupil_radius_mm``); targets, residuals
+        and the target RMS are taken over them. None: the whole aperture.
     """
 
     x_mm: np.ndarray
@@ -40,10 +45,16 @@ class PixelGrid:
     index: np.ndarray
     segment: np.ndarray
     radius_mm: float
+    pupil: np.ndarray | None = None
 
     @property
     def pixels(self) -> int:
         return int(self.mask.sum())
+
+    @property
+    def in_pupil(self) -> np.ndarray:
+        """Masked pixels inside the optical pupil, shape (P,) bool (all of them without a pupil)."""
+        return np.ones(self.pixels, dtype=bool) if self.pupil is None else self.pupil
 
     def image(self, values: np.ndarray) -> np.ndarray:
         """Masked pixel values (P,) as an (H, W) image, NaN outside the aperture."""
@@ -52,19 +63,58 @@ class PixelGrid:
         return img
 
 
-def pixel_grid(layout: Layout, pixels_per_pitch: float = 2.0) -> PixelGrid:
-    """Pixels at ``pitch / pixels_per_pitch`` over every segment's aperture."""
+def segment_pixel_axes(layout: Layout, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel centre coordinates ``(x, y)``: one regular run of pixels per column (row) of segments.
+
+    Every segment gets the grid a one-segment mirror of its actuators would get, centred on
+    the segment: pixels at ``step`` from ``lo + step / 2`` over the segment's extent
+    ``[lo, hi]`` (its actuators plus half a pitch, and its aperture). Every segment then
+    meets its pixels at the same offset, so their influence blocks are the same up to rounding
+    (one global grid would meet each segment at another offset: giant-1024's segments sit
+    45.05 mm apart on a 0.5 mm grid, and near half a pixel off a segment's block loses its
+    checkerboard mode). Between two columns of segments the step jumps (the gap holds no
+    aperture pixel). A one-segment mirror keeps exactly its grid of before.
+
+    Parameters
+    ----------
+    layout : Layout
+    step : float
+        Pixel spacing inside a segment (mm).
+
+    Returns
+    -------
+    x, y : ndarray
+        Strictly increasing pixel centres (mm), shapes (W,) and (H,).
+    """
+    pos = layout.positions_mm
+    cen = layout.segment_centres_mm
+    local = pos - cen[layout.segment_of]
+    lo = np.minimum(local.min(axis=0) - layout.pitch_mm / 2, -layout.aperture_radius_mm)
+    hi = np.maximum(local.max(axis=0) + layout.pitch_mm / 2, layout.aperture_radius_mm)
+    axes = []
+    for k in (0, 1):  # x, then y
+        run = np.arange(lo[k] + step / 2, hi[k], step)
+        axis = np.concatenate([c + run for c in np.unique(cen[:, k])])
+        if axis.size > 1 and not np.all(np.diff(axis) > 0):  # segments closer than their extent
+            axis = np.arange(cen[:, k].min() + lo[k] + step / 2, cen[:, k].max() + hi[k], step)
+        axes.append(axis)
+    return axes[0], axes[1]
+
+
+def pixel_grid(layout: Layout, pixels_per_pitch: float = 2.0, pupil_radius_mm: float | None = None) -> PixelGrid:
+    """Pixels at ``pitch / pixels_per_pitch`` over every segment's aperture, a grid per segment.
+
+    The axes are those of :func:`segment_pixel_axes`: regular inside a segment, and on a
+    segmented mirror with a jump between segments. ``pupil_radius_mm``: the optical pupil, a disk
+    about each segment's centre that must lie inside the pixels of the actuator grid (else
+    :class:`InputError`); None: the whole aperture.
+    """
     if not pixels_per_pitch > 0:
         raise InputError(f"surface.pixels_per_pitch must be positive, got {pixels_per_pitch}")
     step = layout.pitch_mm / pixels_per_pitch
     pos = layout.positions_mm
-    lo = pos.min(axis=0) - layout.pitch_mm / 2
-    hi = pos.max(axis=0) + layout.pitch_mm / 2
     cen = layout.segment_centres_mm
-    lo = np.minimum(lo, cen.min(axis=0) - layout.aperture_radius_mm)
-    hi = np.maximum(hi, cen.max(axis=0) + layout.aperture_radius_mm)
-    x = np.arange(lo[0] + step / 2, hi[0], step)
-    y = np.arange(lo[1] + step / 2, hi[1], step)
+    x, y = segment_pixel_axes(layout, step)
     X, Y = np.meshgrid(x, y)
     # each pixel belongs to its nearest segment centre; the centres tile a regular grid, so the
     # nearest one is the nearest column of centres and the nearest row (no (H, W, G) distances)
@@ -81,16 +131,35 @@ def pixel_grid(layout: Layout, pixels_per_pitch: float = 2.0) -> PixelGrid:
     # for square segments with no aperture cut, keep the segment's square instead
     if np.isclose(layout.aperture_radius_mm, _enclosing_radius(layout)):
         half = layout.pitch_mm / 2
-        box = np.empty((cen.shape[0], 4))
-        for g in range(cen.shape[0]):  # once per segment
-            p = pos[layout.segment_of == g]
-            box[g] = p[:, 0].min() - half, p[:, 0].max() + half, p[:, 1].min() - half, p[:, 1].max() + half
+        G = cen.shape[0]
+        pmin = np.full((G, 2), np.inf)
+        pmax = np.full((G, 2), -np.inf)
+        np.minimum.at(pmin, layout.segment_of, pos)  # every segment's extent at once
+        np.maximum.at(pmax, layout.segment_of, pos)
+        box = np.stack([pmin[:, 0] - half, pmax[:, 0] + half, pmin[:, 1] - half, pmax[:, 1] + half], axis=1)
         b = box[seg]
         mask = (X >= b[..., 0]) & (X <= b[..., 1]) & (Y >= b[..., 2]) & (Y <= b[..., 3])
     index = np.full(mask.shape, -1, dtype=np.int64)
     index[mask] = np.arange(int(mask.sum()))
     radius = float(np.hypot(X[mask], Y[mask]).max()) if mask.any() else layout.aperture_radius_mm
-    return PixelGrid(x_mm=x, y_mm=y, mask=mask, index=index, segment=seg[mask], radius_mm=radius)
+    pupil = None
+    if pupil_radius_mm is not None:
+        # the largest pupil the grid holds: up to the nearest pixel outside the aperture or the grid's edge
+        lo = (x[0] - step / 2, y[0] - step / 2)
+        hi = (x[-1] + step / 2, y[-1] + step / 2)
+        edge = min(np.min(cen[:, 0]) - lo[0], hi[0] - np.max(cen[:, 0]), np.min(cen[:, 1]) - lo[1],
+                   hi[1] - np.max(cen[:, 1]))
+        outside = r[~mask]
+        largest = float(min(edge, outside.min() if outside.size else np.inf))
+        if pupil_radius_mm > largest + 1e-9:
+            raise InputError(f"surface.pupil_radius_mm = {pupil_radius_mm:g} is larger than the actuator grid "
+                             f"(largest pupil {largest:.3g} mm); give a pupil inside the grid")
+        pupil = r[mask] <= pupil_radius_mm
+        if not pupil.any():
+            raise InputError(f"surface.pupil_radius_mm = {pupil_radius_mm:g} holds no pixel; give a larger pupil "
+                             f"or more surface.pixels_per_pitch")
+        radius = float(pupil_radius_mm) if cen.shape[0] == 1 else float(np.hypot(X[mask], Y[mask])[pupil].max())
+    return PixelGrid(x_mm=x, y_mm=y, mask=mask, index=index, segment=seg[mask], radius_mm=radius, pupil=pupil)
 
 
 def _enclosing_radius(layout: Layout) -> float:
@@ -112,7 +181,8 @@ class Target:
 
 
 def parse_target(spec: str, grid: PixelGrid, channels: int) -> Target:
-    """Read a target: Zernike modes ``"Z4=120,Z7=-30"`` (nm RMS), a height map, or channel remnants.
+    """Read a target: Zernike modes ``"Z4=120,Z7=-30"`` (nm RMS over the optical pupil, Noll
+    normalisation), a height map, or channel remnants.
 
     ``remnant=NM`` asks every channel for the same remnant.
     Height maps: ``.npy`` or ``.csv`` 2-D arrays in nm, or a grayscale ``.png`` given as
@@ -130,9 +200,10 @@ def parse_target(spec: str, grid: PixelGrid, channels: int) -> Target:
             raise InputError(f"target remnant must be finite, got {value}")
         return Target(spec=spec, remnant=np.full(channels, value))
     path_part = spec.split("@")[0]
-    if low.startswith("z") and not Path(path_part).suffix:
+    if low.startswith("z") and ("=" in spec or not Path(path_part).suffix) and not Path(path_part).is_file():
         modes = zernike.parse_modes(spec)
         X, Y = np.meshgrid(grid.x_mm, grid.y_mm)
+        # Noll modes on the pupil's disk: an amplitude is nm RMS over the pupil
         surf = zernike.surface(modes, X[grid.mask], Y[grid.mask], grid.radius_mm)
         return Target(spec=spec, surface=surf)
     path = Path(path_part)
@@ -204,8 +275,14 @@ def _resample(img: np.ndarray, grid: PixelGrid) -> np.ndarray:
 
     H, W = grid.mask.shape
     rows, cols = np.nonzero(grid.mask)
-    r = rows * (img.shape[0] - 1) / max(H - 1, 1)
-    c = cols * (img.shape[1] - 1) / max(W - 1, 1)
+
+    def frac(k, axis, n):  # the image spans the grid's extent: by pixel index on a regular axis, else by position
+        if axis.size > 2 and not np.allclose(np.diff(axis), axis[1] - axis[0]):
+            return (axis[k] - axis[0]) * (n - 1) / (axis[-1] - axis[0])
+        return k * (n - 1) / max(axis.size - 1, 1)
+
+    r = frac(rows, grid.y_mm, img.shape[0])
+    c = frac(cols, grid.x_mm, img.shape[1])
     return map_coordinates(img, [r, c], order=1)
 
 
@@ -258,7 +335,7 @@ def _check_shapes(A, surface, lo, hi) -> None:
 @one_blas_thread
 def solve_remnants(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                    labels: np.ndarray | None = None, workers: int | None = None,
-                   progress=None) -> RemnantSolution:
+                   progress=None, blocks_solver=None) -> RemnantSolution:
     """Remnant targets ``r`` in ``[lo, hi]`` minimising ``||A r + p - surface||`` (piston ``p`` free).
 
     The channels split into blocks that no pixel couples (the segments of a segmented
@@ -280,11 +357,20 @@ def solve_remnants(A: sp.csr_matrix, surface: np.ndarray, lo: np.ndarray, hi: np
     progress : callable, optional
         ``progress(done, total, stage)`` in the calling thread, after every block of a
         pass (``stage`` is ``"fit"`` for the unbounded pass, ``"bounds (pass k)"`` after).
+    blocks_solver : callable, optional
+        ``blocks_solver(A, surface, lo, hi, labels=, progress=)`` in place of the threaded
+        :func:`remnant.mirror.lsq.solve_blocks`, with its returns: e.g.
+        ``functools.partial(remnant.mirror.lsq.solve_blocks_dask, client)`` (the same answer
+        bit for bit, the blocks as Dask tasks).
     """
     from .lsq import solve_blocks
 
     _check_shapes(A, surface, lo, hi)
-    r_free, p_free, r, p, _ = solve_blocks(A, surface, lo, hi, labels=labels, workers=workers, progress=progress)
+    if blocks_solver is None:
+        r_free, p_free, r, p, _ = solve_blocks(A, surface, lo, hi, labels=labels, workers=workers,
+                                               progress=progress)
+    else:
+        r_free, p_free, r, p, _ = blocks_solver(A, surface, lo, hi, labels=labels, progress=progress)
     return _solution(A, surface, lo, hi, r_free, p_free, r, p)
 
 

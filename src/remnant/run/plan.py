@@ -7,7 +7,7 @@ import numpy as np
 from ..control.laws import APPROACH
 from ..errors import InputError
 from ..mirror.arrayfile import ArraySpec
-from ..mirror.model import Mirror, initial_bank, initial_interface, remnant_curve
+from ..mirror.model import Mirror, controller_model, initial_bank, initial_interface, remnant_curve
 from ..mirror.targets import parse_target, rms, solve_remnants
 from ..preisach import ActuatorBank
 from ..preisach.theory import check_conditions, sector_bounds
@@ -17,6 +17,11 @@ __all__ = ["REACH_MARGIN", "REACH_LOSS_LIMIT", "first_amplitudes", "plan_run", "
            "largest_reachable_scale"]
 
 REACH_MARGIN = 0.02  # targets stay this fraction of the remnant range inside [gamma_min, gamma_max]
+#: the controller trusts slopes up to this fraction steeper than its model's sector bound (the plant's
+#: per-actuator gain spread is unknown to it)
+SPREAD_ALLOWANCE = 0.1
+#: a channel enters the fit over the pupil if at least this share of its influence's energy falls on it
+PUPIL_SHARE = 1e-3
 #: a surface target is refused up front (unless clamped on purpose) when the reach bounds take away more
 #: than this share of the shape the actuator grid can make (:func:`reach_loss`)
 REACH_LOSS_LIMIT = 0.5
@@ -79,7 +84,7 @@ def _scaled_spec(spec: str, scale: float) -> str:
 
 
 def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,
-             progress=None) -> tuple[Plan, ActuatorBank]:
+             progress=None, blocks_solver=None) -> tuple[Plan, ActuatorBank]:
     """Reset the mirror and decide the per-channel remnant targets.
 
     The reset is one saturating pulse to ``alpha2`` on every channel at once:
@@ -87,9 +92,10 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,
     then +1 and the interface meets the conditions of Prop. 3.3 (the paper's
     remark), so the remnant starts at ``gamma_max`` and pulses in
     ``[beta2, alpha2]`` reach every value down to ``gamma_min``. Returns the
-    plan and the bank in its reset state.
+    plan and the bank in its reset state. ``blocks_solver`` replaces the threaded
+    block least squares (see :func:`remnant.mirror.targets.solve_remnants`; a Dask
+    run passes its tasks' version).
     """
-    mat = mirror.material
     lo, hi = mirror.clamp
     N = mirror.channels
     bank = initial_bank(mirror)  # controller.initial: the reset pulse, or the array's I0
@@ -97,18 +103,24 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,
         stuck = bank.output
         bank.gain[mirror.dead] = 0.0
         bank.offset[mirror.dead] = stuck[mirror.dead]
-    # the nominal remnant curve from the initial state (gain 1); after the reset: flat for w >= 0
-    curve_w, curve_g = remnant_curve(mirror)
-    g_lo, g_hi = float(curve_g.min()), float(curve_g.max())
+    # the plant's nominal remnant curve from the initial state (gain 1); after the reset: flat for w >= 0.
+    # Each channel's reachable range is a calibration (its two end pulses), so it is the plant's.
+    _, plant_g = remnant_curve(mirror)
+    g_lo, g_hi = float(plant_g.min()), float(plant_g.max())
     # the remnant curve flattens at its ends (near beta2 almost nothing is left to switch),
     # where a fixed gain crawls: aim a small margin inside them
     margin = REACH_MARGIN * (g_hi - g_lo)
     reachable = np.stack([mirror.gain * (g_lo + margin), mirror.gain * (g_hi - margin)], axis=1)
-    report = check_conditions(mat, initial_interface(mirror), hi, lo)
+    # the controller's model (controller.model, model_gain): its curve gives the first guesses, its
+    # sector bounds the slopes; the plant's gain spread is unknown to it (SPREAD_ALLOWANCE)
+    model, model_gain = controller_model(mirror)
+    curve_w, curve_g = remnant_curve(mirror, model)
+    curve_g = curve_g * model_gain
+    report = check_conditions(model, initial_interface(mirror), hi, lo)
     sign = report.sign if report.sign else (1 if curve_g[-1] >= curve_g[0] else -1)
-    bounds = sector_bounds(mat, alpha2=hi, beta2=lo)
+    bounds = sector_bounds(model, alpha2=hi, beta2=lo)
     slope_max = max(abs(bounds.gamma2_plus), abs(bounds.gamma1_minus), abs(bounds.gamma1_plus),
-                    abs(bounds.gamma2_minus)) * float(mirror.gain.max())
+                    abs(bounds.gamma2_minus)) * model_gain * (1.0 + SPREAD_ALLOWANCE)
     lam_spec = mirror.spec.controller["lambda"]
     lam = 1.0 / slope_max if lam_spec == "auto" else float(lam_spec)
     target = parse_target(target_spec, mirror.grid, N)
@@ -117,17 +129,28 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,
     if target.surface is not None:
         # channels the controller cannot set keep their reset remnant: re-solve without them
         fixed = bank.output
+        pupil = mirror.grid.in_pupil  # the fit is over the optical pupil only
+        A = mirror.influence if mirror.grid.pupil is None else mirror.influence[pupil]
+        # a channel that hardly reaches the pupil (less than PUPIL_SHARE of its influence's energy) does
+        # not enter the fit, which it would only make ill-conditioned: it aims just inside its reset end
+        # (and its surface on the pupil is accounted for)
+        full = np.asarray(mirror.influence.multiply(mirror.influence).sum(axis=0)).ravel()
+        seen = np.asarray(A.multiply(A).sum(axis=0)).ravel() > PUPIL_SHARE * full
+        outside = ~seen & ~excluded
+        fixed = np.where(outside, reachable[:, 1], fixed)
+        excluded = excluded | outside
         ok = ~excluded
-        A = mirror.influence
-        rest = target.surface - (A[:, excluded] @ fixed[excluded] if excluded.any() else 0.0)
+        rest = target.surface[pupil] - (A[:, excluded] @ fixed[excluded] if excluded.any() else 0.0)
         solution = solve_remnants(A[:, ok] if excluded.any() else A, rest, reachable[ok, 0], reachable[ok, 1],
-                                  labels=mirror.layout.segment_of[ok], progress=progress)
+                                  labels=mirror.layout.segment_of[ok], progress=progress,
+                                  blocks_solver=blocks_solver)
         gd = fixed.copy()
         gd[ok] = solution.remnant
         unreachable = np.zeros(N, dtype=bool)
         unreachable[ok] = solution.at_bound
         tsurf = target.surface
-        t_rms = rms(target.surface - target.surface.mean())
+        t_pupil = target.surface[pupil]
+        t_rms = rms(t_pupil - t_pupil.mean())
         loss = reach_loss(t_rms, solution.fit_rms_nm, solution.bounded_rms_nm)
         if loss > REACH_LOSS_LIMIT and not clamp_target:
             s = largest_reachable_scale(A[:, ok] if excluded.any() else A, rest, reachable[ok, 0], reachable[ok, 1],
@@ -164,8 +187,9 @@ def first_amplitudes(mirror: Mirror, remnant_target: np.ndarray, curve_w: np.nda
     ``"w0"``: ``controller.w0`` volts on every channel, as in the paper (500 V).
     ``"model"``: invert the controller's model of the remnant curve,
     ``w_0 = gamma^{-1}(gamma_d)`` on ``(curve_w, curve_gamma)`` (:func:`remnant_curve`).
-    That model is the array's nominal material with gain 1, i.e. the plant's own
-    material without its per-actuator gains, sensor noise and crosstalk. With
+    That model is :func:`~remnant.mirror.model.controller_model`: ``controller.model`` (default the
+    plant's nominal material) times ``controller.model_gain``, without the plant's per-actuator
+    gains, sensor noise and crosstalk. With
     ``controller.reversal = "reset"`` (approach from the reset side only) the
     first pulse stops short by ``APPROACH`` (10 %) of its travel from the reset
     remnant, ``gamma^{-1}(gamma_d + APPROACH (gamma(0) - gamma_d))``: a channel whose
@@ -176,7 +200,7 @@ def first_amplitudes(mirror: Mirror, remnant_target: np.ndarray, curve_w: np.nda
     target = np.asarray(remnant_target, dtype=np.float64)
     if c["first"] == "w0":
         return np.full(target.shape, float(c["w0"]))
-    if c["reversal"] == "reset":
+    if c["reversal"] in ("reset", "rise"):  # one-sided: stop short, from above or from below
         target = target + APPROACH * (np.interp(0.0, curve_w, curve_gamma) - target)
     order = np.argsort(curve_gamma)
     return np.interp(target, curve_gamma[order], curve_w[order])

@@ -18,6 +18,7 @@ thread. For an existing scheduler (``tcp://HOST:PORT``) set
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import time
 from dataclasses import replace
@@ -26,6 +27,7 @@ from ..errors import InputError
 from ..io.observers import RunSummary, Snapshot
 from ..io.paths import check_store_target
 from ..mirror.arrayfile import ArraySpec
+from ..mirror.lsq import solve_blocks_dask
 from ..mirror.model import build_mirror
 from ..run.drive import run_info, scenario_of
 from ..run.parts import (
@@ -149,7 +151,11 @@ def shape_dask(spec: ArraySpec, target: str, seed: int = 0, dask: str | None = "
     if store is not None:
         check_store_target(os.fspath(store), overwrite)
     mirror = build_mirror(spec)
-    plan, bank = plan_run(mirror, target, clamp_target=clamp_target)
+    t_build = time.perf_counter()
+    tm["build_s"] = t_build - t0
+    plan, bank = plan_run(mirror, target, clamp_target=clamp_target,
+                          blocks_solver=functools.partial(solve_blocks_dask, client))  # planning as tasks too
+    tm["plan_run_s"] = time.perf_counter() - t_build
     G = mirror.segments
     per = int(group_segments) if group_segments else default_group_size(G, _workers(client))
     groups = segment_groups(G, per)
@@ -181,7 +187,9 @@ def shape_dask(spec: ArraySpec, target: str, seed: int = 0, dask: str | None = "
     result, totals = assemble(mirror, plan, parts, time.perf_counter() - t0)
     info = {"tasks": len(groups), "segments_per_task": per, "workers": _workers(client),
             "task_pids": sorted({p["pid"] for p in parts}), "threads_per_task": sorted({p["threads"] for p in parts})}
-    result = replace(result, wall_s=time.perf_counter() - t0,
+    # the stages as a threaded run reports them; the loop is the tasks (each sets up its part, then loops)
+    result = replace(result, wall_s=time.perf_counter() - t0, build_s=tm["build_s"], plan_s=tm["plan_run_s"],
+                     loop_s=tm["tasks_s"],
                      notes=list(result.notes) + [f"dask: {info['tasks']} tasks of {per} segments on "
                                                  f"{info['workers']} workers"])
     if rec is not None:

@@ -35,10 +35,15 @@ blocks are buffered in memory and written as whole shards (the last, partial sha
 Channel-dim arrays are chunked by ``channel_chunk`` (no sharding), so a process that owns a
 range of whole ``channel_chunk`` blocks can write it without corrupting its neighbours.
 
-Lifecycle: ``start`` writes status ``running``; ``finish`` flushes everything, writes the final
-arrays, consolidates the metadata once, and only then writes status ``complete`` (or ``failed``
-if the summary says so). ``fail(reason)`` (or an exception in a ``with`` block) writes ``failed``.
-A store whose run died before ``finish`` reads ``running``.
+Lifecycle: ``start`` writes the root attributes whole, in the group's first metadata write
+(status ``running``, and ``provenance``: digests of the array text, scenario, seed, tau_s and
+sizes, which a resume checks, see :mod:`.provenance`); ``finish`` flushes everything, writes the
+final arrays, consolidates the metadata once, and only then writes status ``complete`` (or
+``failed`` if the summary says so) together with ``manifest``, the chunk files of every array
+(:mod:`.integrity`). ``fail(reason)`` (or an exception in a ``with`` block) writes ``failed`` first,
+then what is buffered; while the store is written a spare file ``RUN.zarr.reserve`` beside it
+keeps room to record that on a full disk. A store whose run died before ``finish`` reads
+``running``. Every array carries a CRC-32C after each chunk.
 
 Checkpoints (crash safety and resume): while the run goes, the recorder commits its progress
 in steps. A checkpoint holds everything a resume needs at one chunk boundary (slot ``S``, the
@@ -50,18 +55,22 @@ in its attributes the lengths of the slot, snapshot and trace arrays at that mom
 loop's position (``next_snap``, ``chunk``, ``snapshot_every``)::
 
       checkpoint_a/, checkpoint_b/   alternating; attributes seq, slot, slots_written, snapshots,
-                                     trace_len, next_snap, chunk, snapshot_every, written_at
+                                     trace_len, next_snap, chunk, snapshot_every, written_at, and
+                                     manifest {group, store}: the chunk files it and the store held
       checkpoint/                    the pointer: a group whose attributes are {"group", "seq", "slot"},
                                      its zarr.json written by tmp file + fsync + os.replace
 
-Checkpoint ``k`` is written into the group the pointer does not name (cleared first), its
-attributes last, and only then does the pointer switch to it (one ``os.replace``), so a SIGKILL
+Checkpoint ``k`` is built whole in ``RUN.zarr.ckpt`` beside the store (its attributes last),
+the group the pointer does not name is renamed out (``RUN.zarr.trash``) and removed, the new one
+renamed in, and only then does the pointer switch to it (one ``os.replace``), so a SIGKILL
 at any moment leaves the pointer naming a complete checkpoint. Committed slot, snapshot and trace
 rows are never rewritten (appends only add rows beyond them; zarr's LocalStore writes every file
 through a temporary file and a rename), so the store up to the checkpoint's lengths stays
 consistent with it; :meth:`ZarrRecorder.resume_from` cuts whatever lies beyond. One checkpoint is
 taken at the start, then one after every chunk in which whole shards were written (or every
-``checkpoint_every`` slots). ``finish`` removes the checkpoints before the final status.
+``checkpoint_every`` slots), and one at the first chunk boundary after ``checkpoint_seconds`` of
+wall time. ``finish`` removes the checkpoints before the final status. :meth:`resume_from`
+verifies the checkpoint against its manifest first.
 """
 
 from __future__ import annotations
@@ -69,6 +78,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import time
 import warnings
 from datetime import UTC, datetime
 
@@ -79,19 +89,28 @@ from ..declare import FieldSpec, array_fields
 from ..errors import InputError
 from ..preisach.bank import BankState
 from .checkpoints import CK_GROUPS as _CK_GROUPS
+from .checkpoints import discard as _discard
 from .checkpoints import drop_checkpoints as _drop_checkpoints
 from .checkpoints import load_checkpoint as _load_checkpoint
 from .checkpoints import read_checkpoint_pointer
 from .checkpoints import remove_partials as _remove_partials
+from .checkpoints import staging_path as _staging_path
+from .checkpoints import trash_path as _trash_path
 from .checkpoints import write_pointer as _write_pointer
+from .integrity import manifest as _manifest
+from .integrity import manifest_digest as _manifest_digest
+from .integrity import store_manifest as _store_manifest
 from .layout import DRIVER_FINAL, FINAL, FORMAT, FORMAT_VERSION, SLOT_2D, STORE_FIELDS, cf_attrs, slot_1d
 from .observers import SLOT_FIELDS_2D, NullObserver, RunInfo, RunSummary, SlotBlock, Snapshot, Traces
 from .paths import check_store_target
+from .provenance import changed as _changed
+from .provenance import provenance_of as _provenance_of
 from .reader import RunStore, open_run, read_controller_state, read_engine_state  # re-exported: the reader
 
 __all__ = ["ZarrRecorder", "RunStore", "open_run", "read_engine_state", "read_controller_state",
            "read_checkpoint_pointer", "FORMAT", "FORMAT_VERSION"]
 
+_RESERVE_BYTES = 256 * 1024  # kept beside the store while it is written, freed to record a failure on a full disk
 _CHUNK_BYTES = 512 * 1024  # target size of one per-slot chunk (uncompressed)
 _CHUNKS_PER_SHARD = 8
 
@@ -116,9 +135,38 @@ def jsonable(obj):
 
 
 def _compressors():
+    """Blosc/zstd, then a CRC-32C after every chunk: a cut or altered chunk fails to decode."""
     from zarr.codecs import BloscCodec
 
-    return (BloscCodec(cname="zstd", clevel=3, shuffle="shuffle"),)
+    from .integrity import checksum_codec
+
+    return (BloscCodec(cname="zstd", clevel=3, shuffle="shuffle"), checksum_codec())
+
+
+def reserve_path(path) -> str:
+    """The spare file beside a store being written (``RUN.zarr.reserve``): room to record a failure."""
+    return os.path.normpath(os.fspath(path)) + ".reserve"
+
+
+def _make_reserve(path) -> None:
+    try:
+        with open(reserve_path(path), "wb") as f:
+            f.write(b"\0" * _RESERVE_BYTES)
+    except OSError:  # no room even for that: the run will find out on its first write
+        _drop_reserve(path)
+
+
+def _drop_reserve(path) -> None:
+    try:
+        os.remove(reserve_path(path))
+    except OSError:
+        pass
+
+
+def _remnant_version() -> str:
+    from .. import __version__
+
+    return str(__version__)
 
 
 def default_chunk_slots(drivers: int) -> int:
@@ -147,6 +195,10 @@ class ZarrRecorder(NullObserver):
     checkpoint_every : int, optional
         Slots between checkpoints (taken at the first chunk boundary after that many slots).
         Default (None): after every chunk in which whole shards were written. 0: no checkpoints.
+    checkpoint_seconds : float, optional
+        Also checkpoint at the first chunk boundary after this many seconds of wall time since
+        the last checkpoint (the buffered rows go into the checkpoint), so that a resume continues
+        mid-run even when a shard holds the whole run. Default (None): by slots only.
 
     Errors raised here propagate to the run (the recorder is ``critical``).
     To continue a run that died, use :meth:`ZarrRecorder.resume_from` (``remnant resume``).
@@ -156,7 +208,7 @@ class ZarrRecorder(NullObserver):
 
     def __init__(self, path, overwrite: bool = False, shard_slots: int | None = None,
                  chunk_slots: int | None = None, channel_chunk: int | None = None,
-                 checkpoint_every: int | None = None):
+                 checkpoint_every: int | None = None, checkpoint_seconds: float | None = None):
         self.path = os.fspath(path)
         self.overwrite = bool(overwrite)
         if checkpoint_every is not None and (not isinstance(checkpoint_every, (int, np.integer))
@@ -164,6 +216,12 @@ class ZarrRecorder(NullObserver):
             raise InputError(f"ZarrRecorder checkpoint_every must be a non-negative integer, got "
                              f"{checkpoint_every!r}")
         self.checkpoint_every = None if checkpoint_every is None else int(checkpoint_every)
+        if checkpoint_seconds is not None and (isinstance(checkpoint_seconds, bool) or not isinstance(
+                checkpoint_seconds, (int, float, np.integer, np.floating)) or not checkpoint_seconds > 0):
+            raise InputError(f"ZarrRecorder checkpoint_seconds must be a positive number of seconds, got "
+                             f"{checkpoint_seconds!r}")
+        self.checkpoint_seconds = None if checkpoint_seconds is None else float(checkpoint_seconds)
+        self._ck_time = time.monotonic()
         self._resume = None  # the checkpoint being resumed from (resume_from)
         self._ck_seq = 0
         self._ck_slot = 0
@@ -247,16 +305,21 @@ class ZarrRecorder(NullObserver):
         cc = self.channel_chunk
         versions = dict(info.versions)
         versions.setdefault("zarr", zarr.__version__)
-        self._group = g = zarr.open_group(self.path, mode="w", zarr_format=3)
-        g.attrs.update(jsonable({
+        # the attributes go in the group's first and only metadata write (zarr's attrs.update
+        # rewrites zarr.json once per key: a Ctrl-C between two would leave half of them)
+        attrs = jsonable({
             "format": FORMAT, "format_version": FORMAT_VERSION, "status": "running", "reason": "",
             "array_name": info.array_name, "array_toml": info.array_toml, "scenario": info.scenario,
             "seed": int(info.seed), "versions": versions, "channels": n, "drivers": d,
             "tau_s": float(info.tau_s), "started_at": utc_now(),
             "chunking": {"chunk_slots": self.chunk_slots, "shard_slots": self.shard_slots,
                          "channel_chunk": cc},
-            "checkpointing": {"every": self.checkpoint_every},
-        }))
+            "checkpointing": {"every": self.checkpoint_every, "seconds": self.checkpoint_seconds},
+        })
+        attrs["provenance"] = _provenance_of(attrs)  # what a resume checks the store against
+        self._group = zarr.open_group(self.path, mode="w", zarr_format=3, attributes=attrs)
+        self._info, self.status = info, "running"  # from here on fail() can mark the store failed
+        _make_reserve(self.path)
         cs, ss = self.chunk_slots, self.shard_slots
         self._declared("slot", (0,), (cs,), (ss,), fill=-1)
         for name, (_, _, fill, _) in SLOT_2D.items():
@@ -390,8 +453,8 @@ class ZarrRecorder(NullObserver):
                     dims = decl[key].dims if key in decl else ()
                     self._state_array(grp, key, np.asarray(value), n, cc, dims[1] if len(dims) > 1 else None,
                                       decl.get(key))
-        g.attrs.update(jsonable({"summary": summary.scalars(), "slots_written": self._written,
-                                  "snapshots": self._snapshots, "finished_at": utc_now()}))
+        g.update_attributes(jsonable({"summary": summary.scalars(), "slots_written": self._written,
+                                      "snapshots": self._snapshots, "finished_at": utc_now()}))
         # every final array is written: the checkpoints go (a resume of a store killed from
         # here on only finalizes it), then the metadata is consolidated and the status set
         _drop_checkpoints(self.path, self._group)
@@ -417,41 +480,83 @@ class ZarrRecorder(NullObserver):
                     (cc,) + a.shape[1:], fill=np.nan if a.dtype.kind == "f" else None, group=group, data=a,
                     spec=spec)
 
-    def _end(self, status: str, reason: str) -> None:
-        """Consolidate once, then write the final status as the very last thing."""
+    def _end(self, status: str, reason: str, with_manifest: bool = True) -> None:
+        """Consolidate once, then write the final status (with the store's manifest) as the very last thing."""
         import zarr
 
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*[Cc]onsolidated metadata.*")
+            # an array folder a full disk left without its metadata (a failed run's; verify names it)
+            warnings.filterwarnings("ignore", message=".*not recognized as a component of a Zarr hierarchy.*")
             # consolidate_metadata returns the group with the consolidated view; writing
             # attributes through the old handle would drop the consolidated metadata again.
             self._group = zarr.consolidate_metadata(self.path, zarr_format=3)
-        self._group.attrs.update({"status": status, "reason": reason})
+        final = {"status": status, "reason": reason}
+        if with_manifest:  # the chunk files of every array, so that `remnant verify` finds a lost one
+            final["manifest"] = _store_manifest(self.path)
+        self._group = self._group.update_attributes(final)  # one metadata write
         self.status = status
+        _drop_reserve(self.path)
 
     def fail(self, reason: str) -> None:
-        """Mark the run failed (after writing what is buffered). Safe to call at any point."""
+        """Mark the run failed (then write what is buffered). Safe to call at any point; never raises.
+
+        The status goes first, in one small metadata write, so that even a full disk (where the
+        buffered rows can no longer be written) leaves the store ``failed`` with the reason. When
+        that write itself finds no space, what the resume does not need is removed first (a
+        checkpoint being built, the older checkpoint, temporary files) and the write is retried.
+        """
         if self._group is None or self.status != "running":
             return
+        reason = str(reason)
+        mark = {"status": "failed", "reason": reason, "finished_at": utc_now()}
+        try:
+            self._group.update_attributes(mark)
+        except OSError:
+            self._free_space()
+            try:
+                self._group.update_attributes(mark)
+            except OSError:
+                pass
+        self.status = "failed"
         try:
             self._flush_slots(whole_shards_only=False)
-        except Exception as exc:  # the store may be what failed; still try to say so
+        except Exception as exc:  # the store may be what failed
             reason = f"{reason} (and buffered slots were lost: {exc})"
         try:
-            self._group.attrs.update({"finished_at": utc_now(), "slots_written": self._written,
-                                      "snapshots": self._snapshots})
-            self._end("failed", str(reason))
+            self._group.update_attributes({"slots_written": self._written, "snapshots": self._snapshots})
+            self._end("failed", reason, with_manifest=False)
         except Exception:
-            self._group.attrs.update({"status": "failed", "reason": str(reason)})
+            try:
+                self._group.update_attributes({"status": "failed", "reason": reason})
+            except Exception:
+                pass
             self.status = "failed"
+        _drop_reserve(self.path)
+
+    def _free_space(self) -> None:
+        """Remove what a resume does not need: temporary files, a half-built and the older checkpoint."""
+        _drop_reserve(self.path)
+        try:
+            _remove_partials(self.path)
+            ptr = read_checkpoint_pointer(self.path)
+            if ptr is not None and ptr.get("group") in _CK_GROUPS:
+                other = _CK_GROUPS[1 - _CK_GROUPS.index(ptr["group"])]
+                _discard(os.path.join(self.path, other), _trash_path(self.path))
+        except Exception:
+            pass
 
     def close(self) -> None:
         """Write what is buffered. A store closed without ``finish`` stays ``running``."""
         if self.closed:
             return
         self.closed = True
-        if self._group is not None and self.status == "running":
-            self._flush_slots(whole_shards_only=False)
+        try:
+            if self._group is not None and self.status == "running":
+                self._flush_slots(whole_shards_only=False)
+        finally:
+            if self._group is not None:
+                _drop_reserve(self.path)
 
     # -- checkpoints and resume -----------------------------------------------------------------
     def checkpoint(self, ck: dict, force: bool = False) -> bool:
@@ -472,17 +577,25 @@ class ZarrRecorder(NullObserver):
             due = self._written != self._ck_written
         else:
             due = slot - self._ck_slot >= self.checkpoint_every
+        if self.checkpoint_seconds is not None and slot != self._ck_slot:
+            due = due or time.monotonic() - self._ck_time >= self.checkpoint_seconds
         if not (force or due):
             return False
         self._write_checkpoint(ck, slot)
         return True
 
     def _write_checkpoint(self, ck: dict, slot: int) -> None:
+        import zarr
+
         g, info = self._group, self._info
         n, d = int(info.channels), int(info.drivers)
         seq = self._ck_seq + 1
         name = _CK_GROUPS[seq % 2]  # never the group the pointer names
-        grp = g.create_group(name, overwrite=True)
+        # built whole in a staging folder beside the store, then renamed into place: inside the
+        # store a checkpoint group is always a complete Zarr group (never a folder zarr warns about)
+        stage = _staging_path(self.path)
+        _discard(stage, _trash_path(self.path))
+        grp = zarr.open_group(stage, mode="w", zarr_format=3)
         fields = {}
         for section in ("engine", "trace_engine", "scheduler"):
             sub = grp.create_group(section)
@@ -504,14 +617,20 @@ class ZarrRecorder(NullObserver):
         traced = np.asarray(ck["traced"], dtype=np.int64)
         self._array("traced", traced.shape, "int64", ("trace_channel",), group=grp, data=traced)
         trace_len = int(g["time"].shape[0]) if self._traced is not None else None
+        # what this checkpoint committed: its own chunk files and the store's (verified on resume)
+        own = {f"{name}/{a}": keys for a, keys in _manifest(stage)["arrays"].items()}
+        mf = {"group": {"arrays": own, "digest": _manifest_digest(own)}, "store": _store_manifest(self.path)}
         # the attributes go last: a group whose seq matches the pointer is complete
         grp.attrs.put(jsonable({
             "seq": seq, "slot": slot, "slots_written": self._written, "pending": self._buffered,
             "snapshots": self._snapshots, "trace_len": trace_len, "next_snap": int(ck["next_snap"]),
             "chunk": int(ck["chunk"]), "snapshot_every": int(ck["snapshot_every"]), "fields": fields,
-            "written_at": utc_now()}))
+            "written_at": utc_now(), "manifest": mf}))
+        _discard(os.path.join(self.path, name), _trash_path(self.path))  # the older one: renamed out, removed
+        os.rename(stage, os.path.join(self.path, name))
         _write_pointer(self.path, {"group": name, "seq": seq, "slot": slot})
         self._ck_seq, self._ck_slot, self._ck_written = seq, slot, self._written
+        self._ck_time = time.monotonic()
 
     def _ck_array(self, group, key, a, dims, chunks):
         dt = "bool" if a.dtype.kind == "b" else a.dtype.str
@@ -532,7 +651,7 @@ class ZarrRecorder(NullObserver):
         return out
 
     @classmethod
-    def resume_from(cls, path) -> ZarrRecorder:
+    def resume_from(cls, path, force: bool = False, checkpoint_seconds=...) -> ZarrRecorder:
         """A recorder that continues the run store at ``path`` from its last checkpoint.
 
         Its :attr:`resume_state` holds the checkpoint (``meta``, ``engine``, ``trace_engine``,
@@ -540,22 +659,54 @@ class ZarrRecorder(NullObserver):
         the slot, snapshot and trace arrays back to the checkpoint and restores the buffered
         rows. A store killed inside ``finish`` (final arrays written, checkpoints already gone)
         has :attr:`finalize_only` set: :meth:`finalize` just writes its final status.
-        ``ValueError`` for a complete store, a store with no checkpoint, or a torn pointer.
+
+        The checkpoint and the rows it committed are verified first
+        (:func:`remnant.io.integrity.verify_checkpoint`): a lost, cut or altered chunk raises
+        :class:`~remnant.io.integrity.StoreDamagedError` naming the array. With ``force`` a
+        store that reads ``complete`` but still holds a checkpoint is resumed, and a damaged
+        last checkpoint is passed over for the previous one when that one verifies.
+        ``checkpoint_seconds`` overrides the wall-time checkpoint interval the run stored.
+        ``InputError`` for a complete store, a store with no checkpoint, or a torn pointer.
         """
         import zarr
 
+        from .checkpoints import choose_checkpoint
+
         store = open_run(path)
-        if store.status == "complete":
-            raise InputError(f"run store {store.path} is complete: there is nothing to resume")
+        edited = _changed(store.attrs)
+        if edited:
+            raise InputError(f"cannot resume {store.path}: its {', '.join(edited)} changed since the run started "
+                             f"(the store's provenance digest no longer matches); run it again with `remnant run`")
+        old, new = store.versions.get("remnant"), _remnant_version()
+        if old and old != new:
+            warnings.warn(f"run store {store.path} was written by remnant {old}; it is resumed by remnant {new}, "
+                          f"so the resumed slots may differ from an uninterrupted run", stacklevel=2)
+        ptr = read_checkpoint_pointer(store.path)
+        if store.status == "complete" and not force:
+            hint = (f"; it still holds a checkpoint at slot {ptr.get('slot')}, so it did not end as a run ends: "
+                    f"`remnant resume --force {store.path}` continues it from there") if ptr else ""
+            raise InputError(f"run store {store.path} is complete: there is nothing to resume{hint}")
         ch = store.attrs.get("chunking", {})
-        every = store.attrs.get("checkpointing", {}).get("every")
+        cking = store.attrs.get("checkpointing", {})
+        every = cking.get("every")
+        seconds = cking.get("seconds") if checkpoint_seconds is ... else checkpoint_seconds
         rec = cls(path, overwrite=True, shard_slots=ch.get("shard_slots"), chunk_slots=ch.get("chunk_slots"),
-                  channel_chunk=ch.get("channel_chunk"), checkpoint_every=every)
+                  channel_chunk=ch.get("channel_chunk"), checkpoint_every=every, checkpoint_seconds=seconds)
         group = zarr.open_group(rec.path, mode="r", use_consolidated=False)
         rec.finalize_only = False
+        if ptr is not None:
+            choose_checkpoint(rec.path, force)  # verifies; may switch the pointer to the previous one
+        elif store.status == "complete":
+            raise InputError(f"run store {store.path} is complete and keeps no checkpoint to resume from: "
+                             f"run it again with `remnant run ... --overwrite`")
         ck = _load_checkpoint(rec.path, group)
         if ck is None:
             if store.summary is not None and "engine_state" in group:
+                from .integrity import StoreDamagedError, verify
+
+                damage = verify(rec.path, None, skip=_CK_GROUPS + ("checkpoint",))
+                if damage:
+                    raise StoreDamagedError(rec.path, damage, "run it again with `remnant run ... --overwrite`")
                 rec.finalize_only = True
                 rec.resume_state = None
                 return rec
@@ -580,10 +731,11 @@ class ZarrRecorder(NullObserver):
         self.chunk_slots, self.shard_slots = int(ch["chunk_slots"]), int(ch["shard_slots"])
         self.channel_chunk = int(ch["channel_chunk"])
         # status first, in one metadata write that also drops a stale consolidated view
-        for key in ("summary", "finished_at", "slots_written", "snapshots"):
+        for key in ("summary", "finished_at", "slots_written", "snapshots", "manifest"):
             attrs.pop(key, None)
         attrs.update(status="running", reason="")
-        attrs["resumes"] = list(attrs.get("resumes", [])) + [{"slot": int(meta["slot"]), "at": utc_now()}]
+        attrs["resumes"] = list(attrs.get("resumes", [])) + [{"slot": int(meta["slot"]), "at": utc_now(),
+                                                               "remnant": _remnant_version()}]
         g.attrs.put(jsonable(attrs))
         rows, snaps = int(meta["slots_written"]), int(meta["snapshots"])
         self._slot_1d = slot_1d(info.scenario)
@@ -617,6 +769,7 @@ class ZarrRecorder(NullObserver):
         self._group, self._info = g, info
         self._resume = None
         self.status = "running"
+        _make_reserve(self.path)
 
     def finalize(self) -> str:
         """Finish a store killed inside ``finish`` (see :meth:`resume_from`); return its status."""

@@ -95,8 +95,12 @@ def shape(spec: ArraySpec, target: str, seed: int = 0, observer=None, chunk: int
     run.timing.update(build_s=t1 - t0, plan_s=time.perf_counter() - t1)
     obs = observer
     if obs is not None:
-        obs.start(run_info(run, scenario_of(spec, target, seed)))
-        obs.snapshot(Snapshot(slot=0, remnant=bank.output, surface=mirror.grid.image(mirror.surface(bank.output))))
+        try:  # an interruption while the store is created marks it failed, as one in the loop does
+            obs.start(run_info(run, scenario_of(spec, target, seed)))
+            obs.snapshot(Snapshot(slot=0, remnant=bank.output, surface=mirror.grid.image(mirror.surface(bank.output))))
+        except BaseException as exc:
+            _fail(obs, exc)
+            raise
     return drive(run, obs, chunk, snapshot_every, snapshot_every, progress, t0, first_checkpoint=True)
 
 
@@ -133,19 +137,27 @@ def drive(run: Run, obs, chunk: int, snapshot_every: int, next_snap: int, progre
             obs.snapshot(Snapshot(slot=result.slots, remnant=result.remnant, surface=result.surface))
             obs.finish(run_summary(run, result))
     except BaseException as exc:
-        if obs is not None and hasattr(obs, "fail"):
-            if isinstance(exc, KeyboardInterrupt):
-                from .._signals import signal_name
-
-                reason = f"interrupted ({signal_name(getattr(exc, 'signum', 2))})"
-            else:
-                reason = f"{type(exc).__name__}: {exc}"
-            obs.fail(reason)
+        if obs is not None:
+            _fail(obs, exc)
         raise
     return result
 
 
-def resume_run(path, observers=(), progress=None) -> ShapingResult | None:
+def _fail(obs, exc: BaseException) -> None:
+    """Tell the observers the run failed, with the signal's name for an interruption."""
+    if not hasattr(obs, "fail"):
+        return
+    if isinstance(exc, KeyboardInterrupt):
+        from .._signals import signal_name
+
+        reason = f"interrupted ({signal_name(getattr(exc, 'signum', 2))})"
+    else:
+        reason = f"{type(exc).__name__}: {exc}"
+    obs.fail(reason)
+
+
+def resume_run(path, observers=(), progress=None, force: bool = False,
+               checkpoint_seconds=...) -> ShapingResult | None:
     """Continue the run store at ``path`` from its last checkpoint to the end of the run.
 
     The mirror is rebuilt from the stored array text and scenario, the plan re-made (it is
@@ -154,13 +166,17 @@ def resume_run(path, observers=(), progress=None) -> ShapingResult | None:
     appending to the store. The final store equals the one an uninterrupted run writes. Extra
     ``observers`` (a viewer) see the resumed part only. Returns the result, or None when the
     store had been killed inside ``finish`` and only needed its final status written.
+    The checkpoint is verified first (a damaged one raises
+    :class:`~remnant.io.integrity.StoreDamagedError`); ``force`` resumes a store marked complete
+    that still holds a checkpoint, or passes over a damaged last checkpoint for the previous one.
+    ``checkpoint_seconds`` overrides the stored wall-time checkpoint interval.
     ``ValueError`` when the store is complete, has no checkpoint, or does not match the rebuild.
     """
     from ..io.record import ZarrRecorder, open_run
 
     t0 = time.perf_counter()
     store = open_run(path)
-    rec = ZarrRecorder.resume_from(path)
+    rec = ZarrRecorder.resume_from(path, force=force, checkpoint_seconds=checkpoint_seconds)
     if rec.finalize_only:
         rec.finalize()
         return None

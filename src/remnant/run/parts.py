@@ -315,8 +315,9 @@ class SegmentedRecorder(ZarrRecorder):
         self._written = int(slots)
         self.snapshot(final)
         self._write_driver_final(summary)
-        g.attrs.update(jsonable({"summary": summary.scalars(), "slots_written": self._written,
-                                  "snapshots": self._snapshots, "finished_at": utc_now(), "distributed": extra}))
+        g.update_attributes(jsonable({"summary": summary.scalars(), "slots_written": self._written,
+                                      "snapshots": self._snapshots, "finished_at": utc_now(),
+                                      "distributed": extra}))
         self._end(summary.status, summary.reason or "")
 
     def close(self) -> None:

@@ -69,8 +69,8 @@ through a temporary file and a rename), so the store up to the checkpoint's leng
 consistent with it; :meth:`ZarrRecorder.resume_from` cuts whatever lies beyond. One checkpoint is
 taken at the start, then one after every chunk in which whole shards were written (or every
 ``checkpoint_every`` slots), and one at the first chunk boundary after ``checkpoint_seconds`` of
-wall time. ``finish`` removes the checkpoints before the final status. :meth:`resume_from`
-verifies the checkpoint against its manifest first.
+wall time (at least 4x the last checkpoint's own cost). ``finish`` removes the checkpoints before
+the final status. :meth:`resume_from` verifies the checkpoint against its manifest first.
 """
 
 from __future__ import annotations
@@ -198,7 +198,9 @@ class ZarrRecorder(NullObserver):
     checkpoint_seconds : float, optional
         Also checkpoint at the first chunk boundary after this many seconds of wall time since
         the last checkpoint (the buffered rows go into the checkpoint), so that a resume continues
-        mid-run even when a shard holds the whole run. Default (None): by slots only.
+        mid-run even when a shard holds the whole run; the wait is at least 4x what the last
+        checkpoint took, so checkpoints cost at most a fifth of the wall time. Default (None): by
+        slots only.
 
     Errors raised here propagate to the run (the recorder is ``critical``).
     To continue a run that died, use :meth:`ZarrRecorder.resume_from` (``remnant resume``).
@@ -222,6 +224,7 @@ class ZarrRecorder(NullObserver):
                              f"{checkpoint_seconds!r}")
         self.checkpoint_seconds = None if checkpoint_seconds is None else float(checkpoint_seconds)
         self._ck_time = time.monotonic()
+        self._ck_cost = 0.0  # wall seconds the last checkpoint took (the time rule waits at least 4x that)
         self._resume = None  # the checkpoint being resumed from (resume_from)
         self._ck_seq = 0
         self._ck_slot = 0
@@ -578,7 +581,10 @@ class ZarrRecorder(NullObserver):
         else:
             due = slot - self._ck_slot >= self.checkpoint_every
         if self.checkpoint_seconds is not None and slot != self._ck_slot:
-            due = due or time.monotonic() - self._ck_time >= self.checkpoint_seconds
+            # at most a fifth of the wall time goes into checkpoints: a big state (giant-1024's engine
+            # state is about 0.5 GB) is not rewritten every few seconds
+            wait = max(self.checkpoint_seconds, 4.0 * self._ck_cost)
+            due = due or time.monotonic() - self._ck_time >= wait
         if not (force or due):
             return False
         self._write_checkpoint(ck, slot)
@@ -587,6 +593,7 @@ class ZarrRecorder(NullObserver):
     def _write_checkpoint(self, ck: dict, slot: int) -> None:
         import zarr
 
+        t_start = time.monotonic()
         g, info = self._group, self._info
         n, d = int(info.channels), int(info.drivers)
         seq = self._ck_seq + 1
@@ -631,6 +638,7 @@ class ZarrRecorder(NullObserver):
         _write_pointer(self.path, {"group": name, "seq": seq, "slot": slot})
         self._ck_seq, self._ck_slot, self._ck_written = seq, slot, self._written
         self._ck_time = time.monotonic()
+        self._ck_cost = self._ck_time - t_start
 
     def _ck_array(self, group, key, a, dims, chunks):
         dt = "bool" if a.dtype.kind == "b" else a.dtype.str

@@ -194,6 +194,49 @@ def test_wall_time_checkpoints_let_a_resume_continue_mid_run(spec, tmp_path, mon
     assert_same_store(ref, path)
 
 
+def test_wall_time_checkpoints_wait_at_least_four_times_their_own_cost(spec, tmp_path, monkeypatch):
+    """A checkpoint that takes 0.1 s (fake clock) pushes the next wall-time one back to 0.4 s, not 0.05 s."""
+    import types
+
+    from remnant.io import record
+
+    path = str(tmp_path / "k.zarr")
+    clock, inside = [0.0], [False]
+
+    def monotonic():
+        t = clock[0]
+        if inside[0]:  # every clock read inside a checkpoint write moves on 0.1 s
+            clock[0] += 0.1
+        return t
+
+    write = record.ZarrRecorder._write_checkpoint
+
+    def slow_write(self, ck, slot):
+        inside[0] = True
+        try:
+            write(self, ck, slot)
+        finally:
+            inside[0] = False
+
+    monkeypatch.setattr(record, "time", types.SimpleNamespace(monotonic=monotonic))
+    monkeypatch.setattr(record.ZarrRecorder, "_write_checkpoint", slow_write)
+    calls = []
+
+    def tick(run, block):
+        calls.append(1)
+        clock[0] += 0.02
+        if len(calls) == 12:
+            raise Killed
+
+    with pytest.raises(Killed):
+        shape(spec, TARGET, seed=SEED, observer=KilledRecorder(path, checkpoint_seconds=0.05), chunk=8,
+              snapshot_every=40, progress=tick)
+    monkeypatch.undo()
+    # the checkpoint at slot 1 cost 0.1 s, so 12 chunks of 0.02 s never reach the 0.4 s wait
+    # (without the rule: seq 4, as in the test above)
+    assert pointer(path)["seq"] == 1
+
+
 def _edit(store, fn):
     p = os.path.join(store, "zarr.json")
     doc = json.load(open(p))

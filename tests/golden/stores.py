@@ -56,6 +56,7 @@ except KeyboardInterrupt:
 CASES: dict[str, tuple[str, list[str], bool, bool]] = {
     "paper-single": ("cli", ["paper-single", "--target", "remnant=250"], True, False),
     "hdm-5x5": ("cli", ["hdm-5x5", "--target", "Z4=28.8675"], True, False),  # 100 nm PV: the membrane demonstrator
+    "hdm-5x5-wavefront": ("cli", ["hdm-5x5", "--target", "Z5=20.4124", "--sensor", "wavefront"], True, False),
     "seg-2x2": ("cli", [SEG, "--target", "Z4=60", "--seed", "3"], True, False),
     "seg-2x2-dask": ("cli", [SEG, "--target", "Z4=60", "--seed", "3", "--dask", "local:2"], True, True),
     "seg-2x2-faults": ("cli", [SEG, "--target", "Z4=60", "--dead", "0.05", "--fail-driver", "1",

@@ -37,3 +37,20 @@ def test_hdm5x5_run_json(tmp_path):
     d = json.loads(r.stdout)
     assert d["converged"] and d["residual_rms_nm"] <= d["fit_rms_nm"] + 1.0
     assert abs(d["target_rms_nm"] - 20.41) < 0.6  # nm RMS over the pupil
+
+
+def test_hdm5x5_runs_its_own_default_target(tmp_path):
+    """`remnant run hdm-5x5` with no --target shapes the array's surface.target (100 nm PV defocus), which it
+    reaches; the CLI's general default Z4=100 (100 nm RMS) is beyond this mirror and would be refused."""
+    r = CliRunner().invoke(cli, ["run", "hdm-5x5", "--no-store", "--json"])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.stdout)
+    assert d["converged"] and abs(d["target_rms_nm"] - 28.8675) < 0.8
+    r = CliRunner().invoke(cli, ["run", "hdm-5x5", "--target", "Z4=100", "--no-store"])
+    assert r.exit_code == 2 and "Z4=" in r.stderr
+
+
+def test_surface_target_must_be_text(tmp_path):
+    p = _array(tmp_path, 'target = "Z4=28.8675"', "target = 5")
+    r = CliRunner().invoke(cli, ["run", str(p), "--no-store"])
+    assert r.exit_code == 2 and "surface.target must be a string" in r.stderr, r.output

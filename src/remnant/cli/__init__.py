@@ -447,7 +447,7 @@ def _cold_cache_note() -> None:
 @click.argument("array", required=False)
 @click.option("--target", default=None, help="Zernike terms like Z4=100,Z7=-30 (nm RMS over the optical "
               "pupil, Noll normalisation), remnant=NM, a height map (.npy/.csv/.png@PV) "
-              "or a channel CSV  [default: Z4=100]")
+              "or a channel CSV  [default: the array's surface.target, else Z4=100]")
 @click.option("--out", "out_path", type=click.Path(), default=None,
               help="Zarr run store to write  [default: run.zarr]")
 @click.option("--no-store", is_flag=True, help="Write no run store.")
@@ -526,7 +526,7 @@ def run_cmd(array, target, out_path, no_store, overwrite, rrd_path, spawn, conne
             raise UserError(f"--trace takes channel numbers like 0,12,40, got {trace!r}") from None
     default = array is None
     spec = load_array(array or "dm-32x32")
-    target = target or "Z4=100"
+    target = target or spec.surface.get("target") or "Z4=100"
     changes = {k: v for k, v in (("rule", rule), ("policy", policy), ("tol_nm", tol), ("max_pulses", max_pulses))
                if v is not None}
     faults = {k: v for k, v in (("dead_fraction", dead), ("failed_drivers", list(fail_driver) or None))

@@ -154,6 +154,7 @@ SCHEMA: dict[str, dict[str, tuple[Callable, Any]]] = {
     "surface": {
         "pixels_per_pitch": (_num(0, 16, lo_open=True), 2.0),
         "pupil_radius_mm": (_num(0, lo_open=True), None),
+        "target": (_text, None),  # the target `remnant run ARRAY` shapes when --target is not given
     },
     "sensor": {
         "kind": (_choice(*SENSOR_KINDS), "remnant"),

@@ -158,6 +158,21 @@ def test_store_marked_complete_by_hand_is_recovered_with_force(stores, tmp_path)
     assert_same_store(ref, store)
 
 
+def _killed_after_12_chunks(spec, path, clock):
+    """A run with wall-time checkpoints every 0.05 s whose chunks each advance the fake clock 0.02 s."""
+    calls = []
+
+    def tick(run, block):
+        calls.append(1)
+        clock[0] += 0.02
+        if len(calls) == 12:
+            raise Killed
+
+    with pytest.raises(Killed):
+        shape(spec, TARGET, seed=SEED, observer=KilledRecorder(path, checkpoint_seconds=0.05), chunk=8,
+              snapshot_every=40, progress=tick)
+
+
 def test_wall_time_checkpoints_let_a_resume_continue_mid_run(spec, tmp_path, monkeypatch):
     """With the default chunking one shard holds the whole run: only wall-time checkpoints come mid-run.
 
@@ -172,17 +187,7 @@ def test_wall_time_checkpoints_let_a_resume_continue_mid_run(spec, tmp_path, mon
     shape(spec, TARGET, seed=SEED, observer=ZarrRecorder(ref), chunk=8, snapshot_every=40)
     clock = [0.0]
     monkeypatch.setattr(record, "time", types.SimpleNamespace(monotonic=lambda: clock[0]))
-    calls = []
-
-    def tick(run, block):
-        calls.append(1)
-        clock[0] += 0.02
-        if len(calls) == 12:
-            raise Killed
-
-    with pytest.raises(Killed):
-        shape(spec, TARGET, seed=SEED, observer=KilledRecorder(path, checkpoint_seconds=0.05), chunk=8,
-              snapshot_every=40, progress=tick)
+    _killed_after_12_chunks(spec, path, clock)
     monkeypatch.undo()
     ck = pointer(path)
     assert root_attrs(path)["checkpointing"] == {"every": None, "seconds": 0.05}
@@ -220,17 +225,7 @@ def test_wall_time_checkpoints_wait_at_least_four_times_their_own_cost(spec, tmp
 
     monkeypatch.setattr(record, "time", types.SimpleNamespace(monotonic=monotonic))
     monkeypatch.setattr(record.ZarrRecorder, "_write_checkpoint", slow_write)
-    calls = []
-
-    def tick(run, block):
-        calls.append(1)
-        clock[0] += 0.02
-        if len(calls) == 12:
-            raise Killed
-
-    with pytest.raises(Killed):
-        shape(spec, TARGET, seed=SEED, observer=KilledRecorder(path, checkpoint_seconds=0.05), chunk=8,
-              snapshot_every=40, progress=tick)
+    _killed_after_12_chunks(spec, path, clock)
     monkeypatch.undo()
     # the checkpoint at slot 1 cost 0.1 s, so 12 chunks of 0.02 s never reach the 0.4 s wait
     # (without the rule: seq 4, as in the test above)

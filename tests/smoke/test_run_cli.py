@@ -235,7 +235,10 @@ def test_wavefront_sensor_run_and_its_bad_input(here):
     assert d["sensor"] == "wavefront" and d["converged"] and d["surface_converged"]
     # 1 % of the PV of Z4 = 50 nm RMS, 2 sqrt(3) 50 nm over the disk through the grid's corners
     assert d["surface_max_nm"] <= d["surface_tol_nm"] == pytest.approx(0.01 * 2 * 3 ** 0.5 * 50, rel=0.1)
-    assert d["estimated_max_abs_error_nm"] <= 1.0 and d["reconstructor"]["leak"] < 1
+    # converged: each estimate within tol when a slot last reached the channel, and no re-estimate since
+    # beyond tol by more than its 3-sigma noise (noise_nm = 0.2 through ||R[j, :]||_2)
+    assert d["estimated_max_abs_error_nm"] <= 1.0 + 3 * 0.2 * d["reconstructor"]["noise_gain_max"]
+    assert d["reconstructor"]["leak"] < 1
     import zarr
 
     g = zarr.open_group(str(here / "WF.zarr"), mode="r")

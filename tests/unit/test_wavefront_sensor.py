@@ -134,7 +134,9 @@ def test_converges_with_the_wavefront_sensor():
     spec = validate({**SPEC, "sensor": {"kind": "wavefront", "noise_nm": 0.2}})
     r = shape(spec, "Z4=60", seed=1)
     assert r.converged and r.surface_converged and r.sensor == "wavefront"
-    assert r.estimated_max_abs_error_nm <= 1.0  # what the controller believes
+    # what the controller believes: within tol at the last slot that reached each channel, and since
+    # then no re-estimate beyond tol by more than its 3-sigma noise (REESTIMATE_SIGMAS)
+    assert r.estimated_max_abs_error_nm <= 1.0 + 3.0 * 0.2 * r.reconstructor["noise_gain_max"]
     assert r.max_abs_error_nm < 2.0  # the truth, through R A's leak and the noise
     assert r.surface_max_nm <= r.surface_tol_nm
     assert r.reconstructor["nnz"] > 0 and 0 < r.reconstructor["leak"] < 1
@@ -231,3 +233,36 @@ def test_a_mirror_without_pixels_has_no_wavefront_sensor():
     part, _, _ = sub_mirror(spec, 0, 1)  # a part of a segmented run: no pixel grid
     with pytest.raises(InputError, match="needs a mirror with a pixel grid"):
         reconstructor_of(part)
+
+
+def test_a_converged_channel_only_re_estimated_re_enters_beyond_the_estimates_noise():
+    """A converged channel that no pulse or crosstalk of a slot reached (its remnant cannot have moved;
+    it is only re-estimated because a pixel it reads moved) re-enters only when its new estimate is
+    beyond ``tol + 3 noise_nm ||R[j, :]||_2``; a nearer estimate keeps it converged. A channel that
+    crosstalk reached re-enters as soon as it is out of tolerance."""
+    from remnant.control.scheduler import CONVERGED, REESTIMATE_SIGMAS
+
+    noise, tol = 0.5, 1.0
+    m, plan, bank, run = _start(seed=4, noise_nm=noise)
+    margin = REESTIMATE_SIGMAS * noise * run.reconstructor.noise_gain
+    kept = reached_out = 0
+    for _ in range(150):
+        if run.done:
+            break
+        status0, g0 = run.state.status.copy(), bank.output.copy()
+        block, _ = run.step(1)
+        pulsed = block.channel[block.channel >= 0]
+        reached = set(pulsed.tolist())
+        for p in pulsed:
+            reached |= set(m.xt_idx[m.xt_ptr[p]:m.xt_ptr[p + 1]].tolist())
+        np.testing.assert_array_equal(bank.output[sorted(set(range(m.channels)) - reached)],
+                                      g0[sorted(set(range(m.channels)) - reached)])
+        e = np.abs(run.state.e_meas)
+        for j in np.flatnonzero(status0 == CONVERGED):
+            if j in reached:
+                reached_out += e[j] > tol
+                assert (run.state.status[j] == CONVERGED) == (e[j] <= tol)
+            else:
+                assert (run.state.status[j] == CONVERGED) == (e[j] <= tol + margin[j])
+                kept += tol < e[j] <= tol + margin[j]
+    assert kept > 0 and reached_out > 0  # both cases happened

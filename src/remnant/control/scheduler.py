@@ -77,6 +77,11 @@ MAX_BOOST = 64.0  # a step through a weak stretch grows at most this many times
 COMPENSATE = 4  # reversal="reset": sweeps that take the same-slot crosstalk off the drivers' amplitudes
 KICK_LOOP = 4  # after this many knock-backs past the target, a disturbed channel stops re-applying w_last
 
+#: wavefront sensor: a converged channel that no pulse or crosstalk of the slot reached, re-estimated only
+#: because a pixel its reconstructor row reads moved, re-enters only when its estimate exceeds the
+#: tolerance by more than this many of the estimate's noise deviations (``noise_nm ||R[j, :]||_2``)
+REESTIMATE_SIGMAS = 3.0
+
 #: the odd multiplier of the noise hash; :func:`remnant.run.parts.noise_seed` inverts it
 NOISE_M1 = 0x9E3779B97F4A7C15
 _M1 = np.uint64(NOISE_M1)
@@ -209,8 +214,13 @@ def _estimate_many(seed, slot, sensor, wf, out):
 
 @inline_kernel
 def _judge(c, y, ok, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_conv, g_idx, drv_active, driver_of,
-           pulses):
-    """Channel ``c`` read ``y`` (``ok``: a reading came): update its error and status; ``(e, reentered, ok)``."""
+           pulses, margin):
+    """Channel ``c`` read ``y`` (``ok``: a reading came): update its error and status; ``(e, reentered, ok)``.
+
+    A converged channel re-enters when ``|e| > tol + margin``. ``margin`` is 0 except for a wavefront
+    estimate of a channel that no pulse or crosstalk of the slot reached (its remnant cannot have
+    changed, only the estimate's noise was re-drawn): then it is the estimate's own uncertainty.
+    """
     if not ok:
         return np.nan, 0, False
     e = y - target[c]
@@ -227,7 +237,7 @@ def _judge(c, y, ok, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_co
         if st != CONVERGED:
             seg_conv[g_idx] += 1
         status[c] = CONVERGED
-    elif st == CONVERGED:
+    elif st == CONVERGED and not (margin > 0.0 and abs(e) <= tol + margin):
         reentered = 1
         seg_conv[g_idx] -= 1
         if pulses[c] < max_pulses:
@@ -260,8 +270,9 @@ SlotRecord = namedtuple("SlotRecord", "channel w measured true error sum_e2 conv
 #: row_val``: the channels each pixel sees), the segment of each channel, the goal surface ``A r_d`` (P,),
 #: and two caches derived from the engine state (rebuilt at the start and after a resume): the surface
 #: ``A r`` (P,) and each channel's remnant. (The kernel unpacks them before its ``prange``: read through
-#: the tuple inside the parallel loop, numba 0.68 lost the writes to ``g_now``.)
-Wavefront = namedtuple("Wavefront", "on ptr pix a_val r_val row_ptr row_ch row_val seg_of goal surf g_now")
+#: the tuple inside the parallel loop, numba 0.68 lost the writes to ``g_now``.) Last, each channel's
+#: noise gain ``||R[j, :]||_2`` (N,), for the re-entry margin of :data:`REESTIMATE_SIGMAS`.
+Wavefront = namedtuple("Wavefront", "on ptr pix a_val r_val row_ptr row_ch row_val seg_of goal surf g_now noise_gain")
 
 
 @parallel_kernel
@@ -304,7 +315,7 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
     rec_sum_e2, rec_conv_seg, rec_maxe_seg, rec_trace = rec.sum_e2, rec.conv, rec.max_e, rec.trace
     rec_true_sum, rec_true_max = rec.true_sum_e2, rec.true_max_e
     wf_on, wf_ptr, wf_pix, wf_row_ptr, wf_row_ch, wf_row_val = wf.on, wf.ptr, wf.pix, wf.row_ptr, wf.row_ch, wf.row_val
-    wf_seg_of, wf_surf, wf_g_now = wf.seg_of, wf.surf, wf.g_now
+    wf_seg_of, wf_surf, wf_g_now, wf_gain = wf.seg_of, wf.surf, wf.g_now, wf.noise_gain
     nseg = seg_ch_ptr.shape[0] - 1
     for g_idx in prange(nseg):
         c0, c1 = seg_ch_ptr[g_idx], seg_ch_ptr[g_idx + 1]
@@ -444,7 +455,7 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                                 j = wf_row_ch[q2]
                                 acc += wf_row_val[q2] * wf_g_now[j]
                                 if touched[j] == 0 and wf_seg_of[j] == g_idx:
-                                    touched[j] = 1
+                                    touched[j] = -1  # re-estimated only: no pulse or crosstalk reached it
                                     stack[c0 + nt] = j
                                     nt += 1
                             wf_surf[px] = acc
@@ -452,6 +463,9 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                 for k in range(nt):
                     c = stack[c0 + k]
                     pulsed_here = touched[c] - 2
+                    margin = 0.0
+                    if touched[c] < 0:  # the estimate's 3-sigma noise: sensor[0] x ||R[c, :]||_2
+                        margin = REESTIMATE_SIGMAS * sensor[0] * wf_gain[c]
                     touched[c] = 0
                     g = inp[c]
                     inp[c] = 0.0
@@ -462,7 +476,7 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
                     else:
                         y, ok = _sense(g, slot, seed, c, sensor, True)
                     e, re, ok = _judge(c, y, ok, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_conv, g_idx,
-                                       drv_active, driver_of, pulses)
+                                       drv_active, driver_of, pulses, margin)
                     seg_reentries[g_idx] += re
                     if ok:  # keep the segment's max |e| without rescanning every slot
                         x = abs(e)

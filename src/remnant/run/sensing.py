@@ -43,13 +43,14 @@ def wavefront_pack(mirror: Mirror, remnant_target: np.ndarray, remnant: np.ndarr
     ``A r_d`` and the caches (surface, per-channel remnant) of the engine state whose output is ``remnant``."""
     if rec is None:
         return Wavefront(np.int64(0), _EMPTY_I, _EMPTY_I, _EMPTY_F, _EMPTY_F, _EMPTY_I, _EMPTY_I, _EMPTY_F,
-                         _EMPTY_I, _EMPTY_F, _EMPTY_F.copy(), _EMPTY_F.copy())
+                         _EMPTY_I, _EMPTY_F, _EMPTY_F.copy(), _EMPTY_F.copy(), _EMPTY_F)
     N = mirror.channels
     P = rec.row_ptr.shape[0] - 1
     A = sp.csc_matrix((rec.a_val, rec.pix, rec.ptr), shape=(P, N))
     goal = np.ascontiguousarray(A @ np.asarray(remnant_target, dtype=np.float64))
     wf = Wavefront(np.int64(1), rec.ptr, rec.pix, rec.a_val, rec.r_val, rec.row_ptr, rec.row_ch, rec.row_val,
-                   np.ascontiguousarray(mirror.layout.segment_of, dtype=np.int64), goal, np.zeros(P), np.zeros(N))
+                   np.ascontiguousarray(mirror.layout.segment_of, dtype=np.int64), goal, np.zeros(P), np.zeros(N),
+                   np.ascontiguousarray(rec.noise_gain, dtype=np.float64))
     sync_wavefront(wf, remnant)
     return wf
 

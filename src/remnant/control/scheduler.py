@@ -51,7 +51,9 @@ With the wavefront sensor (``[sensor] kind = "wavefront"``, the :class:`Wavefron
 sensor reads the surface instead: the slot's pulses move the pupil pixels, and every channel whose
 reconstructor row reads a moved pixel gets a fresh estimate ``R (h - A r_d)`` (:func:`_estimate`),
 with pixel noise and dropouts hashed per ``(seed, slot, pixel)``; the law then takes it as the
-channel's reading.
+channel's reading. A converged channel that no pulse or crosstalk of the slot reached (its remnant
+did not move; only its estimate's noise was drawn again) re-enters only beyond ``tol`` plus
+:data:`REESTIMATE_SIGMAS` times its estimate's noise ``noise_nm ||R[j, :]||_2``.
 
 Sensor noise, dropouts and outliers are counter-based hashes of ``(seed, slot,
 channel)``, so a run is bit-identical whatever the thread count and can be

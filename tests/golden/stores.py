@@ -68,8 +68,9 @@ CASES: dict[str, tuple[str, list[str], bool, bool]] = {
     "giant-1024": ("cli", ["giant-1024", "--target", "remnant=300"], False, True),
 }
 
-#: attributes that legitimately differ between two runs of the same scenario
-_VOLATILE = {"versions", "started_at", "finished_at", "wall_s", "resumed_at", "at", "task_pids"}
+#: attributes that legitimately differ between two runs of the same scenario ("provenance" holds digests
+#: of other attributes compared here anyway, one of them the array file's absolute path)
+_VOLATILE = {"versions", "started_at", "finished_at", "wall_s", "resumed_at", "at", "task_pids", "provenance"}
 
 
 def _clean(x):

@@ -76,6 +76,8 @@ _VOLATILE = {"versions", "started_at", "finished_at", "wall_s", "resumed_at", "a
 def _clean(x):
     """Attributes without the volatile keys; file paths reduced to their base name."""
     if isinstance(x, dict):
+        if "slot" in x and "at" in x:  # an entry of "resumes": its remnant version is a version
+            x = {k: v for k, v in x.items() if k != "remnant"}
         return {k: _clean(v) for k, v in sorted(x.items()) if k not in _VOLATILE and not k.startswith("wall")}
     if isinstance(x, list):
         return [_clean(v) for v in x]

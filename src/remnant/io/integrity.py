@@ -26,12 +26,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import StoreError
+from .checkpoints import CK_GROUPS, POINTER_GROUP
 
 __all__ = ["Damage", "StoreDamagedError", "manifest", "manifest_digest", "verify", "checksum_codec",
            "STORE_SKIP", "store_manifest", "verify_checkpoint", "verify_run_store"]
 
 #: the checkpoint groups and the pointer group: they have manifests of their own (or hold no arrays)
-STORE_SKIP = ("checkpoint_a", "checkpoint_b", "checkpoint")
+STORE_SKIP = CK_GROUPS + (POINTER_GROUP,)
 
 
 def checksum_codec():
@@ -264,7 +265,7 @@ def verify_run_store(root, read: bool = True) -> list[Damage]:
         return [Damage("checkpoint", "the checkpoint pointer cannot be read")]
     if ptr is not None:
         name = ptr.get("group")
-        if name not in STORE_SKIP[:2] or not os.path.isdir(os.path.join(root, name)):
+        if name not in CK_GROUPS or not os.path.isdir(os.path.join(root, name)):
             return [Damage(str(name), "the checkpoint the pointer names is missing")]
         meta = _attrs(root, name)
         if meta.get("seq") != ptr.get("seq"):

@@ -76,11 +76,14 @@ def active_writer(store_path) -> dict | None:
     host is taken as alive.
     """
     try:
-        with open(lock_path(store_path), "rb") as f:
-            obj = json.loads(f.read(65536).decode("utf-8") or "{}")
-    except (OSError, ValueError):
+        fd = os.open(lock_path(store_path), os.O_RDONLY)
+    except OSError:
         return None
-    if not isinstance(obj, dict) or "pid" not in obj:
+    try:
+        obj = _read_holder(fd)
+    finally:
+        os.close(fd)
+    if "pid" not in obj:
         return None
     if obj.get("host") == socket.gethostname():
         try:

@@ -97,6 +97,7 @@ from .checkpoints import remove_partials as _remove_partials
 from .checkpoints import staging_path as _staging_path
 from .checkpoints import trash_path as _trash_path
 from .checkpoints import write_pointer as _write_pointer
+from .integrity import STORE_SKIP as _STORE_SKIP
 from .integrity import manifest as _manifest
 from .integrity import manifest_digest as _manifest_digest
 from .integrity import store_manifest as _store_manifest
@@ -352,8 +353,6 @@ class ZarrRecorder(NullObserver):
         self._declared("snapshot_slot", (0,), (1024,), fill=-1)
         self._declared("remnant", (0, n), (1, cc), fill=np.nan)
         self._declared("surface", (0, h, w), (1, h, w), fill=np.nan)
-        self._info = info
-        self.status = "running"
 
     def slots(self, block: SlotBlock) -> None:
         self._require_started("slots")
@@ -534,7 +533,6 @@ class ZarrRecorder(NullObserver):
                 self._group.update_attributes({"status": "failed", "reason": reason})
             except Exception:
                 pass
-            self.status = "failed"
         _drop_reserve(self.path)
 
     def _free_space(self) -> None:
@@ -712,7 +710,7 @@ class ZarrRecorder(NullObserver):
             if store.summary is not None and "engine_state" in group:
                 from .integrity import StoreDamagedError, verify
 
-                damage = verify(rec.path, None, skip=_CK_GROUPS + ("checkpoint",))
+                damage = verify(rec.path, None, skip=_STORE_SKIP)
                 if damage:
                     raise StoreDamagedError(rec.path, damage, "run it again with `remnant run ... --overwrite`")
                 rec.finalize_only = True

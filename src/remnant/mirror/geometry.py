@@ -54,15 +54,19 @@ class Layout:
         rows, cols : ndarray of int
             Both directions of each pair.
         """
-        tree = cKDTree(self.positions_mm)
-        pairs = tree.query_pairs(radius_pitches * self.pitch_mm, output_type="ndarray")
-        if pairs.size == 0:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        same = self.segment_of[pairs[:, 0]] == self.segment_of[pairs[:, 1]]
-        pairs = pairs[same]
-        rows = np.concatenate([pairs[:, 0], pairs[:, 1]]).astype(np.int64)
-        cols = np.concatenate([pairs[:, 1], pairs[:, 0]]).astype(np.int64)
-        return rows, cols
+        return same_segment_pairs(self.positions_mm, self.segment_of, radius_pitches * self.pitch_mm)
+
+
+def same_segment_pairs(positions_mm: np.ndarray, segment_of: np.ndarray, radius_mm: float):
+    """Pairs ``(i, j)``, ``i != j``, of one segment closer than ``radius_mm``: ``rows, cols`` (int64),
+    both directions of each pair (``i < j`` first, then the reversed ones)."""
+    pairs = cKDTree(positions_mm).query_pairs(radius_mm, output_type="ndarray")
+    if pairs.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    pairs = pairs[segment_of[pairs[:, 0]] == segment_of[pairs[:, 1]]]
+    rows = np.concatenate([pairs[:, 0], pairs[:, 1]]).astype(np.int64)
+    cols = np.concatenate([pairs[:, 1], pairs[:, 0]]).astype(np.int64)
+    return rows, cols
 
 
 def _grid_points(kind: str, nx: int, ny: int, pitch: float):

@@ -41,6 +41,7 @@ import scipy.sparse as sp
 
 from .._jit import parallel_kernel, prange
 from ..errors import InputError
+from .geometry import same_segment_pairs
 
 __all__ = ["Reconstructor", "build_reconstructor", "SINGULAR"]
 
@@ -180,14 +181,10 @@ class Reconstructor:
 
 def _neighbours(positions_mm: np.ndarray, segment_of: np.ndarray, radius_mm: float):
     """CSR of the channels of the same segment within ``radius_mm`` of each channel, itself first."""
-    from scipy.spatial import cKDTree
-
     N = positions_mm.shape[0]
-    pairs = cKDTree(positions_mm).query_pairs(radius_mm * (1 + 1e-9), output_type="ndarray")
-    if pairs.size:
-        pairs = pairs[segment_of[pairs[:, 0]] == segment_of[pairs[:, 1]]]
-    rows = np.concatenate([np.arange(N), pairs[:, 0], pairs[:, 1]])
-    cols = np.concatenate([np.arange(N), pairs[:, 1], pairs[:, 0]])
+    pr, pc = same_segment_pairs(positions_mm, segment_of, radius_mm * (1 + 1e-9))
+    rows = np.concatenate([np.arange(N), pr])
+    cols = np.concatenate([np.arange(N), pc])
     # itself first, then the others in channel order: sort by (row, col != row, col)
     order = np.lexsort((cols, cols != rows, rows))
     rows, cols = rows[order], cols[order]
@@ -267,11 +264,11 @@ def build_reconstructor(A: sp.spmatrix, positions_mm: np.ndarray, segment_of: np
                          "sensor.regularisation > 0 or raise surface.pixels_per_pitch")
     gain = np.sqrt(np.bincount(col_of, weights=r_val * r_val, minlength=N))
     R = sp.csc_matrix((r_val, pix, ptr), shape=(P, N)).T.tocsr()
-    RA = (R @ A.tocsr()).tocsr()
-    RA.setdiag(RA.diagonal() - 1.0)
-    leak = float(np.abs(RA).sum(axis=1).max()) if N else 0.0
     Ar = A.tocsr()
     Ar.sort_indices()
+    RA = (R @ Ar).tocsr()
+    RA.setdiag(RA.diagonal() - 1.0)
+    leak = float(np.abs(RA).sum(axis=1).max()) if N else 0.0
     return Reconstructor(ptr=ptr, pix=pix, a_val=val, r_val=r_val, row_ptr=Ar.indptr.astype(np.int64),
                          row_ch=Ar.indices.astype(np.int64), row_val=Ar.data.astype(np.float64), eps=eps,
                          noise_gain=gain, leak=leak,

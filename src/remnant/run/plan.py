@@ -135,7 +135,8 @@ def plan_run(mirror: Mirror, target_spec: str, clamp_target: bool = True,
         # not enter the fit, which it would only make ill-conditioned: it aims just inside its reset end
         # (and its surface on the pupil is accounted for)
         full = np.asarray(mirror.influence.multiply(mirror.influence).sum(axis=0)).ravel()
-        seen = np.asarray(A.multiply(A).sum(axis=0)).ravel() > PUPIL_SHARE * full
+        sq = full if mirror.grid.pupil is None else np.asarray(A.multiply(A).sum(axis=0)).ravel()
+        seen = sq > PUPIL_SHARE * full
         outside = ~seen & ~excluded
         fixed = np.where(outside, reachable[:, 1], fixed)
         excluded = excluded | outside

@@ -248,8 +248,8 @@ def build_result(mirror: Mirror, plan: Plan, status: np.ndarray, pulses: np.ndar
     goal = m.surface(plan.remnant_target)  # what the remnant targets would give
     ctrl = surf - goal
     control_rms = rms(ctrl - ctrl.mean()) if ctrl.size else 0.0
+    pupil = m.grid.in_pupil  # target, residual, target RMS and the surface test: over the optical pupil
     if plan.target_surface is not None:
-        pupil = m.grid.in_pupil  # target, residual and target RMS over the optical pupil
         diff = surf[pupil] - plan.target_surface[pupil]
         diff = diff - diff.mean()
         t = plan.target_surface[pupil] - plan.target_surface[pupil].mean()
@@ -277,10 +277,9 @@ def build_result(mirror: Mirror, plan: Plan, status: np.ndarray, pulses: np.ndar
     e_reset = reset_energy_by_driver(m)
     e_pulses, e_xt = (np.asarray(a, dtype=np.float64).copy() for a in energy)
     kind = m.spec.sensor["kind"]
-    in_pupil = m.grid.in_pupil  # the surface test, like the residual, is over the optical pupil
-    on = ctrl[in_pupil]
+    on = ctrl[pupil]
     surf_max = float(np.abs(on - on.mean()).max()) if on.size else 0.0
-    pv_of = (plan.target_surface if plan.target_surface is not None else goal)[in_pupil]
+    pv_of = (plan.target_surface if plan.target_surface is not None else goal)[pupil]
     surf_tol = float(m.spec.controller["surface_tol"]) * (float(np.ptp(pv_of)) if pv_of.size else 0.0)
     surf_ok = surf_max <= surf_tol
     converged = bool(np.all(status[healthy] == CONVERGED))

@@ -577,6 +577,14 @@ def _piston(sols: list, empty_s: np.ndarray, P: int) -> float:
     return sum(t[2] for t in terms) / (1.0 + sum(t[3] for t in terms))
 
 
+def _shared_patterns(keys: list) -> dict:
+    """``{pattern key: [blocks]}`` of the sparsity patterns that two or more blocks share, in block order."""
+    groups: dict = {}
+    for b, k in enumerate(keys):  # once per block
+        groups.setdefault(k, []).append(b)
+    return {k: bs for k, bs in groups.items() if len(bs) > 1}
+
+
 def block_templates(data: list) -> list:
     """A shared :class:`BlockFactor` for every block whose sparsity another block repeats (None elsewhere).
 
@@ -585,11 +593,7 @@ def block_templates(data: list) -> list:
     calling thread, which outlives the pool threads that solve with them (SuperLU's
     solve only reads a factor, so the threads may share one).
     """
-    keys = [pattern_key(d.A) for d in data]
-    first: dict = {}
-    for b, k in enumerate(keys):  # once per block
-        first.setdefault(k, []).append(b)
-    groups = [bs for bs in first.values() if len(bs) > 1]
+    groups = list(_shared_patterns([pattern_key(d.A) for d in data]).values())
     factors = [BlockFactor.of(data[bs[0]]) for bs in groups]  # once per group (one on a segmented mirror)
     out = [None] * len(data)
     for bs, f in zip(groups, factors, strict=True):
@@ -724,10 +728,7 @@ def solve_blocks_dask(client, A: sp.csr_matrix, surface: np.ndarray, lo: np.ndar
     empty_s = surface[blocks.empty_rows]
     B = blocks.count
     keys = [pattern_key(pc[0]) for pc in pieces]
-    first: dict = {}
-    for b, k in enumerate(keys):  # once per block
-        first.setdefault(k, []).append(b)
-    shared = {k: bs[0] for k, bs in first.items() if len(bs) > 1} if method == "auto" else {}
+    shared = {k: bs[0] for k, bs in _shared_patterns(keys).items()} if method == "auto" else {}
     tkeys = [k if k in shared else None for k in keys]
     n_parts = parts or 2 * max(1, len(client.scheduler_info().get("workers", {})))
     n_parts = max(1, min(int(n_parts), B))

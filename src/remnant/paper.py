@@ -211,10 +211,8 @@ def paper_setup(name: str):
     must hold them.
     """
     st = _setup(name)
-    if name in SETUPS:
-        material = getattr(_materials, name)()
-    else:
-        material = Material.load(name)
+    material = _materials.named(name, what="--material")
+    if name not in SETUPS:
         need_lo, need_hi = min(st["beta2"], *st["I0"]), max(st["alpha2"], *st["I0"])
         if material.u_min > need_lo or material.u_max < need_hi:
             raise InputError(f"material file {name} covers inputs [{material.u_min:g}, {material.u_max:g}] V; the "

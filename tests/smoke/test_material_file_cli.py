@@ -64,7 +64,7 @@ def test_paper_rejects_bad_material_files(tmp_path):
     materials.classical(n=16).save(narrow)  # inputs [-1, 1]: cannot hold the paper's I0
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"not a zip")
-    for path, why in ((narrow, "covers inputs"), (junk, "cannot read material file"),
+    for path, why in ((narrow, "covers inputs"), (junk, "is not a .npz archive"),
                       (tmp_path / "missing.npz", "does not exist"), ("nacre", "unknown material")):
         r = CliRunner().invoke(cli, ["paper", "--material", str(path)])
         assert r.exit_code == 2 and why in _one_line(r), r.output

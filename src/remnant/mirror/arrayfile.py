@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import InputError
+from ..preisach.materials import LIBRARY as _MATERIALS
 
 
 def _arrays_dir() -> Path:
@@ -28,7 +29,7 @@ def _arrays_dir() -> Path:
 
 ARRAYS_DIR = _arrays_dir()
 
-_MATERIALS = ("paper", "classical", "butterfly", "pnzt")
+
 #: ``[sensor] kind``: the per-channel remnant reading, or the surface through a reconstructor (see
 #: :mod:`remnant.mirror.reconstructor`); ``"slopes"`` (Shack-Hartmann) is named but not implemented
 SENSOR_KINDS = ("remnant", "wavefront", "slopes")

@@ -101,9 +101,7 @@ class Mirror:
 def material_of(spec: ArraySpec) -> Material:
     """The material an array file names (a library name or a ``.npz`` file)."""
     m = spec.material
-    if m["file"]:
-        return Material.load(spec.resolve(m["file"]))
-    return getattr(_materials, m["name"])()
+    return _materials.named(spec.resolve(m["file"]) if m["file"] else m["name"], what="[material]")
 
 
 def material_and_gain(spec: ArraySpec, count: int):
@@ -325,14 +323,9 @@ def controller_model(mirror: Mirror) -> tuple[Material, float]:
     name = c["model"]
     if name is None:
         mat = mirror.material
-    elif not name.endswith(".npz"):  # a library name (checked against the list when the file was read)
-        mat = getattr(_materials, name)()
     else:
-        path = mirror.spec.resolve(name)
-        try:
-            mat = Material.load(path)
-        except Exception as exc:
-            raise InputError(f"controller.model: cannot read material file {path}: {exc}") from None
+        mat = _materials.named(name if name in _materials.LIBRARY else mirror.spec.resolve(name),
+                               what="controller.model")
     lo, hi = mirror.clamp
     if lo < mat.u_min or hi > mat.u_max:
         raise InputError(f"controller.model {name!r}: its input range [{mat.u_min:g}, {mat.u_max:g}] V does not "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -230,6 +231,9 @@ class Material:
         path = Path(path)
         if not path.is_file():
             raise InputError(f"material file {path} does not exist")
+        if not zipfile.is_zipfile(path):
+            raise InputError(f"material file {path} is not a .npz archive (write one with Material.save or "
+                             f"`remnant identify ... --out M.npz`)")
         try:
             with np.load(path, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}

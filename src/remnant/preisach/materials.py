@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,7 +46,41 @@ __all__ = [
     "PAPER_LAMBDA",
     "PAPER_GAMMA_D",
     "PAPER_W0",
+    "LIBRARY",
+    "named",
 ]
+
+#: the names :func:`named` (and the ``[material] name`` of an array file) accept
+LIBRARY = ("paper", "classical", "butterfly", "pnzt")
+
+
+def named(ref, *, what: str = "material") -> Material:
+    """A library material by name, or a material file written by :meth:`Material.save`.
+
+    Parameters
+    ----------
+    ref : str or path-like
+        One of :data:`LIBRARY` (built with its defaults), or the path of a ``.npz`` file (for
+        example from ``remnant identify ... --out M.npz``); a relative path is taken as given, so
+        callers resolve it first (array files resolve against their own folder).
+    what : str
+        How the error line names the setting, e.g. ``"controller.model"``.
+
+    Raises
+    ------
+    InputError
+        For a name not in the library that is not a readable material file.
+    """
+    text = str(ref)
+    if text in LIBRARY:
+        return globals()[text]()
+    if not (text.lower().endswith(".npz") or os.path.isfile(text)):
+        raise InputError(f"{what}: unknown material {text!r}; choose one of {', '.join(LIBRARY)} or a material "
+                         f"file (.npz, from `remnant identify ... --out M.npz`)")
+    try:
+        return Material.load(ref)
+    except InputError as exc:
+        raise InputError(f"{what}: {exc}") from None
 
 
 def _smoothstep(x):

@@ -80,5 +80,10 @@ def test_save_load_round_trip(tmp_path):
     with pytest.raises(ValueError, match="does not exist"):
         Material.load(tmp_path / "missing.npz")
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
-    with pytest.raises(ValueError, match="cannot read"):
+    with pytest.raises(ValueError, match="is not a .npz archive"):
         Material.load(tmp_path / "bad.npz")
+    import zipfile
+    with zipfile.ZipFile(tmp_path / "odd.npz", "w") as z:  # a zip, but its member is not an array
+        z.writestr("mu.npy", b"not an array")
+    with pytest.raises(ValueError, match="is not a remnant material file"):
+        Material.load(tmp_path / "odd.npz")

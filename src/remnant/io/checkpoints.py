@@ -76,18 +76,56 @@ def read_checkpoint_pointer(path) -> dict | None:
         raise StoreError(f"run store {path}: unreadable checkpoint pointer ({exc})") from None
 
 
-def load_checkpoint(path: str, group) -> dict | None:
-    ptr = read_checkpoint_pointer(path)
+def group_attrs(path, name: str = "") -> dict:
+    """The attributes of the group ``name`` of the store at ``path`` (read from its ``zarr.json``), or ``{}``."""
+    try:
+        with open(os.path.join(os.fspath(path), name, "zarr.json"), "rb") as f:
+            return dict(json.load(f).get("attributes") or {})
+    except (OSError, ValueError, AttributeError, TypeError):
+        return {}
+
+
+class PointerError(StoreError):
+    """The checkpoint pointer is unreadable, or names a checkpoint that is missing or not the one it names.
+
+    ``node`` is the store node at fault (``"checkpoint"`` for the pointer itself, else the checkpoint
+    group) and ``why`` says what is wrong, for :func:`remnant.io.integrity.verify_run_store`.
+    """
+
+    def __init__(self, path, node: str, why: str):
+        super().__init__(f"run store {path}: {why}")
+        self.node, self.why = node, why
+
+
+def pointed_checkpoint(path) -> tuple[dict, str, dict] | None:
+    """``(pointer, group name, group attributes)`` of the checkpoint the pointer names, or None without one.
+
+    The one check of a pointer against its checkpoint (loading, choosing and verifying all use it):
+    raises :class:`PointerError` when the pointer cannot be read, names no checkpoint group or a
+    missing one, or a group whose ``seq`` and ``slot`` differ from the pointer's.
+    """
+    try:
+        ptr = read_checkpoint_pointer(path)
+    except StoreError as exc:
+        raise PointerError(path, POINTER_GROUP, f"the checkpoint pointer cannot be read ({exc})") from None
     if ptr is None:
         return None
     name = ptr.get("group")
-    if name not in CK_GROUPS or name not in group:
-        raise StoreError(f"run store {path}: the checkpoint pointer names {name!r}, which is missing")
-    grp = group[name]
-    meta = grp.attrs.asdict()
+    if name not in CK_GROUPS or not os.path.isdir(os.path.join(os.fspath(path), name)):
+        raise PointerError(path, str(name), f"the checkpoint pointer names {name!r}, which is missing")
+    meta = group_attrs(path, name)
     if meta.get("seq") != ptr.get("seq") or meta.get("slot") != ptr.get("slot"):
-        raise StoreError(f"run store {path}: checkpoint {name} does not match its pointer (seq "
-                         f"{meta.get('seq')} != {ptr.get('seq')})")
+        raise PointerError(path, name, f"checkpoint {name} does not match its pointer (seq {meta.get('seq')} != "
+                                       f"{ptr.get('seq')}, slot {meta.get('slot')} != {ptr.get('slot')})")
+    return ptr, name, meta
+
+
+def load_checkpoint(path: str, group) -> dict | None:
+    pointed = pointed_checkpoint(path)
+    if pointed is None:
+        return None
+    _, name, meta = pointed
+    grp = group[name]
     out = {"meta": meta, "traced": np.asarray(grp["traced"][...])}
     for section in CK_SECTIONS:
         sub = grp[section]
@@ -155,20 +193,15 @@ def choose_checkpoint(path: str, force: bool = False) -> str:
     """
     from .integrity import StoreDamagedError, verify_checkpoint
 
-    ptr = read_checkpoint_pointer(path)
-    name = ptr.get("group") if ptr else None
-    if name not in CK_GROUPS:
-        raise StoreError(f"run store {path}: the checkpoint pointer names {name!r}, which is no checkpoint")
+    pointed = pointed_checkpoint(path)
+    if pointed is None:
+        raise StoreError(f"run store {path}: it holds no checkpoint to resume from")
+    ptr, name, _ = pointed
     damage = verify_checkpoint(path, name)
     if not damage:
         return name
     other = CK_GROUPS[1 - CK_GROUPS.index(name)]
-    meta = {}
-    try:
-        with open(os.path.join(path, other, "zarr.json")) as f:
-            meta = dict(json.load(f).get("attributes") or {})
-    except (OSError, ValueError, TypeError, AttributeError):
-        pass
+    meta = group_attrs(path, other)
     previous_ok = meta.get("seq") == ptr.get("seq", 0) - 1 and not verify_checkpoint(path, other)
     if force and previous_ok:
         write_pointer(path, {"group": other, "seq": meta["seq"], "slot": meta["slot"]})

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import StoreError
-from .checkpoints import CK_GROUPS, POINTER_GROUP
+from .checkpoints import CK_GROUPS, POINTER_GROUP, PointerError, group_attrs, pointed_checkpoint
 
 __all__ = ["Damage", "StoreDamagedError", "manifest", "manifest_digest", "verify", "checksum_codec",
            "STORE_SKIP", "store_manifest", "verify_checkpoint", "verify_run_store"]
@@ -195,12 +195,6 @@ def store_manifest(root) -> dict:
     return manifest(root, skip=STORE_SKIP)
 
 
-def _attrs(root, group: str = "") -> dict:
-    try:
-        with open(os.path.join(os.fspath(root), group, "zarr.json"), "rb") as f:
-            return dict(json.load(f).get("attributes") or {})
-    except (OSError, ValueError, AttributeError, TypeError):
-        return {}
 
 
 REWRITTEN_GROUPS = ("engine_state", "controller_state")
@@ -223,7 +217,7 @@ def verify_checkpoint(root, group: str, read: bool = True) -> list[Damage]:
     rewritten by the resume, so their damage does not count.
     """
     root = os.fspath(root)
-    meta = _attrs(root, group)
+    meta = group_attrs(root, group)
     m = meta.get("manifest")
     if not isinstance(m, dict) or "seq" not in meta:
         return [Damage(group, "the checkpoint is incomplete (no manifest)")]
@@ -255,22 +249,13 @@ def verify_run_store(root, read: bool = True) -> list[Damage]:
     ``read`` every array (every committed row) is read back, so a chunk whose CRC-32C fails is
     found. A store that holds neither (killed before its first checkpoint) is only read back.
     """
-    from .checkpoints import read_checkpoint_pointer
-
     root = os.fspath(root)
-    attrs = _attrs(root)
+    attrs = group_attrs(root)
     try:
-        ptr = read_checkpoint_pointer(root)
-    except StoreError:
-        return [Damage("checkpoint", "the checkpoint pointer cannot be read")]
-    if ptr is not None:
-        name = ptr.get("group")
-        if name not in CK_GROUPS or not os.path.isdir(os.path.join(root, name)):
-            return [Damage(str(name), "the checkpoint the pointer names is missing")]
-        meta = _attrs(root, name)
-        if meta.get("seq") != ptr.get("seq"):
-            return [Damage(name, f"the checkpoint does not match its pointer (seq {meta.get('seq')} != "
-                                 f"{ptr.get('seq')})")]
-        return verify_checkpoint(root, name, read=read)
+        pointed = pointed_checkpoint(root)
+    except PointerError as exc:
+        return [Damage(exc.node, exc.why)]
+    if pointed is not None:
+        return verify_checkpoint(root, pointed[1], read=read)
     # a store of an earlier format (or killed before its first checkpoint) has no manifest: read only
     return verify(root, attrs.get("manifest"), skip=STORE_SKIP, read=read)

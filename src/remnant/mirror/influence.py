@@ -83,18 +83,28 @@ def _window(axis: np.ndarray, centre: np.ndarray, rad: float) -> tuple[np.ndarra
     return np.where(ok, idx, 0), ok
 
 
+def read_matrix(path, what: str) -> sp.csr_matrix:
+    """A user-supplied matrix file as CSR: ``.npz`` from ``scipy.sparse.save_npz``, or a dense ``.npy``.
+
+    ``what`` names the setting in the error line (``"influence matrix"``, ``"crosstalk.matrix"``).
+    Raises ``InputError`` when the file is missing or unreadable; shapes and values are the caller's.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{what} file {path} does not exist")
+    try:
+        M = sp.load_npz(path) if path.suffix == ".npz" else np.load(path, allow_pickle=False)
+        return sp.csr_matrix(M)
+    except Exception as exc:
+        raise InputError(f"{what}: cannot read {path}: {exc}") from None
+
+
 def load_influence(path, pixels: int, channels: int) -> sp.csr_matrix:
     """Read a user-supplied influence matrix (``.npz`` from ``scipy.sparse.save_npz`` or a dense ``.npy``).
 
     It must have shape (pixels, channels) for the array's pixel grid inside the aperture.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"influence matrix file {path} does not exist")
-    try:
-        A = sp.load_npz(path) if path.suffix == ".npz" else sp.csr_matrix(np.load(path, allow_pickle=False))
-    except Exception as exc:
-        raise InputError(f"cannot read influence matrix {path}: {exc}") from None
+    A = read_matrix(path, "influence matrix")
     if A.shape != (pixels, channels):
         raise InputError(f"influence matrix {path} has shape {A.shape}, expected (pixels={pixels}, "
                          f"channels={channels}) for this array's pixel grid")

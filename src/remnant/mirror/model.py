@@ -12,7 +12,7 @@ from ..preisach import ActuatorBank, Interface, Material
 from ..preisach import materials as _materials
 from .arrayfile import ArraySpec
 from .geometry import Layout, make_layout
-from .influence import gaussian_influence, load_influence
+from .influence import gaussian_influence, load_influence, read_matrix
 from .membrane import membrane_influence
 from .targets import PixelGrid, pixel_grid
 
@@ -186,10 +186,7 @@ def crosstalk_of(spec: ArraySpec, layout: Layout):
     N = layout.count
     if xt["matrix"]:
         path = spec.resolve(xt["matrix"])
-        try:
-            C = sp.load_npz(path) if path.suffix == ".npz" else sp.csr_matrix(np.load(path, allow_pickle=False))
-        except Exception as exc:
-            raise InputError(f"crosstalk.matrix: cannot read {path}: {exc}") from None
+        C = read_matrix(path, "crosstalk.matrix")
         if C.shape != (N, N):
             raise InputError(f"crosstalk.matrix {path} has shape {C.shape}, expected ({N}, {N})")
         C = C.tocsr()

@@ -34,8 +34,33 @@ When a push would overflow the capacity, the innermost closed pair
 from __future__ import annotations
 
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from .._jit import inline_kernel, kernel, parallel_kernel, prange
+
+
+@intrinsic
+def _prefetch(typingctx, arr, i, j):
+    """Hint the CPU to fetch the cache line of ``arr[i, j]`` (no load, no fault, no result).
+
+    ``llvm.prefetch`` (read, high locality): a kernel that walks many
+    actuators asks for the state of one several rows ahead, so that its
+    cache misses overlap instead of stalling every actuator in turn.
+    """
+    def codegen(context, builder, sig, args):
+        aryty = sig.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1], args[2]], wraparound=False)
+        i8p = ir.IntType(8).as_pointer()
+        i32 = ir.IntType(32)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
+                                            "llvm.prefetch.p0")
+        builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])
+        return context.get_dummy_value()
+    return types.void(arr, i, j), codegen
 
 
 @inline_kernel
@@ -260,6 +285,9 @@ def _pulse_general(S, P, i, K, w, zero, pz, fz, T, u_min, inv_du, n, drops):
     return K
 
 
+_AHEAD = 8  # rows of prefetch distance in :func:`_pulse`
+
+
 @parallel_kernel
 def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops, out):
     """Triangular pulses ``0 -> W[r, k] -> 0`` on actuator ``idx[r]``, for k in order.
@@ -290,7 +318,17 @@ def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, 
     pz, fz = _cell(zero, u_min, inv_du, n)
     inside = (u_min < 0.0) & (0.0 < u_max)
     for r in prange(rows):
+        ra = r + _AHEAD
+        if ra < rows:  # ask for the stack top and partial sums of an actuator further on
+            ia = idx[ra]
+            if ia < 0:  # never (see below)
+                ia = 0
+            ka = depth[ia]
+            _prefetch(S, ia, ka)
+            _prefetch(P, ia, ka)
         i = idx[r]
+        if i < 0:  # never (the wrapper checks idx); lets the compiler drop negative-index wraparound
+            i = 0
         K = depth[i]
         up = last[i]
         g = gain[i]
@@ -316,9 +354,11 @@ def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, 
                 pb, fb = _cell(sb, u_min, inv_du, n)
                 pn = P[i, Kb] + 2.0 * _interp(T, pw, fw, pb, fb)
                 K = Kb + 1
+                pk = P[i, K]  # read unconditionally, so that the choice below is a select, not a branch
+                pk = pk if noop else pn
                 S[i, K] = top
-                P[i, K] = P[i, K] if noop else pn
-                y = P[i, K] + 2.0 * _interp(T, pz, fz, pw, fw)
+                P[i, K] = pk
+                y = pk + 2.0 * _interp(T, pz, fz, pw, fw)
             else:
                 K = _pulse_general(S, P, i, K, w, zero, pz, fz, T, u_min, inv_du, n, drops)
                 pb, fb = _cell(S[i, K], u_min, inv_du, n)

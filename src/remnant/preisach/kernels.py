@@ -205,9 +205,12 @@ def _apply(U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops
     ``sg = +1`` on an ascending and ``-1`` on a descending segment, a sample
     ``u`` is an event (a turning point at the previous input, or a wipe-out)
     exactly when ``sg*u < sg*last`` or ``sg*u >= sg*threshold``. Only events
-    touch the stack (:func:`_move`) and reload the segment constants; they are
-    a few per cent of the samples of typical inputs, so the branch is well
-    predicted.
+    touch the stack and reload the segment constants; they are a few per cent
+    of the samples of typical inputs, so the branch is well predicted. An
+    event is :func:`_move` written sign-normalised too (a turning point flips
+    ``sg``; the wipe-out loop is then the same for both directions), which
+    saves the mispredicted choice of direction: stack, sums, drops and
+    outputs are bit for bit those of :func:`_move`.
     """
     count, steps = U.shape
     for i in prange(count):
@@ -225,13 +228,22 @@ def _apply(U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops
             u = _clip(U[i, t], u_min, u_max)
             su = sg * u
             if (su < sup) | (su >= sthr):
-                K = _move(S, P, i, K, up, u, T, u_min, inv_du, n, drops)
-                Y[i, t] = g * (P[i, K] + 2.0 * _everett(T, u_min, inv_du, n, u, S[i, K])) + off
-                sg = 1.0 if K & 1 == 1 else -1.0
-                sthr = sg * _threshold(S, i, K)
+                # :func:`_move` from ``up`` to ``u``, sign-normalised (one path for both directions)
+                if su < sup:  # a turning point at ``up``
+                    if (sup > sg * S[i, K]) | (K == 0):
+                        K = _push(S, P, i, K, up, T, u_min, inv_du, n, drops)
+                    else:  # the segment had zero length: back on the previous one
+                        K -= 1
+                    sg = -sg
+                    su = -su
+                while K >= 2 and su >= sg * S[i, K - 1]:  # wipe-out
+                    K -= 2
                 pb, fb = _cell(S[i, K], u_min, inv_du, n)
-                base = g * P[i, K] + off
-                su = sg * u
+                pa, fa = _cell(u, u_min, inv_du, n)
+                pk = P[i, K]
+                Y[i, t] = g * (pk + 2.0 * _interp(T, pa, fa, pb, fb)) + off
+                sthr = sg * S[i, K - 1] if K >= 2 else np.inf
+                base = g * pk + off
             else:
                 pa, fa = _cell(u, u_min, inv_du, n)
                 Y[i, t] = base + g2 * _interp_rows(T, pa, fa, pb, fb)

@@ -186,6 +186,17 @@ def _threshold(S, i, K):
 
 
 @inline_kernel
+def _clamp(x, u_min, u_max):
+    """:func:`_clip` written as two selects, so that it compiles to min/max instead of branches.
+
+    The same value for every finite ``x`` (only the sign of a zero may differ, which no pulse
+    can see: a zero amplitude leaves the stack alone).
+    """
+    y = u_min if x < u_min else x
+    return u_max if y > u_max else y
+
+
+@inline_kernel
 def _clip(x, u_min, u_max):
     if x < u_min:
         return u_min
@@ -254,8 +265,10 @@ def _apply(U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops
 
 
 @kernel
-def _pulse_general(S, P, i, K, w, zero, pz, fz, T, u_min, inv_du, n, drops):
-    """One pulse ``zero -> w -> zero`` on actuator ``i`` (at ``zero``) in full generality; return the new depth.
+def _pulse_general(S, P, i, K, up, w, zero, pz, fz, T, u_min, inv_du, n, drops):
+    """One pulse ``zero -> w -> zero`` on actuator ``i`` (at input ``up``) in full generality; return the new depth.
+
+    An actuator not at rest (``up != zero``) first moves to zero (:func:`_move`).
 
     The two moves ``0 -> w`` and ``w -> 0`` are :func:`_move` specialised to a
     start at zero and written sign-normalised (``s = +1`` on an ascending
@@ -263,6 +276,8 @@ def _pulse_general(S, P, i, K, w, zero, pz, fz, T, u_min, inv_du, n, drops):
     cases share one code path. Stack, sums and drop counts come out exactly
     as two :func:`_move` calls leave them.
     """
+    if up != zero:
+        K = _move_called(S, P, i, K, up, zero, T, u_min, inv_du, n, drops)
     s = 1.0 if K & 1 == 1 else -1.0
     zs = s * zero
     ws = s * w
@@ -342,13 +357,13 @@ def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, 
         if i < 0:  # never (the wrapper checks idx); lets the compiler drop negative-index wraparound
             i = 0
         K = depth[i]
+        if K < 0:  # never (depth >= 0); as for i
+            K = 0
         up = last[i]
         g = gain[i]
         off = offset[i]
-        if up != zero:
-            K = _move_called(S, P, i, K, up, zero, T, u_min, inv_du, n, drops)
         for k in range(pulses):
-            w = _clip(W[r, k], u_min, u_max)
+            w = _clamp(W[r, k], u_min, u_max)
             t = S[i, K]
             sg = 1.0 if w > 0.0 else -1.0
             sw = sg * w
@@ -359,7 +374,8 @@ def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, 
             while Kb >= 2 and sw >= sg * S[i, Kb - 1]:
                 Kb -= 2
             sb = S[i, Kb if Kb >= 0 else 0]
-            fast = inside & (w != 0.0) & (t != 0.0) & (K + 2 < cap) & (Kb >= 0) & (sg * sb < 0.0)
+            fast = (inside & (up == zero) & (w != 0.0) & (t != 0.0) & (K + 2 < cap) & (Kb >= 0)
+                    & (sg * sb < 0.0))
             if fast:
                 top = t if noop else w
                 pw, fw = _cell(top, u_min, inv_du, n)
@@ -372,10 +388,13 @@ def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, 
                 P[i, K] = pk
                 y = pk + 2.0 * _interp(T, pz, fz, pw, fw)
             else:
-                K = _pulse_general(S, P, i, K, w, zero, pz, fz, T, u_min, inv_du, n, drops)
+                K = _pulse_general(S, P, i, K, up, w, zero, pz, fz, T, u_min, inv_du, n, drops)
+                if K < 0:  # never
+                    K = 0
                 pb, fb = _cell(S[i, K], u_min, inv_du, n)
                 y = P[i, K] + 2.0 * _interp(T, pz, fz, pb, fb)
             out[r, k] = g * y + off
+            up = zero
         depth[i] = K
         last[i] = zero
 

@@ -10,13 +10,17 @@ def test_bench_engine_quick_json():
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)  # warnings, if any, go to stderr
     assert {"config", "machine", "timings", "speedup", "baseline", "ratio_vs_baseline",
-            "state_bytes_per_actuator", "new_over_old", "warnings"} <= set(out)
+            "state_bytes_per_actuator", "new_over_old", "targets", "warnings"} <= set(out)
     modes = {(t["mode"], t["engine"], t["threads"]) for t in out["timings"]}
     assert {("apply", "new", 1), ("apply", "b60b5c0", 2), ("pulse", "new", 1), ("pulse_train", "new", 2)} <= modes
     for t in out["timings"]:  # every figure: the median of >= 5 repeats, with min, max and the repeats
         assert t["repeats"] >= 5 and len(t["seconds"]) == t["repeats"]
         assert 0 < t["min_per_s"] <= t["median_per_s"] <= t["max_per_s"]
     assert all(r["min"] > 0 for r in out["new_over_old"])
+    targets = {(t["target"], t["threads"]): t for t in out["targets"]}  # the bars, judged on medians
+    pulse = targets[("pulse actuator-pulses/s", 2)]
+    assert pulse["bar"] == 1e8 and pulse["met"] == (pulse["median"] >= 1e8)
+    assert {("apply new / b60b5c0", 1), ("apply new / b60b5c0", 2)} <= set(targets)
 
 
 def test_bench_engine_table_and_bad_option():

@@ -290,6 +290,7 @@ def bench_engine(count: int = 16384, n: int = 128, samples_per_pulse: int = 50, 
             r = summary(new.rates / old.rates)  # paired: the two ran back to back in each repeat
             ratios.append({"mode": mode, "threads": th, **r})
     top = max(threads)
+    targets = engine_targets(timings, ratios, top)
     base_a, base_p = summary(base_apply), summary(base_pulse)
     warnings = [f"{t.mode} ({t.engine}, {t.threads} thread{'s' if t.threads > 1 else ''}): the repeats spread "
                 f"{100 * t.spread:.0f} % (max - min over median)"
@@ -314,8 +315,35 @@ def bench_engine(count: int = 16384, n: int = 128, samples_per_pulse: int = 50, 
                               "pulse": med[("pulse", "new", top)] / base_p["median"],
                               "pulse_train": med[("pulse_train", "new", top)] / base_p["median"]},
         "state_bytes_per_actuator": ActuatorBank(material, count).state.nbytes_per_actuator,
+        "targets": targets,
         "warnings": warnings,
     }
+
+
+#: issue 14 item 5: pulse-level stepping on 2 threads (actuator-pulses/s), and apply against b60b5c0
+PULSE_BAR, PULSE_GOAL, APPLY_BAR = 1e8, 2e8, 1.5
+
+
+def engine_targets(timings: dict, ratios: list, top: int) -> list:
+    """The engine's targets judged on medians: ``pulse`` on ``top`` threads, ``apply`` new over b60b5c0.
+
+    Each entry has ``target``, ``threads``, ``median``, ``min``, ``max``, ``bar``, ``goal`` and
+    ``met`` (the median reaches the bar). The rates of ``pulse`` and ``pulse_train`` are both given
+    (pulse-level stepping is one pulse per call over all actuators, or a train per call).
+    """
+    out = []
+    for mode in ("pulse", "pulse_train"):
+        t = timings[(mode, "new", top)]
+        r = t.rates
+        out.append({"target": f"{mode} actuator-pulses/s", "threads": top, "median": t.median_rate,
+                    "min": float(r.min()), "max": float(r.max()), "bar": PULSE_BAR, "goal": PULSE_GOAL,
+                    "met": bool(t.median_rate >= PULSE_BAR)})
+    for r in ratios:
+        if r["mode"] == "apply":
+            out.append({"target": "apply new / b60b5c0", "threads": r["threads"], "median": r["median"],
+                        "min": r["min"], "max": r["max"], "bar": APPLY_BAR, "goal": None,
+                        "met": bool(r["median"] >= APPLY_BAR)})
+    return out
 
 
 def format_engine(result: dict) -> str:
@@ -345,6 +373,13 @@ def format_engine(result: dict) -> str:
     for mode, r in result["ratio_vs_baseline"].items():
         lines.append(f"engine / baseline {mode:<12} {r:10.0f}x")
     lines.append(f"state: {result['state_bytes_per_actuator']:.0f} bytes per actuator")
+    lines.append("")
+    lines.append("targets (issue 14, item 5; medians, judged only on a quiet host: see the warnings):")
+    for t in result.get("targets", []):
+        goal = f", goal {t['goal']:.0e}" if t["goal"] else ""
+        lines.append(f"  {t['target']:<30} {t['threads']} thread{'s' if t['threads'] > 1 else ' '} "
+                     f"{t['median']:10.3g} ({t['min']:.3g}-{t['max']:.3g})  bar {t['bar']:g}{goal}: "
+                     + ("met" if t["met"] else "NOT met"))
     return "\n".join(lines)
 
 

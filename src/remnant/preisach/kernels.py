@@ -252,7 +252,7 @@ def _apply(U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops
                 pb, fb = _cell(S[i, K], u_min, inv_du, n)
                 pa, fa = _cell(u, u_min, inv_du, n)
                 pk = P[i, K]
-                Y[i, t] = g * (pk + 2.0 * _interp(T, pa, fa, pb, fb)) + off
+                Y[i, t] = g * (pk + 2.0 * _interp_rows(T, pa, fa, pb, fb)) + off
                 sthr = sg * S[i, K - 1] if K >= 2 else np.inf
                 base = g * pk + off
             else:

@@ -168,11 +168,11 @@ def _move_py(S, P, i, K, last, u, T, u_min, inv_du, n, drops):
     return K
 
 
-# One source, two compilations: an inlined copy for the event branch of :func:`_apply` and for
-# the scheduler, where a call per move costs throughput (measured: a fifth of the sampled rate;
-# a called move, or a called push inside it, made giant-1024's shaping loop 1.2-1.3x slower in
-# CPU time, for 16-23 CPU s less compile on a cold first run), and a called one for the rare
-# moves of the pulse kernel, which need not cost it compile time.
+# One source, two compilations: an inlined copy for the scheduler, where a call per move costs
+# throughput (measured: a called move, or a called push inside it, made giant-1024's shaping loop
+# 1.2-1.3x slower in CPU time, for 16-23 CPU s less compile on a cold first run), and a called one
+# for the rare moves of the pulse kernel, which need not cost it compile time. :func:`_apply`
+# writes its events as the same move sign-normalised.
 _move = inline_kernel(_move_py)
 _move_called = kernel(_move_py)
 
@@ -335,9 +335,15 @@ def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, 
     loop rewrites the top it keeps), so the only data-dependent branch left
     is the wipe-out loop. Whenever a precondition of this reasoning fails (zero not strictly
     inside the input range, ``w`` or ``t`` exactly at zero, a stack within
-    two slots of its capacity, a saturating pulse from ``K = 0``), the
-    pulse goes through :func:`_pulse_general`. Both give the same stack,
-    sums, drop counts and remnants bit for bit.
+    two slots of its capacity, a saturating pulse from ``K = 0``, an
+    actuator not at rest before its first pulse), the pulse goes through
+    :func:`_pulse_general`. Both give the same stack, sums, drop counts and
+    remnants bit for bit (and as the frozen engine of b60b5c0).
+
+    Memory. A call of one pulse over many actuators reads a stack row and a
+    partial-sum row per actuator, more than fits in L2 for tens of thousands
+    of actuators; the lines of the stack top ``_AHEAD`` rows on are
+    prefetched, so that their misses overlap with the work on this one.
     """
     rows, pulses = W.shape
     cap = S.shape[1]

@@ -34,8 +34,33 @@ When a push would overflow the capacity, the innermost closed pair
 from __future__ import annotations
 
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from .._jit import inline_kernel, kernel, parallel_kernel, prange
+
+
+@intrinsic
+def _prefetch(typingctx, arr, i, j):
+    """Hint the CPU to fetch the cache line of ``arr[i, j]`` (no load, no fault, no result).
+
+    ``llvm.prefetch`` (read, high locality): a kernel that walks many
+    actuators asks for the state of one several rows ahead, so that its
+    cache misses overlap instead of stalling every actuator in turn.
+    """
+    def codegen(context, builder, sig, args):
+        aryty = sig.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1], args[2]], wraparound=False)
+        i8p = ir.IntType(8).as_pointer()
+        i32 = ir.IntType(32)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
+                                            "llvm.prefetch.p0")
+        builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])
+        return context.get_dummy_value()
+    return types.void(arr, i, j), codegen
 
 
 @inline_kernel
@@ -143,11 +168,11 @@ def _move_py(S, P, i, K, last, u, T, u_min, inv_du, n, drops):
     return K
 
 
-# One source, two compilations: an inlined copy for the event branch of :func:`_apply` and for
-# the scheduler, where a call per move costs throughput (measured: a fifth of the sampled rate;
-# a called move, or a called push inside it, made giant-1024's shaping loop 1.2-1.3x slower in
-# CPU time, for 16-23 CPU s less compile on a cold first run), and a called one for the rare
-# moves of the pulse kernel, which need not cost it compile time.
+# One source, two compilations: an inlined copy for the scheduler, where a call per move costs
+# throughput (measured: a called move, or a called push inside it, made giant-1024's shaping loop
+# 1.2-1.3x slower in CPU time, for 16-23 CPU s less compile on a cold first run), and a called one
+# for the rare moves of the pulse kernel, which need not cost it compile time. :func:`_apply`
+# writes its events as the same move sign-normalised.
 _move = inline_kernel(_move_py)
 _move_called = kernel(_move_py)
 
@@ -158,6 +183,17 @@ def _threshold(S, i, K):
     if K & 1 == 1:
         return S[i, K - 1] if K >= 3 else np.inf
     return S[i, K - 1] if K >= 2 else -np.inf
+
+
+@inline_kernel
+def _clamp(x, u_min, u_max):
+    """:func:`_clip` written as two selects, so that it compiles to min/max instead of branches.
+
+    The same value for every finite ``x`` (only the sign of a zero may differ, which no pulse
+    can see: a zero amplitude leaves the stack alone).
+    """
+    y = u_min if x < u_min else x
+    return u_max if y > u_max else y
 
 
 @inline_kernel
@@ -180,9 +216,12 @@ def _apply(U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops
     ``sg = +1`` on an ascending and ``-1`` on a descending segment, a sample
     ``u`` is an event (a turning point at the previous input, or a wipe-out)
     exactly when ``sg*u < sg*last`` or ``sg*u >= sg*threshold``. Only events
-    touch the stack (:func:`_move`) and reload the segment constants; they are
-    a few per cent of the samples of typical inputs, so the branch is well
-    predicted.
+    touch the stack and reload the segment constants; they are a few per cent
+    of the samples of typical inputs, so the branch is well predicted. An
+    event is :func:`_move` written sign-normalised too (a turning point flips
+    ``sg``; the wipe-out loop is then the same for both directions), which
+    saves the mispredicted choice of direction: stack, sums, drops and
+    outputs are bit for bit those of :func:`_move`.
     """
     count, steps = U.shape
     for i in prange(count):
@@ -200,13 +239,22 @@ def _apply(U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops
             u = _clip(U[i, t], u_min, u_max)
             su = sg * u
             if (su < sup) | (su >= sthr):
-                K = _move(S, P, i, K, up, u, T, u_min, inv_du, n, drops)
-                Y[i, t] = g * (P[i, K] + 2.0 * _everett(T, u_min, inv_du, n, u, S[i, K])) + off
-                sg = 1.0 if K & 1 == 1 else -1.0
-                sthr = sg * _threshold(S, i, K)
+                # :func:`_move` from ``up`` to ``u``, sign-normalised (one path for both directions)
+                if su < sup:  # a turning point at ``up``
+                    if (sup > sg * S[i, K]) | (K == 0):
+                        K = _push(S, P, i, K, up, T, u_min, inv_du, n, drops)
+                    else:  # the segment had zero length: back on the previous one
+                        K -= 1
+                    sg = -sg
+                    su = -su
+                while K >= 2 and su >= sg * S[i, K - 1]:  # wipe-out
+                    K -= 2
                 pb, fb = _cell(S[i, K], u_min, inv_du, n)
-                base = g * P[i, K] + off
-                su = sg * u
+                pa, fa = _cell(u, u_min, inv_du, n)
+                pk = P[i, K]
+                Y[i, t] = g * (pk + 2.0 * _interp_rows(T, pa, fa, pb, fb)) + off
+                sthr = sg * S[i, K - 1] if K >= 2 else np.inf
+                base = g * pk + off
             else:
                 pa, fa = _cell(u, u_min, inv_du, n)
                 Y[i, t] = base + g2 * _interp_rows(T, pa, fa, pb, fb)
@@ -217,8 +265,10 @@ def _apply(U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops
 
 
 @kernel
-def _pulse_general(S, P, i, K, w, zero, pz, fz, T, u_min, inv_du, n, drops):
-    """One pulse ``zero -> w -> zero`` on actuator ``i`` (at ``zero``) in full generality; return the new depth.
+def _pulse_general(S, P, i, K, up, w, zero, pz, fz, T, u_min, inv_du, n, drops):
+    """One pulse ``zero -> w -> zero`` on actuator ``i`` (at input ``up``) in full generality; return the new depth.
+
+    An actuator not at rest (``up != zero``) first moves to zero (:func:`_move`).
 
     The two moves ``0 -> w`` and ``w -> 0`` are :func:`_move` specialised to a
     start at zero and written sign-normalised (``s = +1`` on an ascending
@@ -226,6 +276,8 @@ def _pulse_general(S, P, i, K, w, zero, pz, fz, T, u_min, inv_du, n, drops):
     cases share one code path. Stack, sums and drop counts come out exactly
     as two :func:`_move` calls leave them.
     """
+    if up != zero:
+        K = _move_called(S, P, i, K, up, zero, T, u_min, inv_du, n, drops)
     s = 1.0 if K & 1 == 1 else -1.0
     zs = s * zero
     ws = s * w
@@ -260,6 +312,9 @@ def _pulse_general(S, P, i, K, w, zero, pz, fz, T, u_min, inv_du, n, drops):
     return K
 
 
+_AHEAD = 8  # rows of prefetch distance in :func:`_pulse`
+
+
 @parallel_kernel
 def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops, out):
     """Triangular pulses ``0 -> W[r, k] -> 0`` on actuator ``idx[r]``, for k in order.
@@ -280,9 +335,15 @@ def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, 
     loop rewrites the top it keeps), so the only data-dependent branch left
     is the wipe-out loop. Whenever a precondition of this reasoning fails (zero not strictly
     inside the input range, ``w`` or ``t`` exactly at zero, a stack within
-    two slots of its capacity, a saturating pulse from ``K = 0``), the
-    pulse goes through :func:`_pulse_general`. Both give the same stack,
-    sums, drop counts and remnants bit for bit.
+    two slots of its capacity, a saturating pulse from ``K = 0``, an
+    actuator not at rest before its first pulse), the pulse goes through
+    :func:`_pulse_general`. Both give the same stack, sums, drop counts and
+    remnants bit for bit (and as the frozen engine of b60b5c0).
+
+    Memory. A call of one pulse over many actuators reads a stack row and a
+    partial-sum row per actuator, more than fits in L2 for tens of thousands
+    of actuators; the lines of the stack top ``_AHEAD`` rows on are
+    prefetched, so that their misses overlap with the work on this one.
     """
     rows, pulses = W.shape
     cap = S.shape[1]
@@ -290,15 +351,25 @@ def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, 
     pz, fz = _cell(zero, u_min, inv_du, n)
     inside = (u_min < 0.0) & (0.0 < u_max)
     for r in prange(rows):
+        ra = r + _AHEAD
+        if ra < rows:  # ask for the stack top and partial sums of an actuator further on
+            ia = idx[ra]
+            if ia < 0:  # never (see below)
+                ia = 0
+            ka = depth[ia]
+            _prefetch(S, ia, ka)
+            _prefetch(P, ia, ka)
         i = idx[r]
+        if i < 0:  # never (the wrapper checks idx); lets the compiler drop negative-index wraparound
+            i = 0
         K = depth[i]
+        if K < 0:  # never (depth >= 0); as for i
+            K = 0
         up = last[i]
         g = gain[i]
         off = offset[i]
-        if up != zero:
-            K = _move_called(S, P, i, K, up, zero, T, u_min, inv_du, n, drops)
         for k in range(pulses):
-            w = _clip(W[r, k], u_min, u_max)
+            w = _clamp(W[r, k], u_min, u_max)
             t = S[i, K]
             sg = 1.0 if w > 0.0 else -1.0
             sw = sg * w
@@ -309,21 +380,27 @@ def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, 
             while Kb >= 2 and sw >= sg * S[i, Kb - 1]:
                 Kb -= 2
             sb = S[i, Kb if Kb >= 0 else 0]
-            fast = inside & (w != 0.0) & (t != 0.0) & (K + 2 < cap) & (Kb >= 0) & (sg * sb < 0.0)
+            fast = (inside & (up == zero) & (w != 0.0) & (t != 0.0) & (K + 2 < cap) & (Kb >= 0)
+                    & (sg * sb < 0.0))
             if fast:
                 top = t if noop else w
                 pw, fw = _cell(top, u_min, inv_du, n)
                 pb, fb = _cell(sb, u_min, inv_du, n)
                 pn = P[i, Kb] + 2.0 * _interp(T, pw, fw, pb, fb)
                 K = Kb + 1
+                pk = P[i, K]  # read unconditionally, so that the choice below is a select, not a branch
+                pk = pk if noop else pn
                 S[i, K] = top
-                P[i, K] = P[i, K] if noop else pn
-                y = P[i, K] + 2.0 * _interp(T, pz, fz, pw, fw)
+                P[i, K] = pk
+                y = pk + 2.0 * _interp(T, pz, fz, pw, fw)
             else:
-                K = _pulse_general(S, P, i, K, w, zero, pz, fz, T, u_min, inv_du, n, drops)
+                K = _pulse_general(S, P, i, K, up, w, zero, pz, fz, T, u_min, inv_du, n, drops)
+                if K < 0:  # never
+                    K = 0
                 pb, fb = _cell(S[i, K], u_min, inv_du, n)
                 y = P[i, K] + 2.0 * _interp(T, pz, fz, pb, fb)
             out[r, k] = g * y + off
+            up = zero
         depth[i] = K
         last[i] = zero
 

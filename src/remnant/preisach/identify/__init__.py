@@ -80,10 +80,21 @@ Every setting comes from the training loops alone:
    with one loop, every quarter period in turn.
 5. **Score**: the held-out loop's offset is its least-squares one; the score
    of a candidate is the mean over folds of ``(RMS / span)^2`` of the
-   held-out loop (or quarter).
-6. **Choice**: the (prior, lam) with the lowest score; then one fit of all
-   training loops with it. A ``lam`` at an end of ``AUTO_LAMS`` is reported
-   in ``result.notes``.
+   held-out loop (or quarter). For the spread of a score, every held-out
+   loop is cut into ``SCORE_BLOCKS = 8`` contiguous blocks of equal length
+   (eighths of a period; a held-out quarter into 2), each block giving
+   ``mean_block (r - mean_loop r)^2 / span^2``; the score is the mean of
+   these block errors over all folds and blocks.
+6. **Choice** (revised for issue 16, round 3: the one-standard-error rule):
+   the (prior, lam) with the lowest score is the *best*. Within the best's
+   prior, walk up ``AUTO_LAMS`` from the best lam and keep the largest lam
+   reached without a step whose score exceeds the best's by more than one
+   standard error of the paired block differences (``d_b = e_b(lam) -
+   e_b(best)`` over all blocks ``b``; excess ``mean d``, standard error
+   ``sd(d) / sqrt(N)``): the strongest prior that the held-out loops cannot
+   tell from the best. Then one fit of all training loops with it. A
+   ``lam`` at an end of ``AUTO_LAMS`` is reported in ``result.notes``.
+   (``selection="min"`` keeps the lowest score, the rule of rounds 1-2.)
 7. **Uncertainty** (:func:`validate`): leave one loop out over the loops
    inside the range of the others (every loop if there is none; quarter
    periods for one loop), *nested*: in each fold the whole procedure (rules
@@ -91,15 +102,25 @@ Every setting comes from the training loops alone:
    loop; the result carries every fold's RMS (nm and % of span), their mean,
    sample standard deviation and range.
 
-Revision (one, recorded in the README): the first version of rule 4 (commit
-4909df7) used the loops inside the others' range for the choice as well.
-Its evaluation showed why that is wrong for nested loops: the smallest loop
-lies inside the others' range, but predicting it asks for reversal curves
-*beyond* the measured ones (towards the diagonal), not between them, and
-that fold favoured the ``ridge`` prior and weak weights that then
+Revisions (recorded in the README). (1) The first version of rule 4
+(commit 4909df7) used the loops inside the others' range for the choice as
+well. Its evaluation showed why that is wrong for nested loops: the smallest
+loop lies inside the others' range, but predicting it asks for reversal
+curves *beyond* the measured ones (towards the diagonal), not between them,
+and that fold favoured the ``ridge`` prior and weak weights that then
 interpolated worse. Rule 4 now mirrors the interpolation task; it was
 re-evaluated on new seeds and on a third synthetic sample made after the
-change (README).
+change (README). (2) Round 3 (issue 16, second pass): rule 6 takes the
+one-standard-error rule instead of the lowest score, and rule 5 defines the
+block errors it needs. Reason, from the rounds-1-2 results only (no new
+result was looked at): the choice rests on one fold with three loops and
+the lowest score over 49 lams x 3 priors is a noisy pick that leans to weak
+priors, which fit the noise of the measured curves and extrapolate poorly
+next to the diagonal (the Everett errors and the held-out second sample of
+the issue). These rules were fixed before evaluation: round 3 is scored on
+new seeds (10-14) and on a fourth synthetic sample (D, made with the rules,
+before any result of them) with a rate effect the Preisach model cannot
+represent.
 
 Other methods
 -------------

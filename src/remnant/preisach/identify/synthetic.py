@@ -170,3 +170,53 @@ def sample_c(seed: int, samples: int = SAMPLES):
                     name=f"sample-c {A:g} V")
 
     return m, [mk(A) for A in (90.0, 120.0, 150.0)], [mk(A) for A in (105.0, 135.0)]
+
+
+#: Time constant of sample D's rate effect (a first-order lag of the output), in periods: 8 ms at 0.5 Hz.
+RATE_TAU = 0.004
+
+
+def lag(y: np.ndarray, tau: float = RATE_TAU) -> np.ndarray:
+    """Periodic steady state of ``tau dz/dt + z = y`` over one period (``tau`` in periods): a rate effect."""
+    k = np.fft.rfftfreq(y.size) * y.size  # cycles per period
+    return np.fft.irfft(np.fft.rfft(y) / (1.0 + 2j * np.pi * k * tau), n=y.size)
+
+
+def sample_d_material() -> Material:
+    """The fourth synthetic sample (issue 16, round 3; made with the round-3 rules, before any result of them).
+
+    Bipolar but lopsided, on [-60, 240] V: a positive lobe at (alpha, beta) =
+    (150, 20) V elongated along the diagonal, a negative lobe at (60, -30) V
+    and a reversible band on the diagonal, 72 levels. Unlike PNZT, B and C in
+    range, shape and sign pattern.
+    """
+    def f(a, b):
+        s, d = (a + b) / np.sqrt(2.0), (a - b) / np.sqrt(2.0)
+        s0, d0 = (150.0 + 20.0) / np.sqrt(2.0), (150.0 - 20.0) / np.sqrt(2.0)
+        return (np.exp(-((s - s0) ** 2) / (2 * 70.0**2) - ((d - d0) ** 2) / (2 * 30.0**2))
+                - 0.5 * np.exp(-((a - 60.0) ** 2 + (b + 30.0) ** 2) / (2 * 40.0**2))
+                + 0.4 * np.exp(-((a - b) ** 2) / (2 * 6.0**2)) * np.exp(-((a + b - 120.0) ** 2) / (2 * 200.0**2)))
+
+    m = Material.from_function(f, -60.0, 240.0, 72)
+    return _scaled(m, triangle(-60.0, 240.0, start=0.0), "sample-d")
+
+
+def sample_d(seed: int, samples: int = SAMPLES):
+    """``(material, train, held)``: loops of sample D over ``[-A/4, A]`` from 0 V, with a rate effect and noise.
+
+    The second-sample setup of issue 16: three loops over a wider range in
+    (A = 160, 200, 240 V), loops inside that range held out: A = 180 V
+    (between two training loops) and A = 130 V (inside the range, smaller than
+    every training loop). The output passes through :func:`lag` (a rate
+    effect no rate-independent Preisach model has), then gets the shared
+    loops' noise (:func:`noise`) and a random offset of +-500 nm.
+    """
+    m = sample_d_material()
+    rng = np.random.default_rng(seed)
+
+    def mk(A):
+        lp = loop(m, triangle(-A / 4.0, A, samples, start=0.0), name=f"sample-d {A:g} V")
+        y = lag(lp.y) + float(rng.uniform(-500, 500))
+        return Loop(u=lp.u, y=y + noise(y, rng), name=lp.name)
+
+    return m, [mk(A) for A in (160.0, 200.0, 240.0)], [mk(A) for A in (180.0, 130.0)]

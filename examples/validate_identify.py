@@ -18,11 +18,19 @@ remnant.preisach.identify.synthetic):
   classical density on [0, 150] V, train A = 90, 120, 150 V, hold out 105 and
   135 V, the same noise.
 
-Round 1 (the first rules) used seeds 0-4; round 2 (the revised fold rule)
-seeds 5-9 (``--first-seed``), so no synthetic loop it is scored on was seen
-while the rules were changed.
+* sample D, made with the round-3 rules before any result of them: a
+  lopsided signed density on [-60, 240] V, loops over [-A/4, A] from 0 V,
+  train A = 160, 200, 240 V, hold out 180 V (between) and 130 V (smaller
+  than every training loop), a rate lag the Preisach model cannot represent
+  plus the same noise.
 
-Methods: ``default`` = identify() as shipped (auto); ``baseline`` = ridge,
+Round 1 (the first rules) used seeds 0-4; round 2 (the revised fold rule)
+seeds 5-9; round 3 (the one-standard-error rule) seeds 10-14
+(``--first-seed``), so no synthetic loop a round is scored on was seen
+while its rules were changed.
+
+Methods: ``default`` = identify() as shipped (auto); ``min`` = auto with
+the lowest-score choice of rounds 1-2 (``selection="min"``); ``baseline`` = ridge,
 lam 0.1, relays at the cell centres, 64 levels, the symmetric grid, one
 offset per loop; ``smooth`` = the earlier default (issue 7) on its
 symmetric grid. Held-out RMS as % of the held-out loop's span (its offset the
@@ -49,6 +57,7 @@ SHARED = [DATA / f"pnzt-loop-{v}V.csv" for v in (1300, 1400, 1600)]
 
 METHODS = {
     "default": dict(),
+    "min": dict(selection="min"),
     "baseline": dict(method="ridge", lam=0.1, design="relay", levels=64, grid="symmetric"),
     "smooth": dict(method="smooth", grid="symmetric"),
 }
@@ -127,16 +136,21 @@ def table(rows, key="rms_pct"):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--first-seed", type=int, default=5, help="round 1 used seeds 0-4; round 2 uses 5-9")
+    ap.add_argument("--first-seed", type=int, default=10,
+                    help="round 1 used seeds 0-4, round 2 seeds 5-9, round 3 seeds 10-14")
     ap.add_argument("--json", default=None)
     ap.add_argument("--noise", action="store_true")
     ap.add_argument("--skip-shared", action="store_true")
     ap.add_argument("--only", default=None, help="comma-separated case labels")
+    ap.add_argument("--methods", default="default,min,baseline,smooth",
+                    help="comma-separated, of " + ", ".join(METHODS))
     args = ap.parse_args(argv)
     if args.noise:
         estimate_noise()
         return 0
-    methods = list(METHODS)
+    methods = args.methods.split(",")
+    if not set(methods) <= set(METHODS):
+        ap.error(f"--methods: choose from {', '.join(METHODS)}")
     cases = {
         "classical +-1000 V": lambda s: syn.family_case(
             classical(1000.0, 64, coercive=400.0, spread=250.0, interaction=200.0), s),
@@ -144,6 +158,7 @@ def main(argv=None) -> int:
         "paper +-1400 V": lambda s: syn.family_case(paper(), s),
         "sample B [-1000, 3000] V": lambda s: syn.sample_b(s),
         "sample C [0, 150] V": lambda s: syn.sample_c(s),
+        "sample D [-60, 240] V": lambda s: syn.sample_d(s),
     }
     only = set(args.only.split(",")) if args.only else None
     rows = []

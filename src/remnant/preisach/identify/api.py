@@ -11,7 +11,7 @@ import numpy as np
 from ..._blas import one_blas_thread
 from ...errors import InputError
 from ..material import Material
-from .cv import between_folds, loop_folds, prior_scores, quarter_folds, summarize
+from .cv import between_folds, loop_folds, one_se_step, prior_scores, quarter_folds, summarize
 from .design import DESIGNS, _grid, design_matrix
 from .loops import Loop, _as_loop
 from .solvers import PRIORS, _merge_columns, fit, penalty, structure
@@ -26,6 +26,10 @@ SMOOTH_LAM = 1e10
 SMOOTH_GRID = tuple(float(v) for v in 10.0 ** np.arange(8.0, 12.01, 0.25))
 #: Candidates for ``lam="cv"`` with the ``ridge`` method.
 RIDGE_GRID = tuple(float(v) for v in 10.0 ** np.arange(-3, 4))
+#: Blocks each held-out loop is cut into for the spread of a score (rule 5).
+SCORE_BLOCKS = 8
+#: Choice rules of ``auto`` (rule 6): the one-standard-error rule (default), or the lowest score (rounds 1-2).
+SELECTIONS = ("1se", "min")
 
 LoopLike = str | Path | Loop | tuple
 
@@ -193,18 +197,26 @@ def _prepare(loops, levels, grid, design):
     return loops, lo, hi, Xs
 
 
-def _select_auto(loops, Xs, n, offsets, scale, priors):
-    """(prior, lam, cv_scores of that prior, {prior: (lam, score)}, notes) by the fold rule over ``AUTO_LAMS``."""
+def _select_auto(loops, Xs, n, offsets, scale, priors, selection="1se"):
+    """(prior, lam, cv_scores of that prior, {prior: (lam, score)}, notes) by rules 4-6 over ``AUTO_LAMS``."""
     best = None
     per_prior = {}
     for pr in priors:
-        e = prior_scores(loops, Xs, penalty(n, 2.0 / n, pr), AUTO_LAMS, offsets, scale).mean(axis=0)
+        E = prior_scores(loops, Xs, penalty(n, 2.0 / n, pr), AUTO_LAMS, offsets, scale, blocks=SCORE_BLOCKS)
+        e = E.mean(axis=0)
         c = int(np.argmin(e))
         per_prior[pr] = (AUTO_LAMS[c], float(100.0 * np.sqrt(e[c])))
         if best is None or e[c] < best[0]:
-            best = (float(e[c]), pr, c, e)
-    _, pr, c, e = best
+            best = (float(e[c]), pr, c, e, E)
+    _, pr, c, e, E = best
     notes = []
+    if selection == "1se":
+        c1 = one_se_step(E, c)
+        if c1 != c:
+            notes.append(f"one-standard-error rule: lam {AUTO_LAMS[c1]:g} instead of the lowest score's "
+                         f"{AUTO_LAMS[c]:g} (CV {100.0 * np.sqrt(e[c1]):.2f} against "
+                         f"{100.0 * np.sqrt(e[c]):.2f} % of span)")
+        c = c1
     if c in (0, len(AUTO_LAMS) - 1):
         notes.append(f"the chosen lam {AUTO_LAMS[c]:g} is at the edge of the candidate grid")
     scores = {v: float(100.0 * np.sqrt(e[i])) for i, v in enumerate(AUTO_LAMS)}
@@ -214,7 +226,8 @@ def _select_auto(loops, Xs, n, offsets, scale, priors):
 @one_blas_thread
 def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str = "auto",
              lam=None, grid=None, design: str = "cell", bounds=None, offsets: str = "loop",
-             name: str = "", prior: str | None = None, uncertainty: bool = True) -> IdentificationResult:
+             name: str = "", prior: str | None = None, uncertainty: bool = True,
+             selection: str = "1se") -> IdentificationResult:
     """Identify Preisach weights from measured periodic loops (see the package doc).
 
     Parameters
@@ -242,6 +255,9 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
     uncertainty : bool
         Also estimate the held-out error of the whole procedure (see
         :func:`validate`); stored in ``result.validation``.
+    selection : {"1se", "min"}
+        ``auto`` with ``lam="cv"``: the one-standard-error rule (rule 6,
+        default) or the lowest CV score (the rule of rounds 1-2).
 
     Raises
     ------
@@ -253,6 +269,8 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
     lam = _check_method(method, lam, design, prior)
     if offsets not in ("loop", "shared"):
         raise InputError(f"offsets must be 'loop' or 'shared', got {offsets!r}")
+    if selection not in SELECTIONS:
+        raise InputError(f"selection must be one of {', '.join(SELECTIONS)}, got {selection!r}")
     loops, lo, hi, Xs = _prepare(loops, levels, grid, design)
     n = int(levels)
     span = max(lp.span for lp in loops)
@@ -273,7 +291,7 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
         du, lw = 2.0 / n, True
         if lam == "cv":
             used_prior, lam, cv_scores, per_prior, notes = _select_auto(
-                loops, Xs, n, offsets, scale, (prior,) if prior else PRIORS)
+                loops, Xs, n, offsets, scale, (prior,) if prior else PRIORS, selection)
         else:
             used_prior = prior or "grad"
     else:
@@ -318,7 +336,7 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
         cv_scores=cv_scores, prior=used_prior, prior_scores=per_prior, notes=notes)
     if uncertainty:
         res.validation = validate(loops, levels=n, method=method, lam=lam_arg, grid=(lo, hi), design=design,
-                                  bounds=bounds_arg, offsets=offsets, prior=prior, _fitted=res)
+                                  bounds=bounds_arg, offsets=offsets, prior=prior, _fitted=res, selection=selection)
     return res
 
 
@@ -341,7 +359,7 @@ def predict(result: IdentificationResult, loop: LoopLike) -> LoopFit:
 
 
 def validate(loops, levels=64, method="auto", lam=None, grid=None, design="cell", bounds=None, offsets="loop",
-             prior=None, _fitted=None) -> dict:
+             prior=None, _fitted=None, selection="1se") -> dict:
     """Held-out error of the whole identification procedure on ``loops``: the uncertainty of a fit.
 
     Two or more loops: the fold rule (:func:`remnant.preisach.identify.cv.loop_folds`);
@@ -367,13 +385,13 @@ def validate(loops, levels=64, method="auto", lam=None, grid=None, design="cell"
         for k in ks:
             train = [lp for j, lp in enumerate(loops) if j != k]
             res = identify(train, levels=levels, method=method, lam=lam, grid=(lo, hi), design=design,
-                           bounds=bounds, offsets=offsets, prior=prior, uncertainty=False)
+                           bounds=bounds, offsets=offsets, prior=prior, uncertainty=False, selection=selection)
             pf = predict(res, loops[k])
             folds.append({"held_out": loops[k].name, "between": k in between, "rms_nm": pf.rms, "span_nm": pf.span,
                           "rms_pct": pf.rms_pct})
         return summarize(folds, kind + " (nested: every setting chosen again inside each fold)")
     res = _fitted or identify(loops, levels=levels, method=method, lam=lam, grid=(lo, hi), design=design,
-                              bounds=bounds, offsets=offsets, prior=prior, uncertainty=False)
+                              bounds=bounds, offsets=offsets, prior=prior, uncertainty=False, selection=selection)
     n = res.levels
     Xs = [design_matrix(lp.u, (lo, hi), n, design) for lp in loops]
     auto = method == "auto"
@@ -395,7 +413,8 @@ def validate(loops, levels=64, method="auto", lam=None, grid=None, design="cell"
 
 @one_blas_thread
 def cross_validate(loops: Sequence[LoopLike], levels: int = 64, method: str = "auto", lam=None,
-                   grid=None, design: str = "cell", bounds=None, offsets: str = "loop", prior=None) -> list:
+                   grid=None, design: str = "cell", bounds=None, offsets: str = "loop", prior=None,
+                   selection: str = "1se") -> list:
     """Fit on all loops but one and predict the held-out one, for every choice of held-out loop.
 
     The grid is fixed over all folds (``grid=None``: the range of all loops,
@@ -420,7 +439,7 @@ def cross_validate(loops: Sequence[LoopLike], levels: int = 64, method: str = "a
     for k, held in enumerate(loops):
         train = [lp for j, lp in enumerate(loops) if j != k]
         res = identify(train, levels=levels, method=method, lam=lam, grid=(lo, hi), design=design,
-                       bounds=bounds, offsets=offsets, prior=prior, uncertainty=False)
+                       bounds=bounds, offsets=offsets, prior=prior, uncertainty=False, selection=selection)
         pf = predict(res, held)
         out.append({"held_out": held.name, "inside": k in inside, "rms_nm": pf.rms, "span_nm": pf.span,
                     "rms_pct": pf.rms_pct, "fit_rms_pct": res.rms_pct, "lam": res.lam, "prior": res.prior})

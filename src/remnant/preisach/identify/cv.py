@@ -92,14 +92,22 @@ def quarter_folds(loops):
             yield k, lp, held, keep
 
 
-def prior_scores(loops, Xs, P, lams, offsets, scale, loop_weights=True, ks=None) -> np.ndarray:
-    """Relative squared CV errors, shape (folds, len(lams)), of the prior ``P`` by the fold rule.
+def _blocks(sq: np.ndarray, blocks: int) -> list:
+    """Mean of ``sq`` over each of ``blocks`` contiguous parts of (nearly) equal length."""
+    return [float(b.mean()) for b in np.array_split(sq, blocks)] if blocks > 1 else [float(sq.mean())]
+
+
+def prior_scores(loops, Xs, P, lams, offsets, scale, loop_weights=True, ks=None, blocks=1) -> np.ndarray:
+    """Relative squared CV errors, shape (folds * blocks, len(lams)), of the prior ``P`` by the fold rule.
 
     Each entry is ``mean((r - mean r)^2) / span^2`` of the held-out loop
     (its offset the least-squares one) for loop folds, and
     ``mean(r^2) / span^2`` of the held-out quarter (offset from the kept
     samples) for quarter folds. Targets are divided by ``scale``. ``ks``
     overrides the held-out loops of the rule (``[]``: quarter folds).
+    ``blocks > 1`` (rule 5): the mean is taken over each of ``blocks``
+    contiguous blocks of the held-out loop (``max(1, blocks // 4)`` of a
+    held-out quarter) instead, one row per fold and block, fold-major.
     """
     if ks is None:
         ks, _ = loop_folds(loops)
@@ -111,23 +119,43 @@ def prior_scores(loops, Xs, P, lams, offsets, scale, loop_weights=True, ks=None)
                                                      loop_weights=loop_weights, scale=scale)
             y = loops[k].y / scale
             span2 = np.ptp(y) ** 2
-            row = []
+            rows = []
             for w in penalty_path(Xc, yc, rw, P, lams):
                 r = y - Xs[k] @ w
-                row.append(np.mean((r - r.mean()) ** 2) / span2)
-            errs.append(row)
+                rows.append(_blocks((r - r.mean()) ** 2 / span2, blocks))
+            errs.extend(np.asarray(rows).T.tolist())
     else:
         for k, lp, held, keep in quarter_folds(loops):
             groups, Xm, ym, om, rw, Xc, yc = system(loops, Xs, offsets, keep, loop_weights=loop_weights,
                                                      scale=scale)
             y = lp.y / scale
             span2 = np.ptp(y) ** 2
-            row = []
+            rows = []
             for w in penalty_path(Xc, yc, rw, P, lams):
                 off = offsets_of(w, groups, Xm, ym, om, rw, len(loops))
-                row.append(np.mean((Xs[k][held] @ w + off[k] - y[held]) ** 2) / span2)
-            errs.append(row)
+                rows.append(_blocks((Xs[k][held] @ w + off[k] - y[held]) ** 2 / span2, max(1, blocks // 4)))
+            errs.extend(np.asarray(rows).T.tolist())
     return np.asarray(errs)
+
+
+def one_se_step(E: np.ndarray, best: int) -> int:
+    """Rule 6: from column ``best`` of the block errors ``E`` (blocks, lams), walk up while within one SE.
+
+    A step to column ``c`` is allowed when ``mean(d) <= sd(d) / sqrt(N)``
+    with ``d = E[:, c] - E[:, best]`` over the ``N`` blocks; returns the last
+    column reached (``best`` itself if the first step fails or ``N < 2``).
+    """
+    E = np.asarray(E, dtype=np.float64)
+    N = E.shape[0]
+    c = best
+    if N < 2:
+        return c
+    while c + 1 < E.shape[1]:
+        d = E[:, c + 1] - E[:, best]
+        if d.mean() > d.std(ddof=1) / np.sqrt(N):
+            break
+        c += 1
+    return c
 
 
 def summarize(folds: list, kind: str) -> dict:

@@ -24,13 +24,17 @@ remnant.preisach.identify.synthetic):
   than every training loop), a rate lag the Preisach model cannot represent
   plus the same noise.
 
-Round 1 (the first rules) used seeds 0-4; round 2 (the revised fold rule)
-seeds 5-9; round 3 (the one-standard-error rule) seeds 10-14
-(``--first-seed``), so no synthetic loop a round is scored on was seen
-while its rules were changed.
+* sample E, made after the round-4 revision, before any result of it: on
+  [-600, 1200] V, loops over [-A/2, A], train A = 800, 1000, 1200 V, hold
+  out 900 V (between) and 650 V (smaller), creep plus the same noise.
 
-Methods: ``default`` = identify() as shipped (auto); ``min`` = auto with
-the lowest-score choice of rounds 1-2 (``selection="min"``); ``baseline`` = ridge,
+Round 1 (the first rules) used seeds 0-4; round 2 (the revised fold rule)
+seeds 5-9; round 3 (the one-standard-error rule) seeds 10-14; round 4 (inside
+folds, the authors' ridge a candidate) seeds 15-19 (``--first-seed``), so no
+synthetic loop a round is scored on was seen while its rules were changed.
+
+Methods: ``default`` = identify() as shipped (auto, round-4 rules);
+``round3``, ``round2`` = auto with the rules of those rounds; ``baseline`` = ridge,
 lam 0.1, relays at the cell centres, 64 levels, the symmetric grid, one
 offset per loop; ``smooth`` = the earlier default (issue 7) on its
 symmetric grid. Held-out RMS as % of the held-out loop's span (its offset the
@@ -57,7 +61,8 @@ SHARED = [DATA / f"pnzt-loop-{v}V.csv" for v in (1300, 1400, 1600)]
 
 METHODS = {
     "default": dict(),
-    "min": dict(selection="min"),
+    "round3": dict(rules="round3"),
+    "round2": dict(rules="round2"),
     "baseline": dict(method="ridge", lam=0.1, design="relay", levels=64, grid="symmetric"),
     "smooth": dict(method="smooth", grid="symmetric"),
 }
@@ -136,13 +141,13 @@ def table(rows, key="rms_pct"):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--first-seed", type=int, default=10,
-                    help="round 1 used seeds 0-4, round 2 seeds 5-9, round 3 seeds 10-14")
+    ap.add_argument("--first-seed", type=int, default=15,
+                    help="round 1 used seeds 0-4, round 2 seeds 5-9, round 3 seeds 10-14, round 4 seeds 15-19")
     ap.add_argument("--json", default=None)
     ap.add_argument("--noise", action="store_true")
     ap.add_argument("--skip-shared", action="store_true")
     ap.add_argument("--only", default=None, help="comma-separated case labels")
-    ap.add_argument("--methods", default="default,min,baseline,smooth",
+    ap.add_argument("--methods", default="default,round3,round2,baseline,smooth",
                     help="comma-separated, of " + ", ".join(METHODS))
     args = ap.parse_args(argv)
     if args.noise:
@@ -159,6 +164,7 @@ def main(argv=None) -> int:
         "sample B [-1000, 3000] V": lambda s: syn.sample_b(s),
         "sample C [0, 150] V": lambda s: syn.sample_c(s),
         "sample D [-60, 240] V": lambda s: syn.sample_d(s),
+        "sample E [-600, 1200] V": lambda s: syn.sample_e(s),
     }
     only = set(args.only.split(",")) if args.only else None
     rows = []

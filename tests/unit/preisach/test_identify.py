@@ -253,3 +253,53 @@ def test_fold_rules_nested_and_unipolar_loops():
     apart = [lp(-1.0, 0.0), lp(0.0, 1.0)]
     assert loop_folds(apart, "select")[0] == [0, 1]
     assert loop_folds(nested[:1])[0] == []  # one loop: quarter folds
+
+
+# -- round 3 (issue 16): block errors and the one-standard-error rule ---------------------------------------
+def test_one_se_step_walks_up_only_while_within_one_standard_error():
+    from remnant.preisach.identify.cv import one_se_step
+
+    rng = np.random.default_rng(3)
+    N = 16
+    base = 1.0 + 0.1 * rng.standard_normal(N)
+    noise = 0.02 * rng.standard_normal((N, 5))
+    # columns 0..4: best at 1; column 2 equal to the best up to noise; column 3 clearly worse; 4 equal again
+    shift = np.array([0.5, 0.0, 0.0, 0.3, 0.0])
+    E = base[:, None] + shift[None, :] + noise
+    E[:, 1] = base
+    d2 = E[:, 2] - E[:, 1]
+    assert d2.mean() <= d2.std(ddof=1) / np.sqrt(N)  # the construction: step 2 is allowed
+    assert one_se_step(E, 1) == 2  # stops before the clearly worse column 3, never jumps to 4
+    assert one_se_step(E, 4) == 4  # at the top of the grid
+    assert one_se_step(E[:1], 1) == 1  # one block: no spread, the best stays
+
+
+def test_block_scores_average_to_the_loop_scores_and_1se_is_no_weaker():
+    """Rule 5's block errors average to the fold scores; round 3's walk-up never lowers lam."""
+    from remnant.preisach.identify import penalty
+    from remnant.preisach.identify.api import AUTO_LAMS, _select_auto
+    from remnant.preisach.identify.cv import prior_scores
+    from remnant.preisach.identify.loops import Loop
+    from remnant.preisach.identify.synthetic import noise, triangle
+
+    m = _material(signed=True)
+    rng = np.random.default_rng(0)
+    loops = []
+    for a in (0.5, 0.9, 0.7):
+        u = triangle(-a, a, 48, start=-a)
+        y = _simulate(m, u, 0.0)
+        loops.append(Loop(u=u, y=y + noise(y, rng), name=f"{a}"))
+    n = 8
+    Xs = [design_matrix(lp.u, GRID, n) for lp in loops]
+    P = penalty(n, 2.0 / n, "grad")
+    lams = AUTO_LAMS[::8]
+    one = prior_scores(loops, Xs, P, lams, "loop", 1.0)
+    blk = prior_scores(loops, Xs, P, lams, "loop", 1.0, blocks=8)
+    assert one.shape == (1, len(lams)) and blk.shape == (8, len(lams))  # one fold: the loop between the others
+    np.testing.assert_allclose(blk.mean(axis=0), one[0], rtol=1e-12)  # 48 samples: eight equal blocks
+    for pr in ("grad", "curv"):
+        p1, lam1, *_ = _select_auto(loops, Xs, n, "loop", 1.0, (pr,), "round3")  # one-standard-error rule
+        p0, lam0, *_ = _select_auto(loops, Xs, n, "loop", 1.0, (pr,), "round2")  # lowest score
+        assert p1 == p0 == pr and lam1 >= lam0
+    with pytest.raises(ValueError, match="rules must be one of"):
+        identify(loops, levels=n, rules="round9", uncertainty=False)

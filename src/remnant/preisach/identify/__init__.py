@@ -69,15 +69,17 @@ Every setting comes from the training loops alone:
    derivatives) and ``ridge`` (the squared density), each with the same
    order on the diagonal's line density (see :func:`.solvers.penalty`);
    ``lam`` in ``AUTO_LAMS`` (quarter decades ``1e-12 .. 1``). All on the
-   engine's cells, with one free offset per loop.
-4. **Folds** (:func:`.cv.loop_folds`): with two or more loops, leave one loop
-   out, using only the loops that lie *between* two others (the held-out
-   loop's input range contains another training loop's range and lies inside
-   a third's, within 1 % of the whole range): predicting a loop inside the
-   training range from loops on both sides of it, the use the material is
-   validated for. If there is none (e.g. two loops), the loops whose range
-   lies inside the range of the others; if none either, every loop in turn;
-   with one loop, every quarter period in turn.
+   engine's cells, with one free offset per loop. Since round 4 also the
+   authors' ridge itself (``BASELINE``: relays at the cell centres of the
+   rule-1 grid, ``lam = 0.1`` with weights and residuals in nm, every sample
+   weighing 1), scored on the same folds.
+4. **Folds** (:func:`.cv.loop_folds`, round 4): with two or more loops,
+   leave one loop out over the loops whose input range lies inside the range
+   of the others (within 1 % of the whole range): both the loops between two
+   others and a loop smaller than all others, the two uses the material is
+   validated for (rule 7 uses the same folds). If there is none, every loop
+   in turn; with one loop, every quarter period in turn. (Rounds 2-3 used the
+   loops *between* two others only, ``ROUNDS``.)
 5. **Score**: the held-out loop's offset is its least-squares one; the score
    of a candidate is the mean over folds of ``(RMS / span)^2`` of the
    held-out loop (or quarter). For the spread of a score, every held-out
@@ -85,16 +87,14 @@ Every setting comes from the training loops alone:
    (eighths of a period; a held-out quarter into 2), each block giving
    ``mean_block (r - mean_loop r)^2 / span^2``; the score is the mean of
    these block errors over all folds and blocks.
-6. **Choice** (revised for issue 16, round 3: the one-standard-error rule):
-   the (prior, lam) with the lowest score is the *best*. Within the best's
-   prior, walk up ``AUTO_LAMS`` from the best lam and keep the largest lam
-   reached without a step whose score exceeds the best's by more than one
-   standard error of the paired block differences (``d_b = e_b(lam) -
-   e_b(best)`` over all blocks ``b``; excess ``mean d``, standard error
-   ``sd(d) / sqrt(N)``): the strongest prior that the held-out loops cannot
-   tell from the best. Then one fit of all training loops with it. A
-   ``lam`` at an end of ``AUTO_LAMS`` is reported in ``result.notes``.
-   (``selection="min"`` keeps the lowest score, the rule of rounds 1-2.)
+6. **Choice** (round 4): the candidate with the lowest score; then one fit
+   of all training loops with it (if the authors' ridge wins, the result has
+   ``prior="baseline"`` and ``design="relay"``). A ``lam`` at an end of
+   ``AUTO_LAMS`` is reported in ``result.notes``. (Round 3 used the
+   one-standard-error rule instead: from the best (prior, lam), walk up
+   ``AUTO_LAMS`` within that prior while each step's score exceeds the
+   best's by at most one standard error of the paired block differences
+   ``d_b = e_b(lam) - e_b(best)``, ``sd(d) / sqrt(N)``; ``rules="round3"``.)
 7. **Uncertainty** (:func:`validate`): leave one loop out over the loops
    inside the range of the others (every loop if there is none; quarter
    periods for one loop), *nested*: in each fold the whole procedure (rules
@@ -120,7 +120,17 @@ next to the diagonal (the Everett errors and the held-out second sample of
 the issue). These rules were fixed before evaluation: round 3 is scored on
 new seeds (10-14) and on a fourth synthetic sample (D, made with the rules,
 before any result of them) with a rate effect the Preisach model cannot
-represent.
+represent (commit b69984c). (3) Round 4, after the round-3 evaluation
+(README): the one-standard-error rule did worse than the lowest score on
+the shared loops (both folds) and on paper(), and sample D showed the real
+weakness of rounds 2-3: a held-out loop *smaller* than every training loop
+(D at 130 V: 8-14 % of span against the authors' ridge's 4-5 %; the
+shared 1300 V fold is the same case). Rounds 2-3 never selected for that
+use. So rule 4 selects on all loops inside the others' range (the folds of
+rule 7), rule 6 goes back to the lowest score, and rule 3 adds the authors'
+ridge as a candidate. These rules were fixed before round 4 was run; it is
+scored on new seeds (15-19) and on a fifth synthetic sample (E) made after
+this revision, before any result of it.
 
 Other methods
 -------------
@@ -143,10 +153,11 @@ Other methods
 
 from .api import (
     AUTO_LAMS,
+    BASELINE,
     METHODS,
     RIDGE_GRID,
+    ROUNDS,
     SCORE_BLOCKS,
-    SELECTIONS,
     SMOOTH_GRID,
     SMOOTH_LAM,
     IdentificationResult,
@@ -182,7 +193,8 @@ __all__ = [
     "AUTO_LAMS",
     "RIDGE_GRID",
     "SCORE_BLOCKS",
-    "SELECTIONS",
+    "ROUNDS",
+    "BASELINE",
     "SMOOTH_LAM",
     "SMOOTH_GRID",
     "SMOOTH_RIDGE",

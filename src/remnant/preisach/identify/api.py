@@ -11,7 +11,16 @@ import numpy as np
 from ..._blas import one_blas_thread
 from ...errors import InputError
 from ..material import Material
-from .cv import between_folds, loop_folds, one_se_step, prior_scores, quarter_folds, summarize
+from .cv import (
+    BASELINE_LAM,
+    baseline_scores,
+    between_folds,
+    loop_folds,
+    one_se_step,
+    prior_scores,
+    quarter_folds,
+    summarize,
+)
 from .design import DESIGNS, _grid, design_matrix
 from .loops import Loop, _as_loop
 from .solvers import PRIORS, _merge_columns, fit, penalty, structure
@@ -28,8 +37,15 @@ SMOOTH_GRID = tuple(float(v) for v in 10.0 ** np.arange(8.0, 12.01, 0.25))
 RIDGE_GRID = tuple(float(v) for v in 10.0 ** np.arange(-3, 4))
 #: Blocks each held-out loop is cut into for the spread of a score (rule 5).
 SCORE_BLOCKS = 8
-#: Choice rules of ``auto`` (rule 6): the one-standard-error rule (default), or the lowest score (rounds 1-2).
-SELECTIONS = ("1se", "min")
+#: The rules of ``auto`` by evaluation round (README): selection folds (rule 4), choice (rule 6), and
+#: whether the authors' ridge is a candidate (rule 3). ``"round4"`` is the default.
+ROUNDS = {
+    "round2": {"folds": "between", "choice": "min", "baseline": False},
+    "round3": {"folds": "between", "choice": "1se", "baseline": False},
+    "round4": {"folds": "inside", "choice": "min", "baseline": True},
+}
+#: The name of the authors' ridge among the candidates of ``auto`` (``result.prior``).
+BASELINE = "baseline"
 
 LoopLike = str | Path | Loop | tuple
 
@@ -197,12 +213,17 @@ def _prepare(loops, levels, grid, design):
     return loops, lo, hi, Xs
 
 
-def _select_auto(loops, Xs, n, offsets, scale, priors, selection="1se"):
-    """(prior, lam, cv_scores of that prior, {prior: (lam, score)}, notes) by rules 4-6 over ``AUTO_LAMS``."""
+def _select_auto(loops, Xs, n, offsets, scale, priors, rules="round4", Xr=None):
+    """(prior, lam, cv_scores of that prior, {prior: (lam, score)}, notes) by rules 3-6 over ``AUTO_LAMS``.
+
+    ``Xr`` (relay designs) is needed when the round has the ``baseline`` candidate.
+    """
+    rule = ROUNDS[rules]
+    ks, _ = loop_folds(loops, "select", rule["folds"])
     best = None
     per_prior = {}
     for pr in priors:
-        E = prior_scores(loops, Xs, penalty(n, 2.0 / n, pr), AUTO_LAMS, offsets, scale, blocks=SCORE_BLOCKS)
+        E = prior_scores(loops, Xs, penalty(n, 2.0 / n, pr), AUTO_LAMS, offsets, scale, ks=ks, blocks=SCORE_BLOCKS)
         e = E.mean(axis=0)
         c = int(np.argmin(e))
         per_prior[pr] = (AUTO_LAMS[c], float(100.0 * np.sqrt(e[c])))
@@ -210,7 +231,14 @@ def _select_auto(loops, Xs, n, offsets, scale, priors, selection="1se"):
             best = (float(e[c]), pr, c, e, E)
     _, pr, c, e, E = best
     notes = []
-    if selection == "1se":
+    if rule["baseline"] and Xr is not None:
+        eb = float(baseline_scores(loops, Xr, n, offsets, ks, SCORE_BLOCKS).mean())
+        per_prior[BASELINE] = (BASELINE_LAM, float(100.0 * np.sqrt(eb)))
+        if eb < e[c]:
+            notes.append(f"the authors' ridge (relay design, lam {BASELINE_LAM:g}) scored best in the "
+                         f"cross-validation: {100.0 * np.sqrt(eb):.2f} against {100.0 * np.sqrt(e[c]):.2f} % of span")
+            return BASELINE, BASELINE_LAM, {}, per_prior, notes
+    if rule["choice"] == "1se":
         c1 = one_se_step(E, c)
         if c1 != c:
             notes.append(f"one-standard-error rule: lam {AUTO_LAMS[c1]:g} instead of the lowest score's "
@@ -227,7 +255,7 @@ def _select_auto(loops, Xs, n, offsets, scale, priors, selection="1se"):
 def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str = "auto",
              lam=None, grid=None, design: str = "cell", bounds=None, offsets: str = "loop",
              name: str = "", prior: str | None = None, uncertainty: bool = True,
-             selection: str = "1se") -> IdentificationResult:
+             rules: str = "round4") -> IdentificationResult:
     """Identify Preisach weights from measured periodic loops (see the package doc).
 
     Parameters
@@ -255,9 +283,10 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
     uncertainty : bool
         Also estimate the held-out error of the whole procedure (see
         :func:`validate`); stored in ``result.validation``.
-    selection : {"1se", "min"}
-        ``auto`` with ``lam="cv"``: the one-standard-error rule (rule 6,
-        default) or the lowest CV score (the rule of rounds 1-2).
+    rules : {"round4", "round3", "round2"}
+        ``auto`` with ``lam="cv"``: the selection rules of an evaluation
+        round (``ROUNDS``; README, "Identification"); the default is the
+        current one, the others reproduce earlier tables.
 
     Raises
     ------
@@ -269,8 +298,8 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
     lam = _check_method(method, lam, design, prior)
     if offsets not in ("loop", "shared"):
         raise InputError(f"offsets must be 'loop' or 'shared', got {offsets!r}")
-    if selection not in SELECTIONS:
-        raise InputError(f"selection must be one of {', '.join(SELECTIONS)}, got {selection!r}")
+    if rules not in ROUNDS:
+        raise InputError(f"rules must be one of {', '.join(ROUNDS)}, got {rules!r}")
     loops, lo, hi, Xs = _prepare(loops, levels, grid, design)
     n = int(levels)
     span = max(lp.span for lp in loops)
@@ -290,8 +319,13 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
         scale = span if span > 0 else 1.0
         du, lw = 2.0 / n, True
         if lam == "cv":
+            Xr = None
+            if ROUNDS[rules]["baseline"] and not prior:
+                Xr = [design_matrix(lp.u, (lo, hi), n, "relay") for lp in loops]
             used_prior, lam, cv_scores, per_prior, notes = _select_auto(
-                loops, Xs, n, offsets, scale, (prior,) if prior else PRIORS, selection)
+                loops, Xs, n, offsets, scale, (prior,) if prior else PRIORS, rules, Xr)
+            if used_prior == BASELINE:  # the authors' ridge won the inner cross-validation
+                Xs, design, scale, du, lw = Xr, "relay", 1.0, 1.0, False
         else:
             used_prior = prior or "grad"
     else:
@@ -314,7 +348,8 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
                     errs.append(np.mean((Xs[k][held] @ w + off[k] - lp.y[held]) ** 2) / lp.span**2)
                 cv_scores[v] = float(100.0 * np.sqrt(np.mean(errs)))
             lam = min(cv_scores, key=cv_scores.get)
-    w, off, (Xc, rw, labels, first) = fit(loops, Xs, n, du, method, lam, bounds, offsets,
+    fit_method = "ridge" if used_prior == BASELINE else method
+    w, off, (Xc, rw, labels, first) = fit(loops, Xs, n, du, fit_method, lam, bounds, offsets,
                                           prior=used_prior or "grad", loop_weights=lw, scale=scale)
     if labels is None:
         first, labels = _merge_columns(Xc)
@@ -336,7 +371,7 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
         cv_scores=cv_scores, prior=used_prior, prior_scores=per_prior, notes=notes)
     if uncertainty:
         res.validation = validate(loops, levels=n, method=method, lam=lam_arg, grid=(lo, hi), design=design,
-                                  bounds=bounds_arg, offsets=offsets, prior=prior, _fitted=res, selection=selection)
+                                  bounds=bounds_arg, offsets=offsets, prior=prior, _fitted=res, rules=rules)
     return res
 
 
@@ -359,7 +394,7 @@ def predict(result: IdentificationResult, loop: LoopLike) -> LoopFit:
 
 
 def validate(loops, levels=64, method="auto", lam=None, grid=None, design="cell", bounds=None, offsets="loop",
-             prior=None, _fitted=None, selection="1se") -> dict:
+             prior=None, _fitted=None, rules="round4") -> dict:
     """Held-out error of the whole identification procedure on ``loops``: the uncertainty of a fit.
 
     Two or more loops: the fold rule (:func:`remnant.preisach.identify.cv.loop_folds`);
@@ -385,23 +420,25 @@ def validate(loops, levels=64, method="auto", lam=None, grid=None, design="cell"
         for k in ks:
             train = [lp for j, lp in enumerate(loops) if j != k]
             res = identify(train, levels=levels, method=method, lam=lam, grid=(lo, hi), design=design,
-                           bounds=bounds, offsets=offsets, prior=prior, uncertainty=False, selection=selection)
+                           bounds=bounds, offsets=offsets, prior=prior, uncertainty=False, rules=rules)
             pf = predict(res, loops[k])
             folds.append({"held_out": loops[k].name, "between": k in between, "rms_nm": pf.rms, "span_nm": pf.span,
                           "rms_pct": pf.rms_pct})
         return summarize(folds, kind + " (nested: every setting chosen again inside each fold)")
     res = _fitted or identify(loops, levels=levels, method=method, lam=lam, grid=(lo, hi), design=design,
-                              bounds=bounds, offsets=offsets, prior=prior, uncertainty=False, selection=selection)
+                              bounds=bounds, offsets=offsets, prior=prior, uncertainty=False, rules=rules)
     n = res.levels
-    Xs = [design_matrix(lp.u, (lo, hi), n, design) for lp in loops]
-    auto = method == "auto"
+    base = res.prior == BASELINE  # auto chose the authors' ridge
+    Xs = [design_matrix(lp.u, (lo, hi), n, "relay" if base else design) for lp in loops]
+    auto = method == "auto" and not base
     scale = res.span if auto and res.span > 0 else 1.0
     du = 2.0 / n if auto else (hi - lo) / n
     b = None
     if method == "bounded":
         b = bounds if bounds is not None else (-res.span / 2, res.span / 2)
     for q, (k, lp, held, keep) in enumerate(quarter_folds(loops)):
-        w, off, _ = fit(loops, Xs, n, du, method, res.lam if res.lam is not None else 0.0, b, offsets, keep,
+        w, off, _ = fit(loops, Xs, n, du, "ridge" if base else method, res.lam if res.lam is not None else 0.0,
+                        b, offsets, keep,
                         prior=res.prior or "grad", loop_weights=auto, scale=scale)
         r = Xs[k][held] @ w + off[k] - lp.y[held]
         rms = float(np.sqrt(np.mean(r**2)))
@@ -414,7 +451,7 @@ def validate(loops, levels=64, method="auto", lam=None, grid=None, design="cell"
 @one_blas_thread
 def cross_validate(loops: Sequence[LoopLike], levels: int = 64, method: str = "auto", lam=None,
                    grid=None, design: str = "cell", bounds=None, offsets: str = "loop", prior=None,
-                   selection: str = "1se") -> list:
+                   rules: str = "round4") -> list:
     """Fit on all loops but one and predict the held-out one, for every choice of held-out loop.
 
     The grid is fixed over all folds (``grid=None``: the range of all loops,
@@ -439,7 +476,7 @@ def cross_validate(loops: Sequence[LoopLike], levels: int = 64, method: str = "a
     for k, held in enumerate(loops):
         train = [lp for j, lp in enumerate(loops) if j != k]
         res = identify(train, levels=levels, method=method, lam=lam, grid=(lo, hi), design=design,
-                       bounds=bounds, offsets=offsets, prior=prior, uncertainty=False, selection=selection)
+                       bounds=bounds, offsets=offsets, prior=prior, uncertainty=False, rules=rules)
         pf = predict(res, held)
         out.append({"held_out": held.name, "inside": k in inside, "rms_nm": pf.rms, "span_nm": pf.span,
                     "rms_pct": pf.rms_pct, "fit_rms_pct": res.rms_pct, "lam": res.lam, "prior": res.prior})

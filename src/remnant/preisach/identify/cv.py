@@ -21,6 +21,8 @@ import numpy as np
 
 from .solvers import offsets_of, penalty_path, system
 
+#: Ridge weight of the authors' method (weights and residuals in nm), the ``baseline`` candidate of ``auto``.
+BASELINE_LAM = 0.1
 #: A held-out loop is "inside" the others when its range exceeds theirs by at most this fraction of the whole range.
 INSIDE_TOL = 0.01
 
@@ -64,14 +66,16 @@ def between_folds(loops) -> list:
     return out
 
 
-def loop_folds(loops, purpose: str = "select") -> tuple[list, str]:
+def loop_folds(loops, purpose: str = "select", select: str = "inside") -> tuple[list, str]:
     """The held-out loops of the fold rule for ``purpose`` ("select" or "validate") and a description.
 
-    ``[]`` for one loop: use quarter folds.
+    ``select`` is the selection rule of the round (rule 4): ``"inside"``
+    (round 4: the same folds as ``"validate"``) or ``"between"`` (rounds 2-3:
+    the loops between two others first). ``[]`` for one loop: use quarter folds.
     """
     if len(loops) < 2:
         return [], "leave-one-quarter-out (one loop)"
-    if purpose == "select":
+    if purpose == "select" and select == "between":
         ks = between_folds(loops)
         if ks:
             return ks, "leave-one-loop-out, loops between two others"
@@ -97,7 +101,8 @@ def _blocks(sq: np.ndarray, blocks: int) -> list:
     return [float(b.mean()) for b in np.array_split(sq, blocks)] if blocks > 1 else [float(sq.mean())]
 
 
-def prior_scores(loops, Xs, P, lams, offsets, scale, loop_weights=True, ks=None, blocks=1) -> np.ndarray:
+def prior_scores(loops, Xs, P, lams, offsets, scale, loop_weights=True, ks=None, blocks=1,
+                 select="inside") -> np.ndarray:
     """Relative squared CV errors, shape (folds * blocks, len(lams)), of the prior ``P`` by the fold rule.
 
     Each entry is ``mean((r - mean r)^2) / span^2`` of the held-out loop
@@ -110,7 +115,7 @@ def prior_scores(loops, Xs, P, lams, offsets, scale, loop_weights=True, ks=None,
     held-out quarter) instead, one row per fold and block, fold-major.
     """
     if ks is None:
-        ks, _ = loop_folds(loops)
+        ks, _ = loop_folds(loops, "select", select)
     errs = []
     if ks:
         for k in ks:
@@ -135,6 +140,29 @@ def prior_scores(loops, Xs, P, lams, offsets, scale, loop_weights=True, ks=None,
                 off = offsets_of(w, groups, Xm, ym, om, rw, len(loops))
                 rows.append(_blocks((Xs[k][held] @ w + off[k] - y[held]) ** 2 / span2, max(1, blocks // 4)))
             errs.extend(np.asarray(rows).T.tolist())
+    return np.asarray(errs)
+
+
+def baseline_scores(loops, Xr, n, offsets, ks, blocks=1) -> np.ndarray:
+    """Block errors, shape (folds * blocks,), of the authors' ridge (relay design ``Xr``, lam 0.1) on the folds ``ks``.
+
+    The same folds and block errors as :func:`prior_scores` (``ks = []``: quarter folds).
+    """
+    from .solvers import fit
+
+    errs = []
+    if ks:
+        for k in ks:
+            tr = [j for j in range(len(loops)) if j != k]
+            w, _, _ = fit([loops[j] for j in tr], [Xr[j] for j in tr], n, 1.0, "ridge", BASELINE_LAM, None, offsets)
+            y = loops[k].y
+            r = y - Xr[k] @ w
+            errs.extend(_blocks((r - r.mean()) ** 2 / np.ptp(y) ** 2, blocks))
+    else:
+        for k, lp, held, keep in quarter_folds(loops):
+            w, off, _ = fit(loops, Xr, n, 1.0, "ridge", BASELINE_LAM, None, offsets, keep)
+            errs.extend(_blocks((Xr[k][held] @ w + off[k] - lp.y[held]) ** 2 / np.ptp(lp.y) ** 2,
+                                max(1, blocks // 4)))
     return np.asarray(errs)
 
 

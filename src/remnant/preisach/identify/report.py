@@ -9,6 +9,8 @@ import numpy as np
 
 def lam_units(res) -> str:
     """The units of the prior (or ridge) weight ``lam`` of a result, as ``remnant identify`` prints them."""
+    if res.method == "auto" and res.prior == "baseline":
+        return "dimensionless (weights in nm, residuals in nm; the authors' ridge)"
     if res.method == "auto":
         return "dimensionless (outputs in loop spans, inputs in half-ranges)"
     if res.method == "smooth":
@@ -24,7 +26,9 @@ def _setting(res) -> str:
     if res.lam is not None:
         units = lam_units(res)
         lam = f"lam {res.lam:.3g}" + (f" {units.split(' (')[0]}" if units and not units.startswith("dim") else "")
-    if res.prior:
+    if res.prior == "baseline":
+        s += f" (the authors' ridge on relays at the cell centres, {lam})"
+    elif res.prior:
         s += f" ({res.prior} prior" + (f", {lam})" if lam else ")")
     elif lam:
         s += f" ({lam})"

@@ -220,3 +220,43 @@ def sample_d(seed: int, samples: int = SAMPLES):
         return Loop(u=lp.u, y=y + noise(y, rng), name=lp.name)
 
     return m, [mk(A) for A in (160.0, 200.0, 240.0)], [mk(A) for A in (180.0, 130.0)]
+
+
+#: Sample E's creep: the share of the output that follows with a delay, and that delay (periods).
+CREEP_SHARE, CREEP_TAU = 0.05, 0.05
+
+
+def sample_e_material() -> Material:
+    """The fifth synthetic sample (issue 16, round 4; made after the round-4 revision, before any result of it).
+
+    On [-600, 1200] V: a broad positive coercive lobe at (alpha, beta) =
+    (450, -150) V, a narrower negative lobe at (900, 600) V (a contraction at
+    high field) and a positive reversible band, 64 levels.
+    """
+    def f(a, b):
+        return (np.exp(-((a - 450.0) ** 2) / (2 * 250.0**2) - ((b + 150.0) ** 2) / (2 * 300.0**2))
+                - 0.7 * np.exp(-((a - 900.0) ** 2 + (b - 600.0) ** 2) / (2 * 150.0**2))
+                + 0.25 * np.exp(-((a - b) ** 2) / (2 * 40.0**2)))
+
+    m = Material.from_function(f, -600.0, 1200.0, 64)
+    return _scaled(m, triangle(-600.0, 1200.0, start=0.0), "sample-e")
+
+
+def sample_e(seed: int, samples: int = SAMPLES):
+    """``(material, train, held)``: loops of sample E over ``[-A/2, A]`` from 0 V, with creep and noise.
+
+    Training A = 800, 1000, 1200 V; held out A = 900 V (between two training
+    loops) and A = 650 V (inside the range, smaller than every training loop).
+    A share ``CREEP_SHARE`` of the output follows through :func:`lag` with
+    ``CREEP_TAU`` (slow creep after every reversal), then the shared loops'
+    noise and a random offset of +-500 nm.
+    """
+    m = sample_e_material()
+    rng = np.random.default_rng(seed)
+
+    def mk(A):
+        lp = loop(m, triangle(-A / 2.0, A, samples, start=0.0), name=f"sample-e {A:g} V")
+        y = (1.0 - CREEP_SHARE) * lp.y + CREEP_SHARE * lag(lp.y, CREEP_TAU) + float(rng.uniform(-500, 500))
+        return Loop(u=lp.u, y=y + noise(y, rng), name=lp.name)
+
+    return m, [mk(A) for A in (800.0, 1000.0, 1200.0)], [mk(A) for A in (900.0, 650.0)]

@@ -235,7 +235,7 @@ def test_sample_b_default_recovers_the_everett_function_better_than_the_baseline
 
 
 def test_fold_rules_nested_and_unipolar_loops():
-    """Selection folds: loops between two others; uncertainty folds: loops inside the others' range."""
+    """Selection folds: loops inside the others' range (round 4; rounds 2-3: between two others first)."""
     from remnant.preisach.identify import Loop, loop_folds
     from remnant.preisach.identify.synthetic import triangle
 
@@ -244,14 +244,16 @@ def test_fold_rules_nested_and_unipolar_loops():
         return Loop(u=u, y=np.sin(u), name=f"{lo:g}..{hi:g}")
 
     nested = [lp(-0.6, 0.6), lp(-1.0, 1.0), lp(-0.8, 0.8)]
-    assert loop_folds(nested, "select")[0] == [2]
+    assert loop_folds(nested, "select", "between")[0] == [2]  # rounds 2-3
+    assert loop_folds(nested, "select")[0] == [0, 2]  # round 4: the folds of the uncertainty
     assert loop_folds(nested, "validate")[0] == [0, 2]
     two = [lp(-1.0, 1.0), lp(-0.5, 0.5)]
-    assert loop_folds(two, "select")[0] == [1] and loop_folds(two, "validate")[0] == [1]
+    assert loop_folds(two, "select", "between")[0] == [1] and loop_folds(two, "validate")[0] == [1]
     unipolar = [lp(0.0, 90.0), lp(0.0, 150.0), lp(0.0, 120.0)]  # a common end: still nested
-    assert loop_folds(unipolar, "select")[0] == [2]
+    assert loop_folds(unipolar, "select", "between")[0] == [2]
+    assert loop_folds(unipolar, "select")[0] == [0, 2]
     apart = [lp(-1.0, 0.0), lp(0.0, 1.0)]
-    assert loop_folds(apart, "select")[0] == [0, 1]
+    assert loop_folds(apart, "select")[0] == [0, 1] == loop_folds(apart, "select", "between")[0]
     assert loop_folds(nested[:1])[0] == []  # one loop: quarter folds
 
 
@@ -295,11 +297,30 @@ def test_block_scores_average_to_the_loop_scores_and_1se_is_no_weaker():
     lams = AUTO_LAMS[::8]
     one = prior_scores(loops, Xs, P, lams, "loop", 1.0)
     blk = prior_scores(loops, Xs, P, lams, "loop", 1.0, blocks=8)
-    assert one.shape == (1, len(lams)) and blk.shape == (8, len(lams))  # one fold: the loop between the others
-    np.testing.assert_allclose(blk.mean(axis=0), one[0], rtol=1e-12)  # 48 samples: eight equal blocks
+    assert one.shape == (2, len(lams)) and blk.shape == (16, len(lams))  # two folds: the loops inside the largest
+    np.testing.assert_allclose(blk.reshape(2, 8, -1).mean(axis=1), one, rtol=1e-12)  # 48 samples: 8 equal blocks
     for pr in ("grad", "curv"):
         p1, lam1, *_ = _select_auto(loops, Xs, n, "loop", 1.0, (pr,), "round3")  # one-standard-error rule
         p0, lam0, *_ = _select_auto(loops, Xs, n, "loop", 1.0, (pr,), "round2")  # lowest score
         assert p1 == p0 == pr and lam1 >= lam0
     with pytest.raises(ValueError, match="rules must be one of"):
         identify(loops, levels=n, rules="round9", uncertainty=False)
+
+
+def test_auto_can_choose_the_authors_ridge_and_then_fits_predicts_and_validates_with_it(monkeypatch):
+    """Rule 3 (round 4): when the authors' ridge scores best, the fit, prediction and uncertainty use it."""
+    from remnant.preisach.identify import api, predict
+
+    m = _material(signed=True)
+    loops = _loops(m)
+    monkeypatch.setattr(api, "baseline_scores", lambda *a, **k: np.zeros(8))  # the ridge wins every fold
+    res = identify(loops, levels=N, grid=GRID)
+    assert res.method == "auto" and res.prior == "baseline" and res.design == "relay" and res.lam == 0.1
+    assert "the authors' ridge" in res.notes[0]
+    ref = identify(loops, levels=N, grid=GRID, method="ridge", lam=0.1, design="relay", uncertainty=False)
+    np.testing.assert_allclose(res.material.mu, ref.material.mu, rtol=1e-10, atol=1e-12)
+    assert predict(res, loops[1]).rms == pytest.approx(predict(ref, loops[1]).rms)
+    assert res.validation["n_folds"] >= 1 and np.isfinite(res.validation["mean_pct"])
+    one = identify(loops[:1], levels=N, grid=GRID)  # one loop: quarter folds, also with the ridge
+    assert one.prior == "baseline" and one.validation["n_folds"] == 4
+    assert "authors' ridge" in api._lam_units(one)

@@ -314,6 +314,7 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
             raise InputError(f"bounds need lo < hi, got ({bl:g}, {bh:g})")
         bounds = (bl, bh)
     cv_scores, per_prior, notes = {}, {}, []
+    fit_design = design
     used_prior = None
     if method == "auto":
         scale = span if span > 0 else 1.0
@@ -325,7 +326,7 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
             used_prior, lam, cv_scores, per_prior, notes = _select_auto(
                 loops, Xs, n, offsets, scale, (prior,) if prior else PRIORS, rules, Xr)
             if used_prior == BASELINE:  # the authors' ridge won the inner cross-validation
-                Xs, design, scale, du, lw = Xr, "relay", 1.0, 1.0, False
+                Xs, fit_design, scale, du, lw = Xr, "relay", 1.0, 1.0, False
         else:
             used_prior = prior or "grad"
     else:
@@ -366,7 +367,7 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
     res = IdentificationResult(
         material=Material.from_weights(mu, lo, hi, name=name), offset=off, rms=rms, span=span,
         rms_pct=100.0 * rms / span if span > 0 else float("nan"), condition=cond, rank=rank,
-        unknowns=int(first.size), identifiable=idm, method=method, design=design,
+        unknowns=int(first.size), identifiable=idm, method=method, design=fit_design,
         lam=None if method in ("lstsq", "nnls", "bounded") else float(lam), levels=n, loops=fits,
         cv_scores=cv_scores, prior=used_prior, prior_scores=per_prior, notes=notes)
     if uncertainty:

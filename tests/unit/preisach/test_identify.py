@@ -224,7 +224,7 @@ def test_sample_b_default_beats_the_ridge_baseline_held_out():
 
 
 @pytest.mark.xfail(strict=True, reason="known shortfall (README, Validation): the default's Everett function is "
-                   "worse than the baseline's away from the measured reversal curves (1.24 % against 1.00 %)")
+                   "worse than the baseline's away from the measured reversal curves (round 4: 1.29 % against 1.00 %)")
 def test_sample_b_default_recovers_the_everett_function_better_than_the_baseline():
     """Pre-registered with the test above; it failed on its first run, and is kept, strict, as a known failure."""
     from remnant.preisach.identify import synthetic as syn

@@ -279,7 +279,8 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
     name : str
         Name of the material.
     prior : {"grad", "curv", "ridge"}, optional
-        ``auto`` only: fix the density prior instead of choosing it.
+        ``auto`` only: fix the density prior instead of choosing it (the authors' ridge is then
+        no candidate).
     uncertainty : bool
         Also estimate the held-out error of the whole procedure (see
         :func:`validate`); stored in ``result.validation``.

@@ -146,7 +146,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None)
     ap.add_argument("--noise", action="store_true")
     ap.add_argument("--skip-shared", action="store_true")
-    ap.add_argument("--only", default=None, help="comma-separated case labels")
+    ap.add_argument("--only", default=None, help="comma-separated parts of case labels, e.g. 'sample D,paper'")
     ap.add_argument("--methods", default="default,round3,round2,baseline,smooth",
                     help="comma-separated, of " + ", ".join(METHODS))
     args = ap.parse_args(argv)
@@ -166,12 +166,14 @@ def main(argv=None) -> int:
         "sample D [-60, 240] V": lambda s: syn.sample_d(s),
         "sample E [-600, 1200] V": lambda s: syn.sample_e(s),
     }
-    only = set(args.only.split(",")) if args.only else None
+    only = [o.strip() for o in args.only.split(",") if o.strip()] if args.only else None
+    if only and not any(o in label for label in cases for o in only):
+        ap.error(f"--only matches no case; the cases are: {'; '.join(cases)}")
     rows = []
     if not args.skip_shared and all(p.is_file() for p in SHARED):
         rows += shared_case(methods)
     for label, make in cases.items():
-        if only and label not in only:
+        if only and not any(o in label for o in only):
             continue
         rows += synthetic_case(label, make, range(args.first_seed, args.first_seed + args.seeds), methods)
     print("\n| case | method | held-out RMS % of span: mean | sd | min .. max | n | Everett error %: mean |")

@@ -56,3 +56,17 @@ def test_rerun_logging(tmp_path):
 def test_identify_and_calibrate_examples_exist():
     for name in ("identify_pnzt.py", "calibrate_paper.py"):
         assert (EXAMPLES / name).is_file()
+
+
+def test_validate_identify_one_case(tmp_path):
+    """examples/validate_identify.py on one synthetic case, one seed, two methods (the heavy run is the README's)."""
+    import json
+
+    out = run("validate_identify.py", "--only", "sample E", "--seeds", "1", "--methods", "default,baseline",
+              "--skip-shared", "--json", tmp_path / "v.json", cwd=tmp_path)
+    rows = json.loads((tmp_path / "v.json").read_text())["rows"]
+    assert {(r["method"], r["held_out"]) for r in rows} == {
+        (m, f"sample-e {a} V") for m in ("default", "baseline") for a in (900, 650)}
+    # the held-out error cannot beat the noise (0.63 % of span) by much, nor be wild
+    assert all(0.3 < r["rms_pct"] < 20 and r["seed"] == 15 for r in rows), rows
+    assert "| sample E [-600, 1200] V | default |" in out and "| sample E [-600, 1200] V | baseline |" in out

@@ -324,3 +324,30 @@ def test_auto_can_choose_the_authors_ridge_and_then_fits_predicts_and_validates_
     one = identify(loops[:1], levels=N, grid=GRID)  # one loop: quarter folds, also with the ridge
     assert one.prior == "baseline" and one.validation["n_folds"] == 4
     assert "authors' ridge" in api._lam_units(one)
+
+
+def test_round5_blend_is_the_chosen_mix_of_the_prior_fit_and_the_ridge_on_cells(monkeypatch):
+    """Rule 6 (round 5): the material is t * prior fit + (1 - t) * the authors' ridge on the engine's cells."""
+    from remnant.preisach.identify import api, predict
+
+    m = _material(signed=True)
+    loops = _loops(m)
+    t, e = api._blend_choice(loops, [design_matrix(u, GRID, N) for u, _ in loops], N, "loop", 1.0, "grad", 1e-6, [])
+    assert t == 1.0 and e is None  # no loop folds: no blend
+    real = api._blend_choice
+    seen = {}
+
+    def half(*a, **k):
+        seen["t"], seen["e"] = real(*a, **k)
+        return 0.5, seen["e"]
+
+    monkeypatch.setattr(api, "_blend_choice", half)
+    res = identify(loops, levels=N, grid=GRID, rules="round5", uncertainty=False)
+    assert seen["t"] in api.BLENDS and seen["e"].shape == (len(api.BLENDS),)
+    assert seen["e"][api.BLENDS.index(seen["t"])] == seen["e"].min()
+    A = identify(loops, levels=N, grid=GRID, prior=res.prior, lam=res.lam, uncertainty=False)
+    R = identify(loops, levels=N, grid=GRID, method="ridge", lam=0.1, uncertainty=False)
+    assert res.blend == 0.5 and res.design == "cell" and res.to_dict()["blend"] == 0.5
+    np.testing.assert_allclose(res.material.mu, 0.5 * A.material.mu + 0.5 * R.material.mu, rtol=1e-9, atol=1e-12)
+    for k, (u, y) in enumerate(loops):  # each loop's offset is its least-squares one
+        assert res.offset[k] == pytest.approx(predict(res, (u, y)).offset, abs=1e-9)

@@ -69,10 +69,8 @@ Every setting comes from the training loops alone:
    derivatives) and ``ridge`` (the squared density), each with the same
    order on the diagonal's line density (see :func:`.solvers.penalty`);
    ``lam`` in ``AUTO_LAMS`` (quarter decades ``1e-12 .. 1``). All on the
-   engine's cells, with one free offset per loop. Since round 4 also the
-   authors' ridge itself (``BASELINE``: relays at the cell centres of the
-   rule-1 grid, ``lam = 0.1`` with weights and residuals in nm, every sample
-   weighing 1), scored on the same folds.
+   engine's cells, with one free offset per loop. (Round 4 also had the
+   authors' ridge on relays, ``BASELINE``, as a candidate; ``rules="round4"``.)
 4. **Folds** (:func:`.cv.loop_folds`, round 4): with two or more loops,
    leave one loop out over the loops whose input range lies inside the range
    of the others (within 1 % of the whole range): both the loops between two
@@ -87,14 +85,22 @@ Every setting comes from the training loops alone:
    (eighths of a period; a held-out quarter into 2), each block giving
    ``mean_block (r - mean_loop r)^2 / span^2``; the score is the mean of
    these block errors over all folds and blocks.
-6. **Choice** (round 4): the candidate with the lowest score; then one fit
-   of all training loops with it (if the authors' ridge wins, the result has
-   ``prior="baseline"`` and ``design="relay"``). A ``lam`` at an end of
-   ``AUTO_LAMS`` is reported in ``result.notes``. (Round 3 used the
-   one-standard-error rule instead: from the best (prior, lam), walk up
-   ``AUTO_LAMS`` within that prior while each step's score exceeds the
-   best's by at most one standard error of the paired block differences
-   ``d_b = e_b(lam) - e_b(best)``, ``sd(d) / sqrt(N)``; ``rules="round3"``.)
+6. **Choice** (round 5): the (prior, lam) with the lowest score is the
+   prior fit ``A``. The second fit ``R`` is the authors' ridge on the
+   engine's cells (``method="ridge"``, ``lam = BASELINE_LAM = 0.1`` with
+   weights and residuals in nm, every sample weighing 1, one offset per loop,
+   the rule-1 grid). The material is the blend ``t * mu_A + (1 - t) * mu_R``
+   with ``t`` in ``BLENDS = 0, 0.1, .., 1``: the ``t`` with the lowest score
+   on the same folds (each fold fits ``A`` and ``R`` on its training loops;
+   ties go to the larger ``t``). With one loop (quarter folds) ``t = 1``.
+   Then ``A`` and ``R`` are fitted on all training loops and blended (each
+   loop's offset its least-squares one); ``result.blend`` is ``t``. A
+   ``lam`` at an end of ``AUTO_LAMS`` is reported in ``result.notes``.
+   (Round 4: the lowest score among the priors and the authors' ridge on
+   relays, no blend. Round 3: the one-standard-error rule -- from the best
+   (prior, lam), walk up ``AUTO_LAMS`` within that prior while each step's
+   score exceeds the best's by at most one standard error of the paired
+   block differences ``d_b = e_b(lam) - e_b(best)``, ``sd(d) / sqrt(N)``.)
 7. **Uncertainty** (:func:`validate`): leave one loop out over the loops
    inside the range of the others (every loop if there is none; quarter
    periods for one loop), *nested*: in each fold the whole procedure (rules
@@ -130,7 +136,16 @@ use. So rule 4 selects on all loops inside the others' range (the folds of
 rule 7), rule 6 goes back to the lowest score, and rule 3 adds the authors'
 ridge as a candidate. These rules were fixed before round 4 was run; it is
 scored on new seeds (15-19) and on a fifth synthetic sample (E) made after
-this revision, before any result of it.
+this revision, before any result of it (commit 556582f). (4) Round 5,
+after the round-4 evaluation (README): choosing between the priors and the
+authors' ridge was all or nothing, and when the ridge won on the fold of
+the smallest loop it predicted the loops between two others worse (butterfly,
+C); on D the priors still lost the smaller loop to it (7.4 against 4.4 %)
+while winning the between loop (1.0 against 1.7 %). A blend ``t`` chosen by
+the same folds can keep both; the ridge goes on the engine's cells, so the
+blend is one engine-exact material. These rules, a sixth synthetic sample
+(F) and the criterion for making round 5 the default were fixed before
+round 5 was run (README); it is scored on seeds 20-24.
 
 Other methods
 -------------

@@ -13,6 +13,7 @@ from ...errors import InputError
 from ..material import Material
 from .cv import (
     BASELINE_LAM,
+    _blocks,
     baseline_scores,
     between_folds,
     loop_folds,
@@ -40,10 +41,13 @@ SCORE_BLOCKS = 8
 #: The rules of ``auto`` by evaluation round (README): selection folds (rule 4), choice (rule 6), and
 #: whether the authors' ridge is a candidate (rule 3). ``"round4"`` is the default.
 ROUNDS = {
-    "round2": {"folds": "between", "choice": "min", "baseline": False},
-    "round3": {"folds": "between", "choice": "1se", "baseline": False},
-    "round4": {"folds": "inside", "choice": "min", "baseline": True},
+    "round2": {"folds": "between", "choice": "min", "baseline": False, "blend": False},
+    "round3": {"folds": "between", "choice": "1se", "baseline": False, "blend": False},
+    "round4": {"folds": "inside", "choice": "min", "baseline": True, "blend": False},
+    "round5": {"folds": "inside", "choice": "min", "baseline": False, "blend": True},
 }
+#: Candidate shares ``t`` of the prior fit in the round-5 blend with the authors' ridge on the cells (rule 6).
+BLENDS = tuple(round(0.1 * i, 1) for i in range(11))
 #: The name of the authors' ridge among the candidates of ``auto`` (``result.prior``).
 BASELINE = "baseline"
 
@@ -120,6 +124,10 @@ class IdentificationResult:
         empty when not asked for.
     notes : list of str
         Warnings, e.g. a lam at the edge of its candidate grid.
+    blend : float or None
+        ``auto`` round 5: the share ``t`` of the prior fit in the material
+        ``t * mu_prior + (1 - t) * mu_ridge`` (the authors' ridge on the
+        cells); None for the other rules and methods.
     """
 
     material: Material
@@ -141,6 +149,7 @@ class IdentificationResult:
     prior_scores: dict = field(default_factory=dict)
     validation: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
+    blend: float | None = None
 
     def to_dict(self) -> dict:
         """JSON-ready summary (the ``--json`` output of ``remnant identify``)."""
@@ -156,6 +165,7 @@ class IdentificationResult:
             **({"prior_scores": {k: {"lam": v[0], "cv_rms_pct": v[1]} for k, v in self.prior_scores.items()}}
                if self.prior_scores else {}),
             **({"validation": self.validation} if self.validation else {}),
+            **({"blend": self.blend} if self.blend is not None else {}),
             "notes": list(self.notes),
         }
 
@@ -214,9 +224,10 @@ def _prepare(loops, levels, grid, design):
 
 
 def _select_auto(loops, Xs, n, offsets, scale, priors, rules="round4", Xr=None):
-    """(prior, lam, cv_scores of that prior, {prior: (lam, score)}, notes) by rules 3-6 over ``AUTO_LAMS``.
+    """(prior, lam, cv_scores of that prior, {prior: (lam, score)}, notes, blend) by rules 3-6.
 
-    ``Xr`` (relay designs) is needed when the round has the ``baseline`` candidate.
+    ``Xr`` (relay designs) is needed when the round has the ``baseline``
+    candidate; ``blend`` is the share ``t`` of the prior fit (round 5), else None.
     """
     rule = ROUNDS[rules]
     ks, _ = loop_folds(loops, "select", rule["folds"])
@@ -237,7 +248,7 @@ def _select_auto(loops, Xs, n, offsets, scale, priors, rules="round4", Xr=None):
         if eb < e[c]:
             notes.append(f"the authors' ridge (relay design, lam {BASELINE_LAM:g}) scored best in the "
                          f"cross-validation: {100.0 * np.sqrt(eb):.2f} against {100.0 * np.sqrt(e[c]):.2f} % of span")
-            return BASELINE, BASELINE_LAM, {}, per_prior, notes
+            return BASELINE, BASELINE_LAM, {}, per_prior, notes, None
     if rule["choice"] == "1se":
         c1 = one_se_step(E, c)
         if c1 != c:
@@ -248,7 +259,35 @@ def _select_auto(loops, Xs, n, offsets, scale, priors, rules="round4", Xr=None):
     if c in (0, len(AUTO_LAMS) - 1):
         notes.append(f"the chosen lam {AUTO_LAMS[c]:g} is at the edge of the candidate grid")
     scores = {v: float(100.0 * np.sqrt(e[i])) for i, v in enumerate(AUTO_LAMS)}
-    return pr, AUTO_LAMS[c], scores, per_prior, notes
+    blend = None
+    if rule["blend"]:
+        blend, eb = _blend_choice(loops, Xs, n, offsets, scale, pr, AUTO_LAMS[c], ks)
+        if eb is not None:
+            per_prior["blend"] = (blend, float(100.0 * np.sqrt(eb.min())))
+    return pr, AUTO_LAMS[c], scores, per_prior, notes, blend
+
+
+def _blend_choice(loops, Xs, n, offsets, scale, pr, lam, ks):
+    """Rule 6 (round 5): ``(t, scores)`` of ``t A + (1 - t) R`` on the folds ``ks`` (none: ``(1.0, None)``)."""
+    if not ks:
+        return 1.0, None
+    E = []
+    for k in ks:
+        tr = [j for j in range(len(loops)) if j != k]
+        TL, TX = [loops[j] for j in tr], [Xs[j] for j in tr]
+        wA, _, _ = fit(TL, TX, n, 2.0 / n, "auto", lam, None, offsets, prior=pr, loop_weights=True, scale=scale)
+        wR, _, _ = fit(TL, TX, n, 1.0, "ridge", BASELINE_LAM, None, offsets)
+        pA, pR = Xs[k] @ wA, Xs[k] @ wR
+        y = loops[k].y
+        span2 = np.ptp(y) ** 2
+        rows = []
+        for t in BLENDS:
+            r = y - (t * pA + (1.0 - t) * pR)
+            rows.append(_blocks((r - r.mean()) ** 2 / span2, SCORE_BLOCKS))
+        E.extend(np.asarray(rows).T.tolist())
+    e = np.asarray(E).mean(axis=0)
+    best = max(i for i in range(len(BLENDS)) if e[i] <= e.min())  # ties to the larger t
+    return BLENDS[best], e
 
 
 @one_blas_thread
@@ -316,6 +355,7 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
         bounds = (bl, bh)
     cv_scores, per_prior, notes = {}, {}, []
     fit_design = design
+    blend = None
     used_prior = None
     if method == "auto":
         scale = span if span > 0 else 1.0
@@ -324,7 +364,7 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
             Xr = None
             if ROUNDS[rules]["baseline"] and not prior:
                 Xr = [design_matrix(lp.u, (lo, hi), n, "relay") for lp in loops]
-            used_prior, lam, cv_scores, per_prior, notes = _select_auto(
+            used_prior, lam, cv_scores, per_prior, notes, blend = _select_auto(
                 loops, Xs, n, offsets, scale, (prior,) if prior else PRIORS, rules, Xr)
             if used_prior == BASELINE:  # the authors' ridge won the inner cross-validation
                 Xs, fit_design, scale, du, lw = Xr, "relay", 1.0, 1.0, False
@@ -353,6 +393,11 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
     fit_method = "ridge" if used_prior == BASELINE else method
     w, off, (Xc, rw, labels, first) = fit(loops, Xs, n, du, fit_method, lam, bounds, offsets,
                                           prior=used_prior or "grad", loop_weights=lw, scale=scale)
+    if blend is not None and blend < 1.0:  # round 5: t A + (1 - t) R, offsets again least squares
+        wR = fit(loops, Xs, n, 1.0, "ridge", BASELINE_LAM, None, offsets)[0]
+        w = blend * w + (1.0 - blend) * wR
+        means = np.array([float(np.mean(lp.y - X @ w)) for lp, X in zip(loops, Xs, strict=True)])
+        off = means if offsets == "loop" else np.full(len(loops), means.mean())
     if labels is None:
         first, labels = _merge_columns(Xc)
     cond, rank, ident = structure(Xc, rw, labels, first)
@@ -370,7 +415,7 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
         rms_pct=100.0 * rms / span if span > 0 else float("nan"), condition=cond, rank=rank,
         unknowns=int(first.size), identifiable=idm, method=method, design=fit_design,
         lam=None if method in ("lstsq", "nnls", "bounded") else float(lam), levels=n, loops=fits,
-        cv_scores=cv_scores, prior=used_prior, prior_scores=per_prior, notes=notes)
+        cv_scores=cv_scores, prior=used_prior, prior_scores=per_prior, notes=notes, blend=blend)
     if uncertainty:
         res.validation = validate(loops, levels=n, method=method, lam=lam_arg, grid=(lo, hi), design=design,
                                   bounds=bounds_arg, offsets=offsets, prior=prior, _fitted=res, rules=rules)

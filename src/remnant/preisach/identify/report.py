@@ -28,6 +28,9 @@ def _setting(res) -> str:
         lam = f"lam {res.lam:.3g}" + (f" {units.split(' (')[0]}" if units and not units.startswith("dim") else "")
     if res.prior == "baseline":
         s += f" (the authors' ridge on relays at the cell centres, {lam})"
+    elif res.prior and res.blend is not None and res.blend < 1.0:
+        s += (f" ({res.blend:g} x the {res.prior} prior fit" + (f" ({lam})" if lam else "")
+              + f" + {1.0 - res.blend:g} x the authors' ridge on the cells (lam 0.1))")
     elif res.prior:
         s += f" ({res.prior} prior" + (f", {lam})" if lam else ")")
     elif lam:

@@ -260,3 +260,39 @@ def sample_e(seed: int, samples: int = SAMPLES):
         return Loop(u=lp.u, y=y + noise(y, rng), name=lp.name)
 
     return m, [mk(A) for A in (800.0, 1000.0, 1200.0)], [mk(A) for A in (900.0, 650.0)]
+
+
+def sample_f_material() -> Material:
+    """The sixth synthetic sample (issue 16, round 5; made with the round-5 rules, before any result of them).
+
+    Symmetric range +-500 V like a bipolar PNZT drive: a positive coercive lobe
+    at (alpha, beta) = (180, -160) V, a negative lobe at (-50, -380) V and a
+    positive reversible band, 70 levels.
+    """
+    def f(a, b):
+        return (np.exp(-((a - 180.0) ** 2 + (b + 160.0) ** 2) / (2 * 110.0**2))
+                - 0.5 * np.exp(-((a + 50.0) ** 2 + (b + 380.0) ** 2) / (2 * 80.0**2))
+                + 0.3 * np.exp(-((a - b) ** 2) / (2 * 20.0**2)))
+
+    m = Material.from_function(f, -500.0, 500.0, 70)
+    return _scaled(m, triangle(-500.0, 500.0, start=-500.0), "sample-f")
+
+
+def sample_f(seed: int, samples: int = SAMPLES):
+    """``(material, train, held)``: symmetric loops of sample F over ``[-A, A]`` from ``-A``, rate lag, creep, noise.
+
+    Training A = 300, 400, 500 V; held out A = 350 V (between) and 250 V
+    (smaller than every training loop). The output passes through a lag of
+    0.2 % of a period, then creep as in :func:`sample_e`, then the shared
+    loops' noise and a random offset of +-500 nm.
+    """
+    m = sample_f_material()
+    rng = np.random.default_rng(seed)
+
+    def mk(A):
+        lp = loop(m, triangle(-A, A, samples, start=-A), name=f"sample-f {A:g} V")
+        y = lag(lp.y, 0.002)
+        y = (1.0 - CREEP_SHARE) * y + CREEP_SHARE * lag(y, CREEP_TAU) + float(rng.uniform(-500, 500))
+        return Loop(u=lp.u, y=y + noise(y, rng), name=lp.name)
+
+    return m, [mk(A) for A in (300.0, 400.0, 500.0)], [mk(A) for A in (350.0, 250.0)]

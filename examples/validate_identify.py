@@ -36,7 +36,8 @@ Round 5 (the blend with the authors' ridge on the cells): seeds 20-24 and
 sample F (symmetric loops on +-500 V, a rate lag and creep), made before
 any result of it.
 
-Methods: ``default`` = identify() as shipped (auto, round-4 rules);
+Methods: ``default`` = identify() as shipped (auto, round-5 rules since
+round 5 met its adoption criterion);
 ``round5`` .. ``round2`` = auto with the rules of those rounds; ``baseline`` = ridge,
 lam 0.1, relays at the cell centres, 64 levels, the symmetric grid, one
 offset per loop; ``smooth`` = the earlier default (issue 7) on its

@@ -224,7 +224,7 @@ def test_sample_b_default_beats_the_ridge_baseline_held_out():
 
 
 @pytest.mark.xfail(strict=True, reason="known shortfall (README, Validation): the default's Everett function is "
-                   "worse than the baseline's away from the measured reversal curves (round 4: 1.29 % against 1.00 %)")
+                   "worse than the baseline's off the measured reversal curves (rounds 4-5: 1.29 % against 1.00 %)")
 def test_sample_b_default_recovers_the_everett_function_better_than_the_baseline():
     """Pre-registered with the test above; it failed on its first run, and is kept, strict, as a known failure."""
     from remnant.preisach.identify import synthetic as syn
@@ -314,14 +314,14 @@ def test_auto_can_choose_the_authors_ridge_and_then_fits_predicts_and_validates_
     m = _material(signed=True)
     loops = _loops(m)
     monkeypatch.setattr(api, "baseline_scores", lambda *a, **k: np.zeros(8))  # the ridge wins every fold
-    res = identify(loops, levels=N, grid=GRID)
+    res = identify(loops, levels=N, grid=GRID, rules="round4")
     assert res.method == "auto" and res.prior == "baseline" and res.design == "relay" and res.lam == 0.1
     assert "the authors' ridge" in res.notes[0]
     ref = identify(loops, levels=N, grid=GRID, method="ridge", lam=0.1, design="relay", uncertainty=False)
     np.testing.assert_allclose(res.material.mu, ref.material.mu, rtol=1e-10, atol=1e-12)
     assert predict(res, loops[1]).rms == pytest.approx(predict(ref, loops[1]).rms)
     assert res.validation["n_folds"] >= 1 and np.isfinite(res.validation["mean_pct"])
-    one = identify(loops[:1], levels=N, grid=GRID)  # one loop: quarter folds, also with the ridge
+    one = identify(loops[:1], levels=N, grid=GRID, rules="round4")  # one loop: quarter folds, also with the ridge
     assert one.prior == "baseline" and one.validation["n_folds"] == 4
     assert "authors' ridge" in api._lam_units(one)
 

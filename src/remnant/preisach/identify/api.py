@@ -39,7 +39,7 @@ RIDGE_GRID = tuple(float(v) for v in 10.0 ** np.arange(-3, 4))
 #: Blocks each held-out loop is cut into for the spread of a score (rule 5).
 SCORE_BLOCKS = 8
 #: The rules of ``auto`` by evaluation round (README): selection folds (rule 4), choice (rule 6), and
-#: whether the authors' ridge is a candidate (rule 3). ``"round4"`` is the default.
+#: whether the authors' ridge is a candidate (rule 3). ``"round5"`` is the default.
 ROUNDS = {
     "round2": {"folds": "between", "choice": "min", "baseline": False, "blend": False},
     "round3": {"folds": "between", "choice": "1se", "baseline": False, "blend": False},
@@ -223,7 +223,7 @@ def _prepare(loops, levels, grid, design):
     return loops, lo, hi, Xs
 
 
-def _select_auto(loops, Xs, n, offsets, scale, priors, rules="round4", Xr=None):
+def _select_auto(loops, Xs, n, offsets, scale, priors, rules="round5", Xr=None):
     """(prior, lam, cv_scores of that prior, {prior: (lam, score)}, notes, blend) by rules 3-6.
 
     ``Xr`` (relay designs) is needed when the round has the ``baseline``
@@ -294,7 +294,7 @@ def _blend_choice(loops, Xs, n, offsets, scale, pr, lam, ks):
 def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str = "auto",
              lam=None, grid=None, design: str = "cell", bounds=None, offsets: str = "loop",
              name: str = "", prior: str | None = None, uncertainty: bool = True,
-             rules: str = "round4") -> IdentificationResult:
+             rules: str = "round5") -> IdentificationResult:
     """Identify Preisach weights from measured periodic loops (see the package doc).
 
     Parameters
@@ -323,7 +323,7 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
     uncertainty : bool
         Also estimate the held-out error of the whole procedure (see
         :func:`validate`); stored in ``result.validation``.
-    rules : {"round4", "round3", "round2"}
+    rules : {"round5", "round4", "round3", "round2"}
         ``auto`` with ``lam="cv"``: the selection rules of an evaluation
         round (``ROUNDS``; README, "Identification"); the default is the
         current one, the others reproduce earlier tables.
@@ -441,7 +441,7 @@ def predict(result: IdentificationResult, loop: LoopLike) -> LoopFit:
 
 
 def validate(loops, levels=64, method="auto", lam=None, grid=None, design="cell", bounds=None, offsets="loop",
-             prior=None, _fitted=None, rules="round4") -> dict:
+             prior=None, _fitted=None, rules="round5") -> dict:
     """Held-out error of the whole identification procedure on ``loops``: the uncertainty of a fit.
 
     Two or more loops: the fold rule (:func:`remnant.preisach.identify.cv.loop_folds`);
@@ -498,7 +498,7 @@ def validate(loops, levels=64, method="auto", lam=None, grid=None, design="cell"
 @one_blas_thread
 def cross_validate(loops: Sequence[LoopLike], levels: int = 64, method: str = "auto", lam=None,
                    grid=None, design: str = "cell", bounds=None, offsets: str = "loop", prior=None,
-                   rules: str = "round4") -> list:
+                   rules: str = "round5") -> list:
     """Fit on all loops but one and predict the held-out one, for every choice of held-out loop.
 
     The grid is fixed over all folds (``grid=None``: the range of all loops,

@@ -263,7 +263,9 @@ def _select_auto(loops, Xs, n, offsets, scale, priors, rules="round5", Xr=None):
     if rule["blend"]:
         blend, eb = _blend_choice(loops, Xs, n, offsets, scale, pr, AUTO_LAMS[c], ks)
         if eb is not None:
-            per_prior["blend"] = (blend, float(100.0 * np.sqrt(eb.min())))
+            notes.append(f"blend with the authors' ridge on the cells: t = {blend:g} of the prior fit, CV "
+                         f"{100.0 * np.sqrt(eb[BLENDS.index(blend)]):.2f} % of span (t = 1: "
+                         f"{100.0 * np.sqrt(eb[-1]):.2f} %, t = 0: {100.0 * np.sqrt(eb[0]):.2f} %)")
     return pr, AUTO_LAMS[c], scores, per_prior, notes, blend
 
 

@@ -18,11 +18,27 @@ remnant.preisach.identify.synthetic):
   classical density on [0, 150] V, train A = 90, 120, 150 V, hold out 105 and
   135 V, the same noise.
 
-Round 1 (the first rules) used seeds 0-4; round 2 (the revised fold rule)
-seeds 5-9 (``--first-seed``), so no synthetic loop it is scored on was seen
-while the rules were changed.
+* sample D, made with the round-3 rules before any result of them: a
+  lopsided signed density on [-60, 240] V, loops over [-A/4, A] from 0 V,
+  train A = 160, 200, 240 V, hold out 180 V (between) and 130 V (smaller
+  than every training loop), a rate lag the Preisach model cannot represent
+  plus the same noise.
 
-Methods: ``default`` = identify() as shipped (auto); ``baseline`` = ridge,
+* sample E, made after the round-4 revision, before any result of it: on
+  [-600, 1200] V, loops over [-A/2, A], train A = 800, 1000, 1200 V, hold
+  out 900 V (between) and 650 V (smaller), creep plus the same noise.
+
+Round 1 (the first rules) used seeds 0-4; round 2 (the revised fold rule)
+seeds 5-9; round 3 (the one-standard-error rule) seeds 10-14; round 4 (inside
+folds, the authors' ridge a candidate) seeds 15-19 (``--first-seed``), so no
+synthetic loop a round is scored on was seen while its rules were changed.
+Round 5 (the blend with the authors' ridge on the cells): seeds 20-24 and
+sample F (symmetric loops on +-500 V, a rate lag and creep), made before
+any result of it.
+
+Methods: ``default`` = identify() as shipped (auto, round-5 rules since
+round 5 met its adoption criterion);
+``round5`` .. ``round2`` = auto with the rules of those rounds; ``baseline`` = ridge,
 lam 0.1, relays at the cell centres, 64 levels, the symmetric grid, one
 offset per loop; ``smooth`` = the earlier default (issue 7) on its
 symmetric grid. Held-out RMS as % of the held-out loop's span (its offset the
@@ -49,6 +65,10 @@ SHARED = [DATA / f"pnzt-loop-{v}V.csv" for v in (1300, 1400, 1600)]
 
 METHODS = {
     "default": dict(),
+    "round5": dict(rules="round5"),
+    "round4": dict(rules="round4"),
+    "round3": dict(rules="round3"),
+    "round2": dict(rules="round2"),
     "baseline": dict(method="ridge", lam=0.1, design="relay", levels=64, grid="symmetric"),
     "smooth": dict(method="smooth", grid="symmetric"),
 }
@@ -127,16 +147,21 @@ def table(rows, key="rms_pct"):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--first-seed", type=int, default=5, help="round 1 used seeds 0-4; round 2 uses 5-9")
+    ap.add_argument("--first-seed", type=int, default=15,
+                    help="round 1 used seeds 0-4, round 2 seeds 5-9, round 3 10-14, round 4 15-19, round 5 20-24")
     ap.add_argument("--json", default=None)
     ap.add_argument("--noise", action="store_true")
     ap.add_argument("--skip-shared", action="store_true")
-    ap.add_argument("--only", default=None, help="comma-separated case labels")
+    ap.add_argument("--only", default=None, help="comma-separated parts of case labels, e.g. 'sample D,paper'")
+    ap.add_argument("--methods", default="default,round3,round2,baseline,smooth",
+                    help="comma-separated, of " + ", ".join(METHODS))
     args = ap.parse_args(argv)
     if args.noise:
         estimate_noise()
         return 0
-    methods = list(METHODS)
+    methods = args.methods.split(",")
+    if not set(methods) <= set(METHODS):
+        ap.error(f"--methods: choose from {', '.join(METHODS)}")
     cases = {
         "classical +-1000 V": lambda s: syn.family_case(
             classical(1000.0, 64, coercive=400.0, spread=250.0, interaction=200.0), s),
@@ -144,13 +169,18 @@ def main(argv=None) -> int:
         "paper +-1400 V": lambda s: syn.family_case(paper(), s),
         "sample B [-1000, 3000] V": lambda s: syn.sample_b(s),
         "sample C [0, 150] V": lambda s: syn.sample_c(s),
+        "sample D [-60, 240] V": lambda s: syn.sample_d(s),
+        "sample E [-600, 1200] V": lambda s: syn.sample_e(s),
+        "sample F [-500, 500] V": lambda s: syn.sample_f(s),
     }
-    only = set(args.only.split(",")) if args.only else None
+    only = [o.strip() for o in args.only.split(",") if o.strip()] if args.only else None
+    if only and not any(o in label for label in cases for o in only):
+        ap.error(f"--only matches no case; the cases are: {'; '.join(cases)}")
     rows = []
     if not args.skip_shared and all(p.is_file() for p in SHARED):
         rows += shared_case(methods)
     for label, make in cases.items():
-        if only and label not in only:
+        if only and not any(o in label for o in only):
             continue
         rows += synthetic_case(label, make, range(args.first_seed, args.first_seed + args.seeds), methods)
     print("\n| case | method | held-out RMS % of span: mean | sd | min .. max | n | Everett error %: mean |")

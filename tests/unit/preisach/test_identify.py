@@ -224,7 +224,7 @@ def test_sample_b_default_beats_the_ridge_baseline_held_out():
 
 
 @pytest.mark.xfail(strict=True, reason="known shortfall (README, Validation): the default's Everett function is "
-                   "worse than the baseline's away from the measured reversal curves (1.24 % against 1.00 %)")
+                   "worse than the baseline's off the measured reversal curves (rounds 4-5: 1.29 % against 1.00 %)")
 def test_sample_b_default_recovers_the_everett_function_better_than_the_baseline():
     """Pre-registered with the test above; it failed on its first run, and is kept, strict, as a known failure."""
     from remnant.preisach.identify import synthetic as syn
@@ -235,7 +235,7 @@ def test_sample_b_default_recovers_the_everett_function_better_than_the_baseline
 
 
 def test_fold_rules_nested_and_unipolar_loops():
-    """Selection folds: loops between two others; uncertainty folds: loops inside the others' range."""
+    """Selection folds: loops inside the others' range (round 4; rounds 2-3: between two others first)."""
     from remnant.preisach.identify import Loop, loop_folds
     from remnant.preisach.identify.synthetic import triangle
 
@@ -244,12 +244,110 @@ def test_fold_rules_nested_and_unipolar_loops():
         return Loop(u=u, y=np.sin(u), name=f"{lo:g}..{hi:g}")
 
     nested = [lp(-0.6, 0.6), lp(-1.0, 1.0), lp(-0.8, 0.8)]
-    assert loop_folds(nested, "select")[0] == [2]
+    assert loop_folds(nested, "select", "between")[0] == [2]  # rounds 2-3
+    assert loop_folds(nested, "select")[0] == [0, 2]  # round 4: the folds of the uncertainty
     assert loop_folds(nested, "validate")[0] == [0, 2]
     two = [lp(-1.0, 1.0), lp(-0.5, 0.5)]
-    assert loop_folds(two, "select")[0] == [1] and loop_folds(two, "validate")[0] == [1]
+    assert loop_folds(two, "select", "between")[0] == [1] and loop_folds(two, "validate")[0] == [1]
     unipolar = [lp(0.0, 90.0), lp(0.0, 150.0), lp(0.0, 120.0)]  # a common end: still nested
-    assert loop_folds(unipolar, "select")[0] == [2]
+    assert loop_folds(unipolar, "select", "between")[0] == [2]
+    assert loop_folds(unipolar, "select")[0] == [0, 2]
     apart = [lp(-1.0, 0.0), lp(0.0, 1.0)]
-    assert loop_folds(apart, "select")[0] == [0, 1]
+    assert loop_folds(apart, "select")[0] == [0, 1] == loop_folds(apart, "select", "between")[0]
     assert loop_folds(nested[:1])[0] == []  # one loop: quarter folds
+
+
+# -- round 3 (issue 16): block errors and the one-standard-error rule ---------------------------------------
+def test_one_se_step_walks_up_only_while_within_one_standard_error():
+    from remnant.preisach.identify.cv import one_se_step
+
+    rng = np.random.default_rng(3)
+    N = 16
+    base = 1.0 + 0.1 * rng.standard_normal(N)
+    noise = 0.02 * rng.standard_normal((N, 5))
+    # columns 0..4: best at 1; column 2 equal to the best up to noise; column 3 clearly worse; 4 equal again
+    shift = np.array([0.5, 0.0, 0.0, 0.3, 0.0])
+    E = base[:, None] + shift[None, :] + noise
+    E[:, 1] = base
+    d2 = E[:, 2] - E[:, 1]
+    assert d2.mean() <= d2.std(ddof=1) / np.sqrt(N)  # the construction: step 2 is allowed
+    assert one_se_step(E, 1) == 2  # stops before the clearly worse column 3, never jumps to 4
+    assert one_se_step(E, 4) == 4  # at the top of the grid
+    assert one_se_step(E[:1], 1) == 1  # one block: no spread, the best stays
+
+
+def test_block_scores_average_to_the_loop_scores_and_1se_is_no_weaker():
+    """Rule 5's block errors average to the fold scores; round 3's walk-up never lowers lam."""
+    from remnant.preisach.identify import penalty
+    from remnant.preisach.identify.api import AUTO_LAMS, _select_auto
+    from remnant.preisach.identify.cv import prior_scores
+    from remnant.preisach.identify.loops import Loop
+    from remnant.preisach.identify.synthetic import noise, triangle
+
+    m = _material(signed=True)
+    rng = np.random.default_rng(0)
+    loops = []
+    for a in (0.5, 0.9, 0.7):
+        u = triangle(-a, a, 48, start=-a)
+        y = _simulate(m, u, 0.0)
+        loops.append(Loop(u=u, y=y + noise(y, rng), name=f"{a}"))
+    n = 8
+    Xs = [design_matrix(lp.u, GRID, n) for lp in loops]
+    P = penalty(n, 2.0 / n, "grad")
+    lams = AUTO_LAMS[::8]
+    one = prior_scores(loops, Xs, P, lams, "loop", 1.0)
+    blk = prior_scores(loops, Xs, P, lams, "loop", 1.0, blocks=8)
+    assert one.shape == (2, len(lams)) and blk.shape == (16, len(lams))  # two folds: the loops inside the largest
+    np.testing.assert_allclose(blk.reshape(2, 8, -1).mean(axis=1), one, rtol=1e-12)  # 48 samples: 8 equal blocks
+    for pr in ("grad", "curv"):
+        p1, lam1, *_ = _select_auto(loops, Xs, n, "loop", 1.0, (pr,), "round3")  # one-standard-error rule
+        p0, lam0, *_ = _select_auto(loops, Xs, n, "loop", 1.0, (pr,), "round2")  # lowest score
+        assert p1 == p0 == pr and lam1 >= lam0
+    with pytest.raises(ValueError, match="rules must be one of"):
+        identify(loops, levels=n, rules="round9", uncertainty=False)
+
+
+def test_auto_can_choose_the_authors_ridge_and_then_fits_predicts_and_validates_with_it(monkeypatch):
+    """Rule 3 (round 4): when the authors' ridge scores best, the fit, prediction and uncertainty use it."""
+    from remnant.preisach.identify import api, predict
+
+    m = _material(signed=True)
+    loops = _loops(m)
+    monkeypatch.setattr(api, "baseline_scores", lambda *a, **k: np.zeros(8))  # the ridge wins every fold
+    res = identify(loops, levels=N, grid=GRID, rules="round4")
+    assert res.method == "auto" and res.prior == "baseline" and res.design == "relay" and res.lam == 0.1
+    assert "the authors' ridge" in res.notes[0]
+    ref = identify(loops, levels=N, grid=GRID, method="ridge", lam=0.1, design="relay", uncertainty=False)
+    np.testing.assert_allclose(res.material.mu, ref.material.mu, rtol=1e-10, atol=1e-12)
+    assert predict(res, loops[1]).rms == pytest.approx(predict(ref, loops[1]).rms)
+    assert res.validation["n_folds"] >= 1 and np.isfinite(res.validation["mean_pct"])
+    one = identify(loops[:1], levels=N, grid=GRID, rules="round4")  # one loop: quarter folds, also with the ridge
+    assert one.prior == "baseline" and one.validation["n_folds"] == 4
+    assert "authors' ridge" in api._lam_units(one)
+
+
+def test_round5_blend_is_the_chosen_mix_of_the_prior_fit_and_the_ridge_on_cells(monkeypatch):
+    """Rule 6 (round 5): the material is t * prior fit + (1 - t) * the authors' ridge on the engine's cells."""
+    from remnant.preisach.identify import api, predict
+
+    m = _material(signed=True)
+    loops = _loops(m)
+    t, e = api._blend_choice(loops, [design_matrix(u, GRID, N) for u, _ in loops], N, "loop", 1.0, "grad", 1e-6, [])
+    assert t == 1.0 and e is None  # no loop folds: no blend
+    real = api._blend_choice
+    seen = {}
+
+    def half(*a, **k):
+        seen["t"], seen["e"] = real(*a, **k)
+        return 0.5, seen["e"]
+
+    monkeypatch.setattr(api, "_blend_choice", half)
+    res = identify(loops, levels=N, grid=GRID, rules="round5", uncertainty=False)
+    assert seen["t"] in api.BLENDS and seen["e"].shape == (len(api.BLENDS),)
+    assert seen["e"][api.BLENDS.index(seen["t"])] == seen["e"].min()
+    A = identify(loops, levels=N, grid=GRID, prior=res.prior, lam=res.lam, uncertainty=False)
+    R = identify(loops, levels=N, grid=GRID, method="ridge", lam=0.1, uncertainty=False)
+    assert res.blend == 0.5 and res.design == "cell" and res.to_dict()["blend"] == 0.5
+    np.testing.assert_allclose(res.material.mu, 0.5 * A.material.mu + 0.5 * R.material.mu, rtol=1e-9, atol=1e-12)
+    for k, (u, y) in enumerate(loops):  # each loop's offset is its least-squares one
+        assert res.offset[k] == pytest.approx(predict(res, (u, y)).offset, abs=1e-9)

@@ -69,21 +69,38 @@ Every setting comes from the training loops alone:
    derivatives) and ``ridge`` (the squared density), each with the same
    order on the diagonal's line density (see :func:`.solvers.penalty`);
    ``lam`` in ``AUTO_LAMS`` (quarter decades ``1e-12 .. 1``). All on the
-   engine's cells, with one free offset per loop.
-4. **Folds** (:func:`.cv.loop_folds`): with two or more loops, leave one loop
-   out, using only the loops that lie *between* two others (the held-out
-   loop's input range contains another training loop's range and lies inside
-   a third's, within 1 % of the whole range): predicting a loop inside the
-   training range from loops on both sides of it, the use the material is
-   validated for. If there is none (e.g. two loops), the loops whose range
-   lies inside the range of the others; if none either, every loop in turn;
-   with one loop, every quarter period in turn.
+   engine's cells, with one free offset per loop. (Round 4 also had the
+   authors' ridge on relays, ``BASELINE``, as a candidate; ``rules="round4"``.)
+4. **Folds** (:func:`.cv.loop_folds`, round 4): with two or more loops,
+   leave one loop out over the loops whose input range lies inside the range
+   of the others (within 1 % of the whole range): both the loops between two
+   others and a loop smaller than all others, the two uses the material is
+   validated for (rule 7 uses the same folds). If there is none, every loop
+   in turn; with one loop, every quarter period in turn. (Rounds 2-3 used the
+   loops *between* two others only, ``ROUNDS``.)
 5. **Score**: the held-out loop's offset is its least-squares one; the score
    of a candidate is the mean over folds of ``(RMS / span)^2`` of the
-   held-out loop (or quarter).
-6. **Choice**: the (prior, lam) with the lowest score; then one fit of all
-   training loops with it. A ``lam`` at an end of ``AUTO_LAMS`` is reported
-   in ``result.notes``.
+   held-out loop (or quarter). For the spread of a score, every held-out
+   loop is cut into ``SCORE_BLOCKS = 8`` contiguous blocks of equal length
+   (eighths of a period; a held-out quarter into 2), each block giving
+   ``mean_block (r - mean_loop r)^2 / span^2``; the score is the mean of
+   these block errors over all folds and blocks.
+6. **Choice** (round 5): the (prior, lam) with the lowest score is the
+   prior fit ``A``. The second fit ``R`` is the authors' ridge on the
+   engine's cells (``method="ridge"``, ``lam = BASELINE_LAM = 0.1`` with
+   weights and residuals in nm, every sample weighing 1, one offset per loop,
+   the rule-1 grid). The material is the blend ``t * mu_A + (1 - t) * mu_R``
+   with ``t`` in ``BLENDS = 0, 0.1, .., 1``: the ``t`` with the lowest score
+   on the same folds (each fold fits ``A`` and ``R`` on its training loops;
+   ties go to the larger ``t``). With one loop (quarter folds) ``t = 1``.
+   Then ``A`` and ``R`` are fitted on all training loops and blended (each
+   loop's offset its least-squares one); ``result.blend`` is ``t``. A
+   ``lam`` at an end of ``AUTO_LAMS`` is reported in ``result.notes``.
+   (Round 4: the lowest score among the priors and the authors' ridge on
+   relays, no blend. Round 3: the one-standard-error rule -- from the best
+   (prior, lam), walk up ``AUTO_LAMS`` within that prior while each step's
+   score exceeds the best's by at most one standard error of the paired
+   block differences ``d_b = e_b(lam) - e_b(best)``, ``sd(d) / sqrt(N)``.)
 7. **Uncertainty** (:func:`validate`): leave one loop out over the loops
    inside the range of the others (every loop if there is none; quarter
    periods for one loop), *nested*: in each fold the whole procedure (rules
@@ -91,15 +108,44 @@ Every setting comes from the training loops alone:
    loop; the result carries every fold's RMS (nm and % of span), their mean,
    sample standard deviation and range.
 
-Revision (one, recorded in the README): the first version of rule 4 (commit
-4909df7) used the loops inside the others' range for the choice as well.
-Its evaluation showed why that is wrong for nested loops: the smallest loop
-lies inside the others' range, but predicting it asks for reversal curves
-*beyond* the measured ones (towards the diagonal), not between them, and
-that fold favoured the ``ridge`` prior and weak weights that then
+Revisions (recorded in the README). (1) The first version of rule 4
+(commit 4909df7) used the loops inside the others' range for the choice as
+well. Its evaluation showed why that is wrong for nested loops: the smallest
+loop lies inside the others' range, but predicting it asks for reversal
+curves *beyond* the measured ones (towards the diagonal), not between them,
+and that fold favoured the ``ridge`` prior and weak weights that then
 interpolated worse. Rule 4 now mirrors the interpolation task; it was
 re-evaluated on new seeds and on a third synthetic sample made after the
-change (README).
+change (README). (2) Round 3 (issue 16, second pass): rule 6 takes the
+one-standard-error rule instead of the lowest score, and rule 5 defines the
+block errors it needs. Reason, from the rounds-1-2 results only (no new
+result was looked at): the choice rests on one fold with three loops and
+the lowest score over 49 lams x 3 priors is a noisy pick that leans to weak
+priors, which fit the noise of the measured curves and extrapolate poorly
+next to the diagonal (the Everett errors and the held-out second sample of
+the issue). These rules were fixed before evaluation: round 3 is scored on
+new seeds (10-14) and on a fourth synthetic sample (D, made with the rules,
+before any result of them) with a rate effect the Preisach model cannot
+represent (commit b69984c). (3) Round 4, after the round-3 evaluation
+(README): the one-standard-error rule did worse than the lowest score on
+the shared loops (both folds) and on paper(), and sample D showed the real
+weakness of rounds 2-3: a held-out loop *smaller* than every training loop
+(D at 130 V: 8-14 % of span against the authors' ridge's 4-5 %; the
+shared 1300 V fold is the same case). Rounds 2-3 never selected for that
+use. So rule 4 selects on all loops inside the others' range (the folds of
+rule 7), rule 6 goes back to the lowest score, and rule 3 adds the authors'
+ridge as a candidate. These rules were fixed before round 4 was run; it is
+scored on new seeds (15-19) and on a fifth synthetic sample (E) made after
+this revision, before any result of it (commit 556582f). (4) Round 5,
+after the round-4 evaluation (README): choosing between the priors and the
+authors' ridge was all or nothing, and when the ridge won on the fold of
+the smallest loop it predicted the loops between two others worse (butterfly,
+C); on D the priors still lost the smaller loop to it (7.4 against 4.4 %)
+while winning the between loop (1.0 against 1.7 %). A blend ``t`` chosen by
+the same folds can keep both; the ridge goes on the engine's cells, so the
+blend is one engine-exact material. These rules, a sixth synthetic sample
+(F) and the criterion for making round 5 the default were fixed before
+round 5 was run (README); it is scored on seeds 20-24.
 
 Other methods
 -------------
@@ -122,8 +168,11 @@ Other methods
 
 from .api import (
     AUTO_LAMS,
+    BASELINE,
     METHODS,
     RIDGE_GRID,
+    ROUNDS,
+    SCORE_BLOCKS,
     SMOOTH_GRID,
     SMOOTH_LAM,
     IdentificationResult,
@@ -158,6 +207,9 @@ __all__ = [
     "MIN_SAMPLES",
     "AUTO_LAMS",
     "RIDGE_GRID",
+    "SCORE_BLOCKS",
+    "ROUNDS",
+    "BASELINE",
     "SMOOTH_LAM",
     "SMOOTH_GRID",
     "SMOOTH_RIDGE",

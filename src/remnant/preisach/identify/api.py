@@ -11,7 +11,17 @@ import numpy as np
 from ..._blas import one_blas_thread
 from ...errors import InputError
 from ..material import Material
-from .cv import between_folds, loop_folds, prior_scores, quarter_folds, summarize
+from .cv import (
+    BASELINE_LAM,
+    _blocks,
+    baseline_scores,
+    between_folds,
+    loop_folds,
+    one_se_step,
+    prior_scores,
+    quarter_folds,
+    summarize,
+)
 from .design import DESIGNS, _grid, design_matrix
 from .loops import Loop, _as_loop
 from .solvers import PRIORS, _merge_columns, fit, penalty, structure
@@ -26,6 +36,20 @@ SMOOTH_LAM = 1e10
 SMOOTH_GRID = tuple(float(v) for v in 10.0 ** np.arange(8.0, 12.01, 0.25))
 #: Candidates for ``lam="cv"`` with the ``ridge`` method.
 RIDGE_GRID = tuple(float(v) for v in 10.0 ** np.arange(-3, 4))
+#: Blocks each held-out loop is cut into for the spread of a score (rule 5).
+SCORE_BLOCKS = 8
+#: The rules of ``auto`` by evaluation round (README): selection folds (rule 4), choice (rule 6), and
+#: whether the authors' ridge is a candidate (rule 3). ``"round5"`` is the default.
+ROUNDS = {
+    "round2": {"folds": "between", "choice": "min", "baseline": False, "blend": False},
+    "round3": {"folds": "between", "choice": "1se", "baseline": False, "blend": False},
+    "round4": {"folds": "inside", "choice": "min", "baseline": True, "blend": False},
+    "round5": {"folds": "inside", "choice": "min", "baseline": False, "blend": True},
+}
+#: Candidate shares ``t`` of the prior fit in the round-5 blend with the authors' ridge on the cells (rule 6).
+BLENDS = tuple(round(0.1 * i, 1) for i in range(11))
+#: The name of the authors' ridge among the candidates of ``auto`` (``result.prior``).
+BASELINE = "baseline"
 
 LoopLike = str | Path | Loop | tuple
 
@@ -100,6 +124,10 @@ class IdentificationResult:
         empty when not asked for.
     notes : list of str
         Warnings, e.g. a lam at the edge of its candidate grid.
+    blend : float or None
+        ``auto`` round 5: the share ``t`` of the prior fit in the material
+        ``t * mu_prior + (1 - t) * mu_ridge`` (the authors' ridge on the
+        cells); None for the other rules and methods.
     """
 
     material: Material
@@ -121,6 +149,7 @@ class IdentificationResult:
     prior_scores: dict = field(default_factory=dict)
     validation: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
+    blend: float | None = None
 
     def to_dict(self) -> dict:
         """JSON-ready summary (the ``--json`` output of ``remnant identify``)."""
@@ -136,6 +165,7 @@ class IdentificationResult:
             **({"prior_scores": {k: {"lam": v[0], "cv_rms_pct": v[1]} for k, v in self.prior_scores.items()}}
                if self.prior_scores else {}),
             **({"validation": self.validation} if self.validation else {}),
+            **({"blend": self.blend} if self.blend is not None else {}),
             "notes": list(self.notes),
         }
 
@@ -193,28 +223,80 @@ def _prepare(loops, levels, grid, design):
     return loops, lo, hi, Xs
 
 
-def _select_auto(loops, Xs, n, offsets, scale, priors):
-    """(prior, lam, cv_scores of that prior, {prior: (lam, score)}, notes) by the fold rule over ``AUTO_LAMS``."""
+def _select_auto(loops, Xs, n, offsets, scale, priors, rules="round5", Xr=None):
+    """(prior, lam, cv_scores of that prior, {prior: (lam, score)}, notes, blend) by rules 3-6.
+
+    ``Xr`` (relay designs) is needed when the round has the ``baseline``
+    candidate; ``blend`` is the share ``t`` of the prior fit (round 5), else None.
+    """
+    rule = ROUNDS[rules]
+    ks, _ = loop_folds(loops, "select", rule["folds"])
     best = None
     per_prior = {}
     for pr in priors:
-        e = prior_scores(loops, Xs, penalty(n, 2.0 / n, pr), AUTO_LAMS, offsets, scale).mean(axis=0)
+        E = prior_scores(loops, Xs, penalty(n, 2.0 / n, pr), AUTO_LAMS, offsets, scale, ks=ks, blocks=SCORE_BLOCKS)
+        e = E.mean(axis=0)
         c = int(np.argmin(e))
         per_prior[pr] = (AUTO_LAMS[c], float(100.0 * np.sqrt(e[c])))
         if best is None or e[c] < best[0]:
-            best = (float(e[c]), pr, c, e)
-    _, pr, c, e = best
+            best = (float(e[c]), pr, c, e, E)
+    _, pr, c, e, E = best
     notes = []
+    if rule["baseline"] and Xr is not None:
+        eb = float(baseline_scores(loops, Xr, n, offsets, ks, SCORE_BLOCKS).mean())
+        per_prior[BASELINE] = (BASELINE_LAM, float(100.0 * np.sqrt(eb)))
+        if eb < e[c]:
+            notes.append(f"the authors' ridge (relay design, lam {BASELINE_LAM:g}) scored best in the "
+                         f"cross-validation: {100.0 * np.sqrt(eb):.2f} against {100.0 * np.sqrt(e[c]):.2f} % of span")
+            return BASELINE, BASELINE_LAM, {}, per_prior, notes, None
+    if rule["choice"] == "1se":
+        c1 = one_se_step(E, c)
+        if c1 != c:
+            notes.append(f"one-standard-error rule: lam {AUTO_LAMS[c1]:g} instead of the lowest score's "
+                         f"{AUTO_LAMS[c]:g} (CV {100.0 * np.sqrt(e[c1]):.2f} against "
+                         f"{100.0 * np.sqrt(e[c]):.2f} % of span)")
+        c = c1
     if c in (0, len(AUTO_LAMS) - 1):
         notes.append(f"the chosen lam {AUTO_LAMS[c]:g} is at the edge of the candidate grid")
     scores = {v: float(100.0 * np.sqrt(e[i])) for i, v in enumerate(AUTO_LAMS)}
-    return pr, AUTO_LAMS[c], scores, per_prior, notes
+    blend = None
+    if rule["blend"]:
+        blend, eb = _blend_choice(loops, Xs, n, offsets, scale, pr, AUTO_LAMS[c], ks)
+        if eb is not None:
+            notes.append(f"blend with the authors' ridge on the cells: t = {blend:g} of the prior fit, CV "
+                         f"{100.0 * np.sqrt(eb[BLENDS.index(blend)]):.2f} % of span (t = 1: "
+                         f"{100.0 * np.sqrt(eb[-1]):.2f} %, t = 0: {100.0 * np.sqrt(eb[0]):.2f} %)")
+    return pr, AUTO_LAMS[c], scores, per_prior, notes, blend
+
+
+def _blend_choice(loops, Xs, n, offsets, scale, pr, lam, ks):
+    """Rule 6 (round 5): ``(t, scores)`` of ``t A + (1 - t) R`` on the folds ``ks`` (none: ``(1.0, None)``)."""
+    if not ks:
+        return 1.0, None
+    E = []
+    for k in ks:
+        tr = [j for j in range(len(loops)) if j != k]
+        TL, TX = [loops[j] for j in tr], [Xs[j] for j in tr]
+        wA, _, _ = fit(TL, TX, n, 2.0 / n, "auto", lam, None, offsets, prior=pr, loop_weights=True, scale=scale)
+        wR, _, _ = fit(TL, TX, n, 1.0, "ridge", BASELINE_LAM, None, offsets)
+        pA, pR = Xs[k] @ wA, Xs[k] @ wR
+        y = loops[k].y
+        span2 = np.ptp(y) ** 2
+        rows = []
+        for t in BLENDS:
+            r = y - (t * pA + (1.0 - t) * pR)
+            rows.append(_blocks((r - r.mean()) ** 2 / span2, SCORE_BLOCKS))
+        E.extend(np.asarray(rows).T.tolist())
+    e = np.asarray(E).mean(axis=0)
+    best = max(i for i in range(len(BLENDS)) if e[i] <= e.min())  # ties to the larger t
+    return BLENDS[best], e
 
 
 @one_blas_thread
 def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str = "auto",
              lam=None, grid=None, design: str = "cell", bounds=None, offsets: str = "loop",
-             name: str = "", prior: str | None = None, uncertainty: bool = True) -> IdentificationResult:
+             name: str = "", prior: str | None = None, uncertainty: bool = True,
+             rules: str = "round5") -> IdentificationResult:
     """Identify Preisach weights from measured periodic loops (see the package doc).
 
     Parameters
@@ -238,10 +320,15 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
     name : str
         Name of the material.
     prior : {"grad", "curv", "ridge"}, optional
-        ``auto`` only: fix the density prior instead of choosing it.
+        ``auto`` only: fix the density prior instead of choosing it (the authors' ridge is then
+        no candidate).
     uncertainty : bool
         Also estimate the held-out error of the whole procedure (see
         :func:`validate`); stored in ``result.validation``.
+    rules : {"round5", "round4", "round3", "round2"}
+        ``auto`` with ``lam="cv"``: the selection rules of an evaluation
+        round (``ROUNDS``; README, "Identification"); the default is the
+        current one, the others reproduce earlier tables.
 
     Raises
     ------
@@ -253,6 +340,8 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
     lam = _check_method(method, lam, design, prior)
     if offsets not in ("loop", "shared"):
         raise InputError(f"offsets must be 'loop' or 'shared', got {offsets!r}")
+    if rules not in ROUNDS:
+        raise InputError(f"rules must be one of {', '.join(ROUNDS)}, got {rules!r}")
     loops, lo, hi, Xs = _prepare(loops, levels, grid, design)
     n = int(levels)
     span = max(lp.span for lp in loops)
@@ -267,13 +356,20 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
             raise InputError(f"bounds need lo < hi, got ({bl:g}, {bh:g})")
         bounds = (bl, bh)
     cv_scores, per_prior, notes = {}, {}, []
+    fit_design = design
+    blend = None
     used_prior = None
     if method == "auto":
         scale = span if span > 0 else 1.0
         du, lw = 2.0 / n, True
         if lam == "cv":
-            used_prior, lam, cv_scores, per_prior, notes = _select_auto(
-                loops, Xs, n, offsets, scale, (prior,) if prior else PRIORS)
+            Xr = None
+            if ROUNDS[rules]["baseline"] and not prior:
+                Xr = [design_matrix(lp.u, (lo, hi), n, "relay") for lp in loops]
+            used_prior, lam, cv_scores, per_prior, notes, blend = _select_auto(
+                loops, Xs, n, offsets, scale, (prior,) if prior else PRIORS, rules, Xr)
+            if used_prior == BASELINE:  # the authors' ridge won the inner cross-validation
+                Xs, fit_design, scale, du, lw = Xr, "relay", 1.0, 1.0, False
         else:
             used_prior = prior or "grad"
     else:
@@ -296,8 +392,14 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
                     errs.append(np.mean((Xs[k][held] @ w + off[k] - lp.y[held]) ** 2) / lp.span**2)
                 cv_scores[v] = float(100.0 * np.sqrt(np.mean(errs)))
             lam = min(cv_scores, key=cv_scores.get)
-    w, off, (Xc, rw, labels, first) = fit(loops, Xs, n, du, method, lam, bounds, offsets,
+    fit_method = "ridge" if used_prior == BASELINE else method
+    w, off, (Xc, rw, labels, first) = fit(loops, Xs, n, du, fit_method, lam, bounds, offsets,
                                           prior=used_prior or "grad", loop_weights=lw, scale=scale)
+    if blend is not None and blend < 1.0:  # round 5: t A + (1 - t) R, offsets again least squares
+        wR = fit(loops, Xs, n, 1.0, "ridge", BASELINE_LAM, None, offsets)[0]
+        w = blend * w + (1.0 - blend) * wR
+        means = np.array([float(np.mean(lp.y - X @ w)) for lp, X in zip(loops, Xs, strict=True)])
+        off = means if offsets == "loop" else np.full(len(loops), means.mean())
     if labels is None:
         first, labels = _merge_columns(Xc)
     cond, rank, ident = structure(Xc, rw, labels, first)
@@ -313,12 +415,12 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
     res = IdentificationResult(
         material=Material.from_weights(mu, lo, hi, name=name), offset=off, rms=rms, span=span,
         rms_pct=100.0 * rms / span if span > 0 else float("nan"), condition=cond, rank=rank,
-        unknowns=int(first.size), identifiable=idm, method=method, design=design,
+        unknowns=int(first.size), identifiable=idm, method=method, design=fit_design,
         lam=None if method in ("lstsq", "nnls", "bounded") else float(lam), levels=n, loops=fits,
-        cv_scores=cv_scores, prior=used_prior, prior_scores=per_prior, notes=notes)
+        cv_scores=cv_scores, prior=used_prior, prior_scores=per_prior, notes=notes, blend=blend)
     if uncertainty:
         res.validation = validate(loops, levels=n, method=method, lam=lam_arg, grid=(lo, hi), design=design,
-                                  bounds=bounds_arg, offsets=offsets, prior=prior, _fitted=res)
+                                  bounds=bounds_arg, offsets=offsets, prior=prior, _fitted=res, rules=rules)
     return res
 
 
@@ -341,7 +443,7 @@ def predict(result: IdentificationResult, loop: LoopLike) -> LoopFit:
 
 
 def validate(loops, levels=64, method="auto", lam=None, grid=None, design="cell", bounds=None, offsets="loop",
-             prior=None, _fitted=None) -> dict:
+             prior=None, _fitted=None, rules="round5") -> dict:
     """Held-out error of the whole identification procedure on ``loops``: the uncertainty of a fit.
 
     Two or more loops: the fold rule (:func:`remnant.preisach.identify.cv.loop_folds`);
@@ -367,23 +469,25 @@ def validate(loops, levels=64, method="auto", lam=None, grid=None, design="cell"
         for k in ks:
             train = [lp for j, lp in enumerate(loops) if j != k]
             res = identify(train, levels=levels, method=method, lam=lam, grid=(lo, hi), design=design,
-                           bounds=bounds, offsets=offsets, prior=prior, uncertainty=False)
+                           bounds=bounds, offsets=offsets, prior=prior, uncertainty=False, rules=rules)
             pf = predict(res, loops[k])
             folds.append({"held_out": loops[k].name, "between": k in between, "rms_nm": pf.rms, "span_nm": pf.span,
                           "rms_pct": pf.rms_pct})
         return summarize(folds, kind + " (nested: every setting chosen again inside each fold)")
     res = _fitted or identify(loops, levels=levels, method=method, lam=lam, grid=(lo, hi), design=design,
-                              bounds=bounds, offsets=offsets, prior=prior, uncertainty=False)
+                              bounds=bounds, offsets=offsets, prior=prior, uncertainty=False, rules=rules)
     n = res.levels
-    Xs = [design_matrix(lp.u, (lo, hi), n, design) for lp in loops]
-    auto = method == "auto"
+    base = res.prior == BASELINE  # auto chose the authors' ridge
+    Xs = [design_matrix(lp.u, (lo, hi), n, "relay" if base else design) for lp in loops]
+    auto = method == "auto" and not base
     scale = res.span if auto and res.span > 0 else 1.0
     du = 2.0 / n if auto else (hi - lo) / n
     b = None
     if method == "bounded":
         b = bounds if bounds is not None else (-res.span / 2, res.span / 2)
     for q, (k, lp, held, keep) in enumerate(quarter_folds(loops)):
-        w, off, _ = fit(loops, Xs, n, du, method, res.lam if res.lam is not None else 0.0, b, offsets, keep,
+        w, off, _ = fit(loops, Xs, n, du, "ridge" if base else method, res.lam if res.lam is not None else 0.0,
+                        b, offsets, keep,
                         prior=res.prior or "grad", loop_weights=auto, scale=scale)
         r = Xs[k][held] @ w + off[k] - lp.y[held]
         rms = float(np.sqrt(np.mean(r**2)))
@@ -395,7 +499,8 @@ def validate(loops, levels=64, method="auto", lam=None, grid=None, design="cell"
 
 @one_blas_thread
 def cross_validate(loops: Sequence[LoopLike], levels: int = 64, method: str = "auto", lam=None,
-                   grid=None, design: str = "cell", bounds=None, offsets: str = "loop", prior=None) -> list:
+                   grid=None, design: str = "cell", bounds=None, offsets: str = "loop", prior=None,
+                   rules: str = "round5") -> list:
     """Fit on all loops but one and predict the held-out one, for every choice of held-out loop.
 
     The grid is fixed over all folds (``grid=None``: the range of all loops,
@@ -420,7 +525,7 @@ def cross_validate(loops: Sequence[LoopLike], levels: int = 64, method: str = "a
     for k, held in enumerate(loops):
         train = [lp for j, lp in enumerate(loops) if j != k]
         res = identify(train, levels=levels, method=method, lam=lam, grid=(lo, hi), design=design,
-                       bounds=bounds, offsets=offsets, prior=prior, uncertainty=False)
+                       bounds=bounds, offsets=offsets, prior=prior, uncertainty=False, rules=rules)
         pf = predict(res, held)
         out.append({"held_out": held.name, "inside": k in inside, "rms_nm": pf.rms, "span_nm": pf.span,
                     "rms_pct": pf.rms_pct, "fit_rms_pct": res.rms_pct, "lam": res.lam, "prior": res.prior})

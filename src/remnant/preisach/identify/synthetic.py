@@ -170,3 +170,129 @@ def sample_c(seed: int, samples: int = SAMPLES):
                     name=f"sample-c {A:g} V")
 
     return m, [mk(A) for A in (90.0, 120.0, 150.0)], [mk(A) for A in (105.0, 135.0)]
+
+
+#: Time constant of sample D's rate effect (a first-order lag of the output), in periods: 8 ms at 0.5 Hz.
+RATE_TAU = 0.004
+
+
+def lag(y: np.ndarray, tau: float = RATE_TAU) -> np.ndarray:
+    """Periodic steady state of ``tau dz/dt + z = y`` over one period (``tau`` in periods): a rate effect."""
+    k = np.fft.rfftfreq(y.size) * y.size  # cycles per period
+    return np.fft.irfft(np.fft.rfft(y) / (1.0 + 2j * np.pi * k * tau), n=y.size)
+
+
+def sample_d_material() -> Material:
+    """The fourth synthetic sample (issue 16, round 3; made with the round-3 rules, before any result of them).
+
+    Bipolar but lopsided, on [-60, 240] V: a positive lobe at (alpha, beta) =
+    (150, 20) V elongated along the diagonal, a negative lobe at (60, -30) V
+    and a reversible band on the diagonal, 72 levels. Unlike PNZT, B and C in
+    range, shape and sign pattern.
+    """
+    def f(a, b):
+        s, d = (a + b) / np.sqrt(2.0), (a - b) / np.sqrt(2.0)
+        s0, d0 = (150.0 + 20.0) / np.sqrt(2.0), (150.0 - 20.0) / np.sqrt(2.0)
+        return (np.exp(-((s - s0) ** 2) / (2 * 70.0**2) - ((d - d0) ** 2) / (2 * 30.0**2))
+                - 0.5 * np.exp(-((a - 60.0) ** 2 + (b + 30.0) ** 2) / (2 * 40.0**2))
+                + 0.4 * np.exp(-((a - b) ** 2) / (2 * 6.0**2)) * np.exp(-((a + b - 120.0) ** 2) / (2 * 200.0**2)))
+
+    m = Material.from_function(f, -60.0, 240.0, 72)
+    return _scaled(m, triangle(-60.0, 240.0, start=0.0), "sample-d")
+
+
+def sample_d(seed: int, samples: int = SAMPLES):
+    """``(material, train, held)``: loops of sample D over ``[-A/4, A]`` from 0 V, with a rate effect and noise.
+
+    The second-sample setup of issue 16: three loops over a wider range in
+    (A = 160, 200, 240 V), loops inside that range held out: A = 180 V
+    (between two training loops) and A = 130 V (inside the range, smaller than
+    every training loop). The output passes through :func:`lag` (a rate
+    effect no rate-independent Preisach model has), then gets the shared
+    loops' noise (:func:`noise`) and a random offset of +-500 nm.
+    """
+    m = sample_d_material()
+    rng = np.random.default_rng(seed)
+
+    def mk(A):
+        lp = loop(m, triangle(-A / 4.0, A, samples, start=0.0), name=f"sample-d {A:g} V")
+        y = lag(lp.y) + float(rng.uniform(-500, 500))
+        return Loop(u=lp.u, y=y + noise(y, rng), name=lp.name)
+
+    return m, [mk(A) for A in (160.0, 200.0, 240.0)], [mk(A) for A in (180.0, 130.0)]
+
+
+#: Sample E's creep: the share of the output that follows with a delay, and that delay (periods).
+CREEP_SHARE, CREEP_TAU = 0.05, 0.05
+
+
+def sample_e_material() -> Material:
+    """The fifth synthetic sample (issue 16, round 4; made after the round-4 revision, before any result of it).
+
+    On [-600, 1200] V: a broad positive coercive lobe at (alpha, beta) =
+    (450, -150) V, a narrower negative lobe at (900, 600) V (a contraction at
+    high field) and a positive reversible band, 64 levels.
+    """
+    def f(a, b):
+        return (np.exp(-((a - 450.0) ** 2) / (2 * 250.0**2) - ((b + 150.0) ** 2) / (2 * 300.0**2))
+                - 0.7 * np.exp(-((a - 900.0) ** 2 + (b - 600.0) ** 2) / (2 * 150.0**2))
+                + 0.25 * np.exp(-((a - b) ** 2) / (2 * 40.0**2)))
+
+    m = Material.from_function(f, -600.0, 1200.0, 64)
+    return _scaled(m, triangle(-600.0, 1200.0, start=0.0), "sample-e")
+
+
+def sample_e(seed: int, samples: int = SAMPLES):
+    """``(material, train, held)``: loops of sample E over ``[-A/2, A]`` from 0 V, with creep and noise.
+
+    Training A = 800, 1000, 1200 V; held out A = 900 V (between two training
+    loops) and A = 650 V (inside the range, smaller than every training loop).
+    A share ``CREEP_SHARE`` of the output follows through :func:`lag` with
+    ``CREEP_TAU`` (slow creep after every reversal), then the shared loops'
+    noise and a random offset of +-500 nm.
+    """
+    m = sample_e_material()
+    rng = np.random.default_rng(seed)
+
+    def mk(A):
+        lp = loop(m, triangle(-A / 2.0, A, samples, start=0.0), name=f"sample-e {A:g} V")
+        y = (1.0 - CREEP_SHARE) * lp.y + CREEP_SHARE * lag(lp.y, CREEP_TAU) + float(rng.uniform(-500, 500))
+        return Loop(u=lp.u, y=y + noise(y, rng), name=lp.name)
+
+    return m, [mk(A) for A in (800.0, 1000.0, 1200.0)], [mk(A) for A in (900.0, 650.0)]
+
+
+def sample_f_material() -> Material:
+    """The sixth synthetic sample (issue 16, round 5; made with the round-5 rules, before any result of them).
+
+    Symmetric range +-500 V like a bipolar PNZT drive: a positive coercive lobe
+    at (alpha, beta) = (180, -160) V, a negative lobe at (-50, -380) V and a
+    positive reversible band, 70 levels.
+    """
+    def f(a, b):
+        return (np.exp(-((a - 180.0) ** 2 + (b + 160.0) ** 2) / (2 * 110.0**2))
+                - 0.5 * np.exp(-((a + 50.0) ** 2 + (b + 380.0) ** 2) / (2 * 80.0**2))
+                + 0.3 * np.exp(-((a - b) ** 2) / (2 * 20.0**2)))
+
+    m = Material.from_function(f, -500.0, 500.0, 70)
+    return _scaled(m, triangle(-500.0, 500.0, start=-500.0), "sample-f")
+
+
+def sample_f(seed: int, samples: int = SAMPLES):
+    """``(material, train, held)``: symmetric loops of sample F over ``[-A, A]`` from ``-A``, rate lag, creep, noise.
+
+    Training A = 300, 400, 500 V; held out A = 350 V (between) and 250 V
+    (smaller than every training loop). The output passes through a lag of
+    0.2 % of a period, then creep as in :func:`sample_e`, then the shared
+    loops' noise and a random offset of +-500 nm.
+    """
+    m = sample_f_material()
+    rng = np.random.default_rng(seed)
+
+    def mk(A):
+        lp = loop(m, triangle(-A, A, samples, start=-A), name=f"sample-f {A:g} V")
+        y = lag(lp.y, 0.002)
+        y = (1.0 - CREEP_SHARE) * y + CREEP_SHARE * lag(y, CREEP_TAU) + float(rng.uniform(-500, 500))
+        return Loop(u=lp.u, y=y + noise(y, rng), name=lp.name)
+
+    return m, [mk(A) for A in (300.0, 400.0, 500.0)], [mk(A) for A in (350.0, 250.0)]

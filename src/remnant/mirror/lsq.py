@@ -740,9 +740,11 @@ def solve_blocks_dask(client, A: sp.csr_matrix, surface: np.ndarray, lo: np.ndar
             progress(done, B, stage)
 
     report(0, "fit")
-    items = client.scatter([pieces[a:b] for a, b in spans])
-    # the template blocks once to every worker (the same pieces the threads factorise)
-    tdata = client.scatter({str(i): pieces[b] for i, b in enumerate(shared.values())}, broadcast=True)
+    # hash=False: no token of the 0.3 GB of blocks (giant-1024), they are sent once anyway
+    items = client.scatter([pieces[a:b] for a, b in spans], hash=False)
+    # the template blocks once to every worker (the same pieces the threads factorise); none may be shared
+    tdata = client.scatter({str(i): pieces[b] for i, b in enumerate(shared.values())}, broadcast=True,
+                           hash=False) if shared else {}
     tname = {k: str(i) for i, k in enumerate(shared)}
     dfut = [client.submit(_part_data, it, pure=False) for it in items]
     sfut = [client.submit(_part_fit, df, {k: tdata[tname[k]] for k in set(tkeys[a:b]) if k is not None},

@@ -132,14 +132,14 @@ def test_sweep_file_errors(tmp_path):
 
 
 @pytest.mark.dask
-@pytest.mark.parametrize("ppp, half", [(1.0, 1e4), (2.0, 40.0)])
-def test_dask_block_solve_equals_the_threads_bit_for_bit(client, ppp, half):
+@pytest.mark.parametrize("ppp, half, segs", [(1.0, 1e4, (3, 2)), (2.0, 40.0, (3, 2)), (1.0, 40.0, (1, 1))])
+def test_dask_block_solve_equals_the_threads_bit_for_bit(client, ppp, half, segs):
     from remnant.mirror.geometry import make_layout
     from remnant.mirror.influence import gaussian_influence
     from remnant.mirror.lsq import solve_blocks, solve_blocks_dask
     from remnant.mirror.targets import parse_target, pixel_grid
 
-    lay = make_layout("square", 6, 6, 1.0, None, (3, 2))
+    lay = make_layout("square", 6, 6, 1.0, None, segs)  # (1, 1): one block, no template shared by blocks
     grid = pixel_grid(lay, ppp)
     A = gaussian_influence(lay.positions_mm, grid.x_mm, grid.y_mm, 1.0, 0.15, 2.5, grid.index)
     s = parse_target("Z4=60,Z8=30", grid, lay.count).surface

@@ -53,7 +53,14 @@ def test_bench_shaping_quick():
 
 @pytest.mark.dask
 def test_bench_dask_quick():
-    res = CliRunner().invoke(cli, ["bench", "dask", "--quick", "--json"])
+    res = CliRunner().invoke(cli, ["bench", "dask", "--quick", "--repeats", "2", "--json"])
     assert res.exit_code == 0, res.output
-    js = json.loads(res.output)
-    assert {"threaded_s", "dask_s", "ratio", "bit_equal"} <= set(js) and js["bit_equal"]
+    js = json.loads(res.stdout)  # warnings (here: fewer than 5 repeats) go to stderr
+    assert {"threaded_s", "dask_s", "ratio", "bit_equal", "stats", "machine", "warnings"} <= set(js)
+    assert js["bit_equal"] and js["bit_equal_repeats"] == [True, True]
+    assert js["config"]["first"] == ["threaded", "dask"]  # the two alternate
+    for k in ("threaded_s", "dask_s", "ratio", "dask_plan_s", "threaded_loop_s"):  # medians of the repeats
+        st = js["stats"][k]
+        assert len(st["repeats"]) == 2 and st["min"] <= st["median"] <= st["max"]
+    assert js["ratio"] == js["stats"]["ratio"]["median"]
+    assert any("fewer than 5" in w for w in js["warnings"]) and "fewer than 5" in res.stderr

@@ -158,21 +158,28 @@ def bench_scaling_cmd(max_actuators, quick, as_json, plot_path):
 
 @bench.command("dask")
 @click.option("--array", default="giant-1024", show_default=True, help="A segmented array.")
-@click.option("--target", default="remnant=300", show_default=True, help="Target of the run.")
+@click.option("--target", default="Z4=60", show_default=True,
+              help="Target of the run (the default plans; remnant=NM skips the planning).")
 @click.option("--workers", type=click.IntRange(1), default=2, show_default=True, help="Local worker processes.")
-@click.option("--quick", is_flag=True, help="A tiny segmented array (numbers mean nothing).")
+@click.option("--repeats", type=click.IntRange(1), default=5, show_default=True,
+              help="Pairs of runs (threaded and Dask, alternating which goes first).")
+@click.option("--quick", is_flag=True, help="A tiny array, to check that it runs (numbers mean nothing).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of the table.")
-def bench_dask_cmd(array, target, workers, quick, as_json):
+def bench_dask_cmd(array, target, workers, repeats, quick, as_json):
     """The same segmented shaping run threaded against --dask local:N, as a ratio (target: 1.3x or less).
 
     \b
+    Both include the mirror build and the planning; the cluster start and a
+    warm-up are not counted. Every repeat checks the results are bit-equal.
+    Medians (min-max) of the repeats.
     Example:
       remnant bench dask --json
     """
     from ..scale.bench import bench_dask, format_dask
 
-    result = bench_dask(array="dm-32x32" if quick else array, target=target, workers=workers)
+    result = bench_dask(array="dm-32x32" if quick else array, target=target, workers=workers, repeats=repeats)
     _dump_json(result) if as_json else click.echo(format_dask(result))
+    _bench_warnings(result)
 
 
 @cli.command("sweep")

@@ -685,53 +685,140 @@ def plot_scaling(r: dict, path) -> None:
 
 
 # -- dask: the segmented run threaded against local workers -----------------------------------
-def bench_dask(array: str = "giant-1024", target: str = "remnant=300", workers: int = 2, seed: int = 0) -> dict:
+def _warmup_spec(spec):
+    """A two-segment copy of a segmented ``spec`` (the same kernels and dtypes, a fraction of the work)."""
+    from dataclasses import replace as _replace
+
+    sx, sy = spec.geometry["segments"]
+    if sx * sy <= 2:
+        return spec
+    return _replace(spec, name=f"{spec.name}-warmup", geometry={**spec.geometry, "segments": [2, 1]})
+
+
+def _dask_phases(tm: dict) -> dict:
+    setup, runs = tm.get("task_setup_s") or [0.0], tm.get("task_run_s") or [0.0]
+    return {"build_s": tm.get("build_s"), "plan_s": tm.get("plan_run_s"), "loop_s": tm.get("tasks_s"),
+            "assemble_s": tm.get("assemble_s"), "task_setup_s": float(np.max(setup)),
+            "task_run_s": float(np.max(runs))}
+
+
+def bench_dask(array: str = "giant-1024", target: str = "Z4=60", workers: int = 2, seed: int = 0,
+               repeats: int = 5) -> dict:
     """``remnant bench dask``: the same segmented shaping run threaded (all cores) and on ``local:N``.
 
-    Both include the mirror build and plan on the client (the same code); the
-    cluster start is timed apart. Returns the wall times and their ratio.
+    The cluster is started once (timed apart, not counted). An untimed
+    warm-up runs a two-segment copy of the array both ways, so that the
+    client and every worker have compiled or loaded the kernels. Then each
+    repeat runs the whole array once threaded (:func:`remnant.shaping.shape`,
+    ``min(cores, threads)`` numba threads) and once on Dask
+    (:func:`~remnant.scale.distributed.shape_dask`), alternating which goes
+    first; both walls include the mirror build and the planning. Every repeat
+    checks that the two results are bit-equal (remnant, pulse count, status,
+    slots). Figures are medians (min-max) over the repeats; the ratio
+    ``dask / threaded`` is per repeat. The default target is the issue's bar
+    (``Z4=60``: planning included; ``remnant=300`` skips the planning).
     """
     from ..mirror.arrayfile import load_array
     from ..shaping import shape
     from .distributed import dask_client, shape_dask
 
+    if repeats < 1:
+        raise InputError(f"repeats must be at least 1, got {repeats}")
     spec = load_array(array)
     cores = os.cpu_count() or 1
     saved = set_threads(None)
-    try:
-        set_threads(min(cores, saved))
+    n_threads = min(cores, saved)
+    keys = ("threaded_s", "dask_s", "ratio", "threaded_build_s", "threaded_plan_s", "threaded_loop_s",
+            "dask_build_s", "dask_plan_s", "dask_loop_s", "dask_assemble_s", "dask_task_setup_s", "dask_task_run_s")
+    rep = {k: [] for k in keys}
+    equal_all, order = [], []
+
+    def threaded(sp):
+        set_threads(n_threads)
+        try:
+            t0 = time.perf_counter()
+            res = shape(sp, target, seed=seed)
+            return res, time.perf_counter() - t0
+        finally:
+            set_threads(saved)
+
+    def on_dask(sp, client):
+        tm: dict = {}
         t0 = time.perf_counter()
-        ref = shape(spec, target, seed=seed)
-        t_thr = time.perf_counter() - t0
-    finally:
-        set_threads(saved)
+        res = shape_dask(sp, target, seed, client=client, timings=tm)
+        return res, time.perf_counter() - t0, tm
+
     t0 = time.perf_counter()
     with dask_client(f"local:{workers}") as client:
         t_cluster = time.perf_counter() - t0
-        tm: dict = {}
         t0 = time.perf_counter()
-        res = shape_dask(spec, target, seed, client=client, timings=tm)
-        t_dask = time.perf_counter() - t0
-    equal = bool(np.array_equal(ref.remnant, res.remnant) and np.array_equal(ref.pulse_count, res.pulse_count))
+        warm = _warmup_spec(spec)
+        threaded(warm)
+        on_dask(warm, client)
+        t_warm = time.perf_counter() - t0
+        tm = {}
+        for i in range(repeats):
+            first = "threaded" if i % 2 == 0 else "dask"
+            order.append(first)
+            if first == "threaded":
+                ref, t_thr = threaded(spec)
+                res, t_dask, tm = on_dask(spec, client)
+            else:
+                res, t_dask, tm = on_dask(spec, client)
+                ref, t_thr = threaded(spec)
+            equal_all.append(bool(np.array_equal(ref.remnant, res.remnant)
+                                  and np.array_equal(ref.pulse_count, res.pulse_count)
+                                  and np.array_equal(ref.status, res.status) and ref.slots == res.slots))
+            ph = _dask_phases(tm)
+            for k, v in (("threaded_s", t_thr), ("dask_s", t_dask), ("ratio", t_dask / t_thr),
+                         ("threaded_build_s", ref.build_s), ("threaded_plan_s", ref.plan_s),
+                         ("threaded_loop_s", ref.loop_s)):
+                rep[k].append(v)
+            for k, v in ph.items():
+                rep[f"dask_{k}"].append(v)
+    stats = {k: summary(v) for k, v in rep.items()}
+    warnings = [f"{k}: the repeats spread {100 * spread_of(stats[k]):.0f} % (max - min over median)"
+                for k in ("threaded_s", "dask_s", "ratio") if repeats > 1 and spread_of(stats[k]) > SPREAD_WARN]
+    if repeats < 5:
+        warnings.append(f"only {repeats} repeats: figures are medians of fewer than 5")
+    lw = load_warning()
+    if lw:
+        warnings.append(lw)
+    if not all(equal_all):
+        warnings.append(f"the Dask result differs from the threaded one in repeats "
+                        f"{[i for i, e in enumerate(equal_all) if not e]}")
+    ratios = np.asarray(rep["ratio"])
     return {"config": {"array": spec.name, "channels": ref.channels, "target": target, "workers": workers,
-                       "threads_threaded": min(cores, saved), "tasks": tm.get("tasks"),
-                       "segments_per_task": tm.get("segments_per_task")},
-            "machine": machine(), "threaded_s": t_thr, "dask_s": t_dask, "cluster_start_s": t_cluster,
-            "ratio": t_dask / t_thr, "target_ratio": 1.3, "bit_equal": equal,
-            "dask_phases": {"plan_s": tm.get("plan_s"), "tasks_s": tm.get("tasks_s"),
-                            "assemble_s": tm.get("assemble_s"), "task_setup_s": tm.get("task_setup_s"),
-                            "task_run_s": tm.get("task_run_s")}}
+                       "threads_threaded": n_threads, "tasks": tm.get("tasks"),
+                       "segments_per_task": tm.get("segments_per_task"), "repeats": repeats, "seed": seed,
+                       "first": order},
+            "machine": machine(), "threaded_s": stats["threaded_s"]["median"], "dask_s": stats["dask_s"]["median"],
+            "ratio": stats["ratio"]["median"], "cluster_start_s": t_cluster, "warmup_s": t_warm,
+            "target_ratio": 1.3, "repeats_within_target": int(np.count_nonzero(ratios <= 1.3)),
+            "bit_equal": bool(all(equal_all)), "bit_equal_repeats": equal_all,
+            "stats": stats, "warnings": warnings}
 
 
 def format_dask(r: dict) -> str:
-    c, ph = r["config"], r["dask_phases"]
-    setup = ph["task_setup_s"] or [0.0]
-    runs = ph["task_run_s"] or [0.0]
+    c, m, st = r["config"], r["machine"], r["stats"]
+
+    def f(k, unit=" s"):
+        return f"{st[k]['median']:.2f}{unit} ({st[k]['min']:.2f}-{st[k]['max']:.2f})"
+
+    load = m.get("load_average")
     return "\n".join([
-        f"dask benchmark: {c['array']} ({c['channels']} channels), target {c['target']}",
-        f"threaded ({c['threads_threaded']} numba threads, one process): {r['threaded_s']:.2f} s",
-        f"dask local:{c['workers']} ({c['tasks']} tasks of {c['segments_per_task']} segments): {r['dask_s']:.2f} s "
-        f"(+ cluster start {r['cluster_start_s']:.2f} s, not counted)",
-        f"  client build + plan {ph['plan_s']:.2f} s, tasks {ph['tasks_s']:.2f} s (per task: set-up "
-        f"{np.mean(setup):.2f} s, loop {np.mean(runs):.2f} s), assemble {ph['assemble_s']:.2f} s",
-        f"dask / threaded: {r['ratio']:.2f}x (target <= {r['target_ratio']}x); results bit-equal: {r['bit_equal']}"])
+        f"dask benchmark: {c['array']} ({c['channels']} channels), target {c['target']}, {c['repeats']} repeats "
+        "(median (min-max); threaded and Dask alternate which runs first)",
+        f"machine: {m['cpu']}, {m['cores']} cores, numba {m['numba']}, {m['date']}"
+        + (f", load average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}" if load else ""),
+        f"cluster start {r['cluster_start_s']:.2f} s, warm-up (two segments, both ways) {r['warmup_s']:.2f} s: "
+        "not counted",
+        f"threaded ({c['threads_threaded']} numba threads, one process): {f('threaded_s')}",
+        f"  build {f('threaded_build_s')}, plan {f('threaded_plan_s')}, loop {f('threaded_loop_s')}",
+        f"dask local:{c['workers']} ({c['tasks']} tasks of {c['segments_per_task']} segments): {f('dask_s')}",
+        f"  build {f('dask_build_s')}, plan (as tasks) {f('dask_plan_s')}, tasks {f('dask_loop_s')} "
+        f"(slowest task: set-up {f('dask_task_setup_s')}, loop {f('dask_task_run_s')}), "
+        f"assemble {f('dask_assemble_s')}",
+        f"dask / threaded: {f('ratio', 'x')}, {r['repeats_within_target']} of {c['repeats']} repeats within "
+        f"{r['target_ratio']}x (target <= {r['target_ratio']}x); "
+        f"bit-equal in every repeat: {r['bit_equal']}"])

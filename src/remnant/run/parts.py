@@ -214,12 +214,15 @@ def run_segment_group(task: GroupTask) -> dict:
     t0 = time.perf_counter()
     threads = set_task_threads(task.threads)
     mirror, c0, d0 = sub_mirror(task.spec, task.g0, task.g1)
+    t_sub = time.perf_counter() - t0
     n, D = mirror.channels, mirror.drivers
     c1, d1 = c0 + n, d0 + D
     plan = task.plan
     bank = initial_bank(mirror)  # the initial state of plan_run (controller.initial)
+    t_bank = time.perf_counter() - t0 - t_sub
     run = start_run(mirror, plan, bank, seed=noise_seed(task.seed, c0))
     t_setup = time.perf_counter() - t0
+    stages = {"sub_mirror_s": t_sub, "bank_s": t_bank, "start_s": t_setup - t_sub - t_bank}
     writer = _ShardWriter(task.store, c0, d0, d1, task.shard_slots) if task.store else None
     rows = [[], [], []]
     while not run.done and run.state.slot < run.slot_limit:
@@ -247,6 +250,7 @@ def run_segment_group(task: GroupTask) -> dict:
         "maxe": np.concatenate(rows[2]) if rows[2] else np.zeros((0, G)),
         "final_sum_e2": st.sum_e2.copy(), "final_conv": st.conv.copy(), "final_maxe": final_maxe,
         "threads": threads, "pid": os.getpid(), "setup_s": t_setup, "run_s": t_run,
+        "setup_stages_s": stages,
     }
     if writer is not None:
         writer.flush(whole_only=False)

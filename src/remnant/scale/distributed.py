@@ -176,7 +176,8 @@ def shape_dask(spec: ArraySpec, target: str, seed: int = 0, dask: str | None = "
                    task_shard, threads)
     t1 = time.perf_counter()
     try:
-        futures = client.map(run_segment_group, tasks, pure=False)
+        # the tasks (their plan slices: 26 MB on giant-1024) go straight to the workers, not into the graph
+        futures = client.map(run_segment_group, client.scatter(tasks, hash=False), pure=False)
         parts = client.gather(futures)
     except BaseException as exc:
         if rec is not None:

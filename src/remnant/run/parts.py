@@ -51,6 +51,7 @@ from .state import Plan
 from .step import DEFAULT_CHUNK, build_result, start_run
 
 __all__ = ["noise_seed", "sub_mirror", "segment_groups", "default_group_size", "GroupTask", "run_segment_group",
+           "part_of",
            "SegmentedRecorder", "part_tasks", "assemble", "shape_segments", "set_task_threads"]
 
 _MASK = (1 << 64) - 1
@@ -152,6 +153,7 @@ class GroupTask:
     store: str | None = None
     shard_slots: int = 0
     threads: int | None = None
+    part: tuple | None = None  # (mirror, c0, d0) of part_of, cut by the client; None: the task makes it
 
 
 def set_task_threads(threads: int | None) -> int:
@@ -202,6 +204,45 @@ class _ShardWriter:
         self.buf = [rest] if self.buffered else []
 
 
+def part_of(mirror: Mirror, g0: int, g1: int) -> tuple[Mirror, int, int] | None:
+    """:func:`sub_mirror` cut from the whole ``mirror`` already built: slices, no recomputation.
+
+    The same part, array for array (layout, gains, wiring, faults and crosstalk of
+    segments ``g0 .. g1-1``), for a client that has the whole mirror. Returns None
+    when drivers were rewired around faults (the part's count of rewired
+    channels needs the original wiring; use :func:`sub_mirror`).
+    """
+    spec, full = mirror.spec, mirror.layout
+    G = mirror.segments
+    if mirror.rewired or not 0 <= g0 < g1 <= G:
+        return None
+    n = mirror.channels // G
+    c0, c1 = g0 * n, g1 * n
+    if not np.array_equal(full.segment_of[c0:c1], np.repeat(np.arange(g0, g1), n)):
+        return None
+    lay = Layout(kind=full.kind, pitch_mm=full.pitch_mm, positions_mm=full.positions_mm[c0:c1].copy(),
+                 grid=full.grid[c0:c1].copy(), segment_of=full.segment_of[c0:c1] - g0,
+                 segment_centres_mm=full.segment_centres_mm[g0:g1].copy(),
+                 aperture_radius_mm=full.aperture_radius_mm)
+    drivers = int(spec.drivers["count"])
+    d0, d1 = g0 * drivers, g1 * drivers
+    _, seg_ch_ptr, seg_ch, seg_drv_ptr, _, _ = wiring_of(lay, drivers, spec.drivers["wiring"])
+    driver_of = (mirror.driver_of[c0:c1] - d0).astype(np.int64)
+    drv_ch_ptr, drv_ch = driver_table(driver_of, d1 - d0)
+    a, b = int(mirror.xt_ptr[c0]), int(mirror.xt_ptr[c1])
+    xt_idx = mirror.xt_idx[a:b] - c0
+    if xt_idx.size and (xt_idx.min() < 0 or xt_idx.max() >= c1 - c0):
+        raise InputError("crosstalk couples different segments; segments cannot run apart")
+    part = Mirror(spec=spec, layout=lay, material=mirror.material, gain=mirror.gain[c0:c1].copy(),
+                  driver_of=driver_of, seg_ch_ptr=seg_ch_ptr, seg_ch=seg_ch, seg_drv_ptr=seg_drv_ptr,
+                  drv_ch_ptr=drv_ch_ptr, drv_ch=drv_ch, xt_ptr=mirror.xt_ptr[c0:c1 + 1] - a,
+                  xt_idx=np.ascontiguousarray(xt_idx), xt_val=mirror.xt_val[a:b].copy(), c_all=mirror.c_all,
+                  grid=None, influence=None, clamp=mirror.clamp, dead=mirror.dead[c0:c1].copy(),
+                  orphaned=mirror.orphaned[c0:c1].copy(),
+                  failed_drivers=tuple(d - d0 for d in mirror.failed_drivers if d0 <= d < d1), rewired=0)
+    return part, c0, d0
+
+
 def run_segment_group(task: GroupTask) -> dict:
     """Run segments ``task.g0 .. task.g1-1`` to the end (a Dask task, or a plain call).
 
@@ -210,10 +251,12 @@ def run_segment_group(task: GroupTask) -> dict:
     per segment ``reentries`` and the per-slot, per-segment ``sum_e2, conv, maxe`` rows
     with their final values (``final_sum_e2`` ...), ``drops`` and timings.
     With ``task.store`` set, it also writes its shard-aligned regions of the store.
+    The part's mirror is ``task.part`` (cut by the client, :func:`part_of`) or else made
+    here (:func:`sub_mirror`); ``setup_stages_s`` times the set-up's stages.
     """
     t0 = time.perf_counter()
     threads = set_task_threads(task.threads)
-    mirror, c0, d0 = sub_mirror(task.spec, task.g0, task.g1)
+    mirror, c0, d0 = task.part if task.part is not None else sub_mirror(task.spec, task.g0, task.g1)
     t_sub = time.perf_counter() - t0
     n, D = mirror.channels, mirror.drivers
     c1, d1 = c0 + n, d0 + D
@@ -222,7 +265,8 @@ def run_segment_group(task: GroupTask) -> dict:
     t_bank = time.perf_counter() - t0 - t_sub
     run = start_run(mirror, plan, bank, seed=noise_seed(task.seed, c0))
     t_setup = time.perf_counter() - t0
-    stages = {"sub_mirror_s": t_sub, "bank_s": t_bank, "start_s": t_setup - t_sub - t_bank}
+    stages = {"sub_mirror_s": t_sub, "bank_s": t_bank, "start_s": t_setup - t_sub - t_bank,
+              "cut_by_client": task.part is not None}
     writer = _ShardWriter(task.store, c0, d0, d1, task.shard_slots) if task.store else None
     rows = [[], [], []]
     while not run.done and run.state.slot < run.slot_limit:
@@ -329,11 +373,16 @@ class SegmentedRecorder(ZarrRecorder):
 
 
 def part_tasks(mirror: Mirror, plan: Plan, spec: ArraySpec, seed: int, groups, chunk: int, store,
-               shard_slots: int, threads) -> list[GroupTask]:
-    """One :class:`GroupTask` per range ``(g0, g1)`` of ``groups``, each with its :meth:`Plan.part`."""
+               shard_slots: int, threads, cut: bool = False) -> list[GroupTask]:
+    """One :class:`GroupTask` per range ``(g0, g1)`` of ``groups``, each with its :meth:`Plan.part`.
+
+    With ``cut``, each task also carries its part of ``mirror`` (:func:`part_of`), so
+    that the task does not rebuild it from the spec.
+    """
     n = mirror.channels // mirror.segments
     return [GroupTask(spec=spec, g0=g0, g1=g1, seed=int(seed), plan=plan.part(g0 * n, g1 * n), chunk=int(chunk),
-                      store=store, shard_slots=int(shard_slots), threads=threads) for g0, g1 in groups]
+                      store=store, shard_slots=int(shard_slots), threads=threads,
+                      part=part_of(mirror, g0, g1) if cut else None) for g0, g1 in groups]
 
 
 def assemble(mirror: Mirror, plan: Plan, parts: list[dict], wall_s: float):

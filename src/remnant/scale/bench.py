@@ -697,9 +697,10 @@ def _warmup_spec(spec):
 
 def _dask_phases(tm: dict) -> dict:
     setup, runs = tm.get("task_setup_s") or [0.0], tm.get("task_run_s") or [0.0]
+    prep = tm.get("task_prepare_s") or [0.0]
     return {"build_s": tm.get("build_s"), "plan_s": tm.get("plan_run_s"), "loop_s": tm.get("tasks_s"),
-            "assemble_s": tm.get("assemble_s"), "task_setup_s": float(np.max(setup)),
-            "task_run_s": float(np.max(runs))}
+            "assemble_s": tm.get("assemble_s"), "task_prepare_s": float(np.max(prep)),
+            "task_setup_s": float(np.max(setup)), "task_run_s": float(np.max(runs))}
 
 
 def bench_dask(array: str = "giant-1024", target: str = "Z4=60", workers: int = 2, seed: int = 0,
@@ -729,7 +730,8 @@ def bench_dask(array: str = "giant-1024", target: str = "Z4=60", workers: int = 
     saved = set_threads(None)
     n_threads = min(cores, saved)
     keys = ("threaded_s", "dask_s", "ratio", "threaded_build_s", "threaded_plan_s", "threaded_loop_s",
-            "dask_build_s", "dask_plan_s", "dask_loop_s", "dask_assemble_s", "dask_task_setup_s", "dask_task_run_s")
+            "dask_build_s", "dask_plan_s", "dask_loop_s", "dask_assemble_s", "dask_task_prepare_s",
+            "dask_task_setup_s", "dask_task_run_s")
     rep = {k: [] for k in keys}
     equal_all, order = [], []
 
@@ -816,9 +818,10 @@ def format_dask(r: dict) -> str:
         f"threaded ({c['threads_threaded']} numba threads, one process): {f('threaded_s')}",
         f"  build {f('threaded_build_s')}, plan {f('threaded_plan_s')}, loop {f('threaded_loop_s')}",
         f"dask local:{c['workers']} ({c['tasks']} tasks of {c['segments_per_task']} segments): {f('dask_s')}",
-        f"  build {f('dask_build_s')}, plan (as tasks) {f('dask_plan_s')}, tasks {f('dask_loop_s')} "
-        f"(slowest task: set-up {f('dask_task_setup_s')}, loop {f('dask_task_run_s')}), "
+        f"  build {f('dask_build_s')}, plan (as tasks) {f('dask_plan_s')}, tasks {f('dask_loop_s')}, "
         f"assemble {f('dask_assemble_s')}",
+        f"  slowest task: its part of the mirror and bank {f('dask_task_prepare_s')}, set-up in all "
+        f"{f('dask_task_setup_s')}, loop {f('dask_task_run_s')}",
         f"dask / threaded: {f('ratio', 'x')}, {r['repeats_within_target']} of {c['repeats']} repeats within "
         f"{r['target_ratio']}x (target <= {r['target_ratio']}x); "
         f"bit-equal in every repeat: {r['bit_equal']}"])

@@ -136,6 +136,9 @@ def shape_dask(spec: ArraySpec, target: str, seed: int = 0, dask: str | None = "
     timings : dict, optional
         Filled with the wall time of each phase (plan, submit+run, assemble) and per-task times.
 
+    Each task gets its part of the mirror cut from the whole one built here
+    (:func:`~remnant.run.parts.part_of`), scattered straight to the workers.
+
     Returns the :class:`~remnant.shaping.ShapingResult`, equal bit for bit to
     :func:`remnant.shaping.shape` with the same seed (its ``wall_s`` and ``notes`` aside).
     """
@@ -172,8 +175,10 @@ def shape_dask(spec: ArraySpec, target: str, seed: int = 0, dask: str | None = "
         task_shard = rec.shard_slots
         del run0
     tm["plan_s"] = time.perf_counter() - t0
+    # each task carries its part of the mirror, cut here from the whole (slices: 15x cheaper than
+    # rebuilding it from the spec on the worker)
     tasks = part_tasks(mirror, plan, spec, seed, groups, chunk, os.path.abspath(store) if store else None,
-                   task_shard, threads)
+                       task_shard, threads, cut=True)
     t1 = time.perf_counter()
     try:
         # the tasks (their plan slices: 26 MB on giant-1024) go straight to the workers, not into the graph
@@ -198,6 +203,7 @@ def shape_dask(spec: ArraySpec, target: str, seed: int = 0, dask: str | None = "
         rec.finish_parts(result.slots, totals, final, RunSummary.of(result), info)
     tm["assemble_s"] = time.perf_counter() - t2
     tm["task_setup_s"] = [p["setup_s"] for p in parts]
+    tm["task_prepare_s"] = [p["setup_stages_s"]["sub_mirror_s"] + p["setup_stages_s"]["bank_s"] for p in parts]
     tm["task_run_s"] = [p["run_s"] for p in parts]
     tm["task_wall_s"] = [p["wall_s"] for p in parts]
     tm.update(info)

@@ -8,6 +8,7 @@ import pytest
 from remnant.io.record import ZarrRecorder, open_run
 from remnant.mirror.arrayfile import load_array
 from remnant.mirror.model import build_mirror
+from remnant.run.parts import part_of
 from remnant.scale.distributed import _assemble, noise_seed, parse_dask, segment_groups, shape_segments, sub_mirror
 from remnant.shaping import plan_run, shape
 
@@ -42,6 +43,16 @@ def test_sub_mirror_is_the_restriction():
     a, b = full.xt_ptr[c0], full.xt_ptr[c0 + n]
     np.testing.assert_array_equal(part.xt_idx + c0, full.xt_idx[a:b])
     np.testing.assert_array_equal(part.xt_val, full.xt_val[a:b])
+    cut, c0_cut, d0_cut = part_of(full, 1, 3)  # the same part cut from the whole mirror, array for array
+    assert (c0_cut, d0_cut) == (c0, d0) and (cut.c_all, cut.clamp, cut.failed_drivers, cut.rewired) == \
+        (part.c_all, part.clamp, part.failed_drivers, part.rewired)
+    for f in ("gain", "driver_of", "seg_ch_ptr", "seg_ch", "seg_drv_ptr", "drv_ch_ptr", "drv_ch", "xt_ptr", "xt_idx",
+              "xt_val", "dead", "orphaned"):
+        x, y = getattr(cut, f), getattr(part, f)
+        assert x.dtype == y.dtype and np.array_equal(x, y), f
+    for f in ("positions_mm", "grid", "segment_of", "segment_centres_mm"):
+        x, y = getattr(cut.layout, f), getattr(part.layout, f)
+        assert x.dtype == y.dtype and np.array_equal(x, y), f
 
 
 @pytest.mark.parametrize("target", [TARGET, "remnant=200"])

@@ -43,16 +43,32 @@ def test_sub_mirror_is_the_restriction():
     a, b = full.xt_ptr[c0], full.xt_ptr[c0 + n]
     np.testing.assert_array_equal(part.xt_idx + c0, full.xt_idx[a:b])
     np.testing.assert_array_equal(part.xt_val, full.xt_val[a:b])
-    cut, c0_cut, d0_cut = part_of(full, 1, 3)  # the same part cut from the whole mirror, array for array
-    assert (c0_cut, d0_cut) == (c0, d0) and (cut.c_all, cut.clamp, cut.failed_drivers, cut.rewired) == \
-        (part.c_all, part.clamp, part.failed_drivers, part.rewired)
-    for f in ("gain", "driver_of", "seg_ch_ptr", "seg_ch", "seg_drv_ptr", "drv_ch_ptr", "drv_ch", "xt_ptr", "xt_idx",
-              "xt_val", "dead", "orphaned"):
-        x, y = getattr(cut, f), getattr(part, f)
-        assert x.dtype == y.dtype and np.array_equal(x, y), f
-    for f in ("positions_mm", "grid", "segment_of", "segment_centres_mm"):
-        x, y = getattr(cut.layout, f), getattr(part.layout, f)
-        assert x.dtype == y.dtype and np.array_equal(x, y), f
+
+
+@pytest.mark.parametrize("faults", [{}, {"dead_fraction": 0.1, "failed_drivers": [5], "rewire": False, "seed": 2}])
+def test_part_cut_from_the_mirror_equals_sub_mirror(faults):
+    from dataclasses import replace
+
+    spec = load_array(SPEC)
+    spec = replace(spec, faults={**spec.faults, **faults})
+    full = build_mirror(spec)
+    for g0, g1 in ((0, 1), (1, 3), (3, 4)):
+        part, c0, d0 = sub_mirror(spec, g0, g1)
+        cut, c0_cut, d0_cut = part_of(full, g0, g1)  # the same part cut from the whole mirror, array for array
+        assert (c0_cut, d0_cut) == (c0, d0) and (cut.c_all, cut.clamp, cut.failed_drivers, cut.rewired) == \
+            (part.c_all, part.clamp, part.failed_drivers, part.rewired)
+        for f in ("gain", "driver_of", "seg_ch_ptr", "seg_ch", "seg_drv_ptr", "drv_ch_ptr", "drv_ch", "xt_ptr",
+                  "xt_idx", "xt_val", "dead", "orphaned"):
+            x, y = getattr(cut, f), getattr(part, f)
+            assert x.dtype == y.dtype and np.array_equal(x, y), f
+        for f in ("positions_mm", "grid", "segment_of", "segment_centres_mm"):
+            x, y = getattr(cut.layout, f), getattr(part.layout, f)
+            assert x.dtype == y.dtype and np.array_equal(x, y), f
+    if faults:
+        assert full.dead.any() and full.orphaned.any()
+        # rewired around the failed driver: the part's rewired count needs the original wiring
+        rewired = build_mirror(replace(spec, faults={**spec.faults, "rewire": True}))
+        assert rewired.rewired and part_of(rewired, 0, 1) is None
 
 
 @pytest.mark.parametrize("target", [TARGET, "remnant=200"])

@@ -56,7 +56,7 @@ def test_bench_dask_quick():
     res = CliRunner().invoke(cli, ["bench", "dask", "--quick", "--repeats", "2", "--json"])
     assert res.exit_code == 0, res.output
     js = json.loads(res.stdout)  # warnings (here: fewer than 5 repeats) go to stderr
-    assert {"threaded_s", "dask_s", "ratio", "bit_equal", "stats", "machine", "warnings"} <= set(js)
+    assert {"threaded_s", "dask_s", "ratio", "bit_equal", "stats", "machine", "warnings", "dask_phases"} <= set(js)
     assert js["bit_equal"] and js["bit_equal_repeats"] == [True, True]
     assert js["config"]["first"] == ["threaded", "dask"]  # the two alternate
     for k in ("threaded_s", "dask_s", "ratio", "dask_plan_s", "threaded_loop_s"):  # medians of the repeats

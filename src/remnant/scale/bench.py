@@ -793,12 +793,16 @@ def bench_dask(array: str = "giant-1024", target: str = "Z4=60", workers: int = 
     return {"config": {"array": spec.name, "channels": ref.channels, "target": target, "workers": workers,
                        "threads_threaded": n_threads, "tasks": tm.get("tasks"),
                        "segments_per_task": tm.get("segments_per_task"), "repeats": repeats, "seed": seed,
-                       "first": order},
+                       "first": order, "warmup_array": warm.name},
             "machine": machine(), "threaded_s": stats["threaded_s"]["median"], "dask_s": stats["dask_s"]["median"],
             "ratio": stats["ratio"]["median"], "cluster_start_s": t_cluster, "warmup_s": t_warm,
             "target_ratio": 1.3, "repeats_within_target": int(np.count_nonzero(ratios <= 1.3)),
             "bit_equal": bool(all(equal_all)), "bit_equal_repeats": equal_all,
-            "stats": stats, "warnings": warnings}
+            "stats": stats, "warnings": warnings,
+            # the last repeat's Dask phases, as this benchmark reported them before it repeated
+            "dask_phases": {"plan_s": tm.get("plan_s"), "tasks_s": tm.get("tasks_s"),
+                            "assemble_s": tm.get("assemble_s"), "task_setup_s": tm.get("task_setup_s"),
+                            "task_run_s": tm.get("task_run_s")}}
 
 
 def format_dask(r: dict) -> str:
@@ -813,8 +817,8 @@ def format_dask(r: dict) -> str:
         "(median (min-max); threaded and Dask alternate which runs first)",
         f"machine: {m['cpu']}, {m['cores']} cores, numba {m['numba']}, {m['date']}"
         + (f", load average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}" if load else ""),
-        f"cluster start {r['cluster_start_s']:.2f} s, warm-up (two segments, both ways) {r['warmup_s']:.2f} s: "
-        "not counted",
+        f"cluster start {r['cluster_start_s']:.2f} s, warm-up ({c['warmup_array']}, both ways) "
+        f"{r['warmup_s']:.2f} s: not counted",
         f"threaded ({c['threads_threaded']} numba threads, one process): {f('threaded_s')}",
         f"  build {f('threaded_build_s')}, plan {f('threaded_plan_s')}, loop {f('threaded_loop_s')}",
         f"dask local:{c['workers']} ({c['tasks']} tasks of {c['segments_per_task']} segments): {f('dask_s')}",

@@ -3,8 +3,9 @@
 Each segment of a segmented array has its own drivers and no crosstalk crosses segments, so a
 contiguous range of segments is a part (:func:`run_segment_group`). The channels of segments
 ``g0 .. g1-1`` are the contiguous range ``g0 * n .. g1 * n - 1`` (``n`` channels per segment) and
-their drivers ``g0 * d .. g1 * d - 1``. A part builds only its own piece of the mirror (no pixel
-grid, no influence matrix: :func:`sub_mirror`) and gets its slice of the plan (:meth:`Plan.part`).
+their drivers ``g0 * d .. g1 * d - 1``. A part has only its own piece of the mirror (no pixel
+grid, no influence matrix), built from the spec (:func:`sub_mirror`) or cut from the whole mirror
+by a client that has it (:func:`part_of`, the same arrays), and its slice of the plan (:meth:`Plan.part`).
 
 Bit-equality: the slot kernel is per-segment independent and deterministic, and its sensor noise
 is a hash of ``(seed, slot, channel)`` with the *global* channel index. A part indexes its

@@ -8,6 +8,7 @@ import pytest
 from remnant.io.record import ZarrRecorder, open_run
 from remnant.mirror.arrayfile import load_array
 from remnant.mirror.model import build_mirror
+from remnant.run.parts import part_of
 from remnant.scale.distributed import _assemble, noise_seed, parse_dask, segment_groups, shape_segments, sub_mirror
 from remnant.shaping import plan_run, shape
 
@@ -42,6 +43,32 @@ def test_sub_mirror_is_the_restriction():
     a, b = full.xt_ptr[c0], full.xt_ptr[c0 + n]
     np.testing.assert_array_equal(part.xt_idx + c0, full.xt_idx[a:b])
     np.testing.assert_array_equal(part.xt_val, full.xt_val[a:b])
+
+
+@pytest.mark.parametrize("faults", [{}, {"dead_fraction": 0.1, "failed_drivers": [5], "rewire": False, "seed": 2}])
+def test_part_cut_from_the_mirror_equals_sub_mirror(faults):
+    from dataclasses import replace
+
+    spec = load_array(SPEC)
+    spec = replace(spec, faults={**spec.faults, **faults})
+    full = build_mirror(spec)
+    for g0, g1 in ((0, 1), (1, 3), (3, 4)):
+        part, c0, d0 = sub_mirror(spec, g0, g1)
+        cut, c0_cut, d0_cut = part_of(full, g0, g1)  # the same part cut from the whole mirror, array for array
+        assert (c0_cut, d0_cut) == (c0, d0) and (cut.c_all, cut.clamp, cut.failed_drivers, cut.rewired) == \
+            (part.c_all, part.clamp, part.failed_drivers, part.rewired)
+        for f in ("gain", "driver_of", "seg_ch_ptr", "seg_ch", "seg_drv_ptr", "drv_ch_ptr", "drv_ch", "xt_ptr",
+                  "xt_idx", "xt_val", "dead", "orphaned"):
+            x, y = getattr(cut, f), getattr(part, f)
+            assert x.dtype == y.dtype and np.array_equal(x, y), f
+        for f in ("positions_mm", "grid", "segment_of", "segment_centres_mm"):
+            x, y = getattr(cut.layout, f), getattr(part.layout, f)
+            assert x.dtype == y.dtype and np.array_equal(x, y), f
+    if faults:
+        assert full.dead.any() and full.orphaned.any()
+        # rewired around the failed driver: the part's rewired count needs the original wiring
+        rewired = build_mirror(replace(spec, faults={**spec.faults, "rewire": True}))
+        assert rewired.rewired and part_of(rewired, 0, 1) is None
 
 
 @pytest.mark.parametrize("target", [TARGET, "remnant=200"])
@@ -132,14 +159,14 @@ def test_sweep_file_errors(tmp_path):
 
 
 @pytest.mark.dask
-@pytest.mark.parametrize("ppp, half", [(1.0, 1e4), (2.0, 40.0)])
-def test_dask_block_solve_equals_the_threads_bit_for_bit(client, ppp, half):
+@pytest.mark.parametrize("ppp, half, segs", [(1.0, 1e4, (3, 2)), (2.0, 40.0, (3, 2)), (1.0, 40.0, (1, 1))])
+def test_dask_block_solve_equals_the_threads_bit_for_bit(client, ppp, half, segs):
     from remnant.mirror.geometry import make_layout
     from remnant.mirror.influence import gaussian_influence
     from remnant.mirror.lsq import solve_blocks, solve_blocks_dask
     from remnant.mirror.targets import parse_target, pixel_grid
 
-    lay = make_layout("square", 6, 6, 1.0, None, (3, 2))
+    lay = make_layout("square", 6, 6, 1.0, None, segs)  # (1, 1): one block, no template shared by blocks
     grid = pixel_grid(lay, ppp)
     A = gaussian_influence(lay.positions_mm, grid.x_mm, grid.y_mm, 1.0, 0.15, 2.5, grid.index)
     s = parse_target("Z4=60,Z8=30", grid, lay.count).surface

@@ -68,9 +68,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .._jit import inline_kernel, parallel_kernel, prange
+from .._jit import inline_kernel, kernel, parallel_kernel, prange
 from ..declare import array_field, array_fields, pack_type
-from ..preisach.kernels import _clip, _everett, _move
+from ..preisach.kernels import _cell, _clip, _interp, _move_called, _pulse_general
 from .laws import RESET_LEVEL, _approach, _dead_zone, _next_amplitude, _weak
 
 ACTIVE, CONVERGED, EXHAUSTED, EXCLUDED = 0, 1, 2, 3
@@ -131,15 +131,18 @@ def _reading(g, slot, seed, c, k, sensor):
     return x
 
 
-@inline_kernel
-def _sense(g, slot, seed, c, sensor, allow_dropout):
+@kernel
+def _sense(g, slot, seed, c, sensor, dropout):
     """What the sensor reports for a channel whose remnant is ``g``: ``(value, ok)``.
 
-    ``sensor = [noise_nm, dropout, outliers, outlier_nm, readings]``. A dropout
-    gives no reading; with ``readings = 3`` the median of three independent
-    readings is reported, which rejects a single outlier.
+    ``sensor = [noise_nm, dropout, outliers, outlier_nm, readings]``. A dropout (probability
+    ``dropout``: ``sensor[1]`` in the slots, 0 for none) gives no reading; with ``readings = 3`` the
+    median of three independent readings is reported, which rejects a single outlier.
+
+    Called, not inlined, and always with the same argument types (``c`` int64, ``dropout`` a float,
+    not a literal flag): one compiled copy serves the slot loop and :func:`_sense_many`.
     """
-    if allow_dropout and sensor[1] > 0.0 and _uniform(seed, slot, c + _DROPOUT_KEY) < sensor[1]:
+    if dropout > 0.0 and _uniform(seed, slot, c + _DROPOUT_KEY) < dropout:
         return np.nan, False
     r0 = _reading(g, slot, seed, c, 0, sensor)
     if sensor[4] < 3.0:
@@ -149,26 +152,35 @@ def _sense(g, slot, seed, c, sensor, allow_dropout):
     return max(min(r0, r1), min(max(r0, r1), r2)), True
 
 
-@parallel_kernel
+@kernel
 def _sense_many(seed, slot, g, sensor, out):
-    """``out[c]`` = the sensor's reading of every channel at ``slot`` (no dropouts)."""
-    for c in prange(out.shape[0]):
-        out[c] = _sense(g[c], slot, seed, c, sensor, False)[0]
+    """``out[c]`` = the sensor's reading of every channel at ``slot`` (no dropouts).
+
+    Serial: it runs once per run (a few hashes per channel), where a parallel kernel would cost
+    a cold first run seconds of compiling.
+    """
+    for c in range(out.shape[0]):
+        out[c] = _sense(g[c], slot, seed, c, sensor, 0.0)[0]
 
 
 @inline_kernel
 def _pulse_one(i, w, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops):
-    """Pulse 0 -> w -> 0 on actuator ``i`` (its input at zero); return its remnant."""
+    """Pulse 0 -> w -> 0 on actuator ``i`` (its input at zero); return its remnant.
+
+    The engine's one-pass pulse (``_pulse_general``: stack, sums and drops exactly as the two moves
+    ``0 -> w -> 0`` leave them), called rather than inlined: three inlined moves cost a cold first
+    run about 6 CPU s of compiling.
+    """
     zero = _clip(0.0, u_min, u_max)
     K = depth[i]
     if last[i] != zero:
-        K = _move(S, P, i, K, last[i], zero, T, u_min, inv_du, n, drops)
-    wc = _clip(w, u_min, u_max)
-    K = _move(S, P, i, K, zero, wc, T, u_min, inv_du, n, drops)
-    K = _move(S, P, i, K, wc, zero, T, u_min, inv_du, n, drops)
+        K = _move_called(S, P, i, K, last[i], zero, T, u_min, inv_du, n, drops)
+    pz, fz = _cell(zero, u_min, inv_du, n)
+    K = _pulse_general(S, P, i, K, _clip(w, u_min, u_max), zero, pz, fz, T, u_min, inv_du, n, drops)
     depth[i] = K
     last[i] = zero
-    return gain[i] * (P[i, K] + 2.0 * _everett(T, u_min, inv_du, n, zero, S[i, K])) + offset[i]
+    pb, fb = _cell(S[i, K], u_min, inv_du, n)
+    return gain[i] * (P[i, K] + 2.0 * _interp(T, pz, fz, pb, fb)) + offset[i]
 
 
 # offsets of the wavefront sensor's random streams of one pixel (apart from every channel's streams)
@@ -176,19 +188,20 @@ _PIXEL_KEY = 1 << 52
 _PIXEL_DROP_KEY = (1 << 52) + (1 << 50)
 
 
-@inline_kernel
-def _estimate(j, slot, seed, sensor, wf, allow_dropout):
+@kernel
+def _estimate(j, slot, seed, sensor, wf, dropout):
     """The wavefront sensor's estimate of channel ``j``'s error: ``(R[j, :] (h - A r_d), ok)`` at ``slot``.
 
     ``h`` is the surface ``wf.surf`` plus noise ``sensor[0] * N(0, 1)`` hashed per ``(seed, slot, pixel)``.
     Every channel that reads a pixel in a slot reads the same value. A pixel drops out with
-    probability ``sensor[1]`` (hashed the same way); a channel whose row reads a dropped pixel gets
-    no estimate in that slot (``ok`` False), as a remnant reading that drops out.
+    probability ``dropout`` (``sensor[1]`` in the slots, 0 for none; hashed the same way); a channel
+    whose row reads a dropped pixel gets no estimate in that slot (``ok`` False), as a remnant
+    reading that drops out.
     """
     acc = 0.0
     for q in range(wf.ptr[j], wf.ptr[j + 1]):
         p = wf.pix[q]
-        if allow_dropout and sensor[1] > 0.0 and _uniform(seed, slot, p + _PIXEL_DROP_KEY) < sensor[1]:
+        if dropout > 0.0 and _uniform(seed, slot, p + _PIXEL_DROP_KEY) < dropout:
             return np.nan, False
         h = wf.surf[p]
         if sensor[0] > 0.0:
@@ -211,7 +224,7 @@ def _surface_rows(row_ptr, row_ch, row_val, g, out):
 def _estimate_many(seed, slot, sensor, wf, out):
     """``out[c]`` = the wavefront sensor's estimate of every channel's error at ``slot`` (no dropouts)."""
     for c in prange(out.shape[0]):
-        out[c] = _estimate(c, slot, seed, sensor, wf, False)[0]
+        out[c] = _estimate(np.int64(c), slot, seed, sensor, wf, 0.0)[0]
 
 
 @inline_kernel
@@ -250,6 +263,30 @@ def _judge(c, y, ok, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_co
     return e, reentered, True
 
 
+@kernel
+def _move_surface(c, g, wf, g_idx, touched, stack, c0, nt):
+    """The wavefront sensor after a pulse left channel ``c`` at remnant ``g``: update the caches; return ``nt``.
+
+    The pixels ``c`` moves are summed again from their rows (not incremented, so the surface stays the
+    same function of the remnants as after a resume), and every channel of segment ``g_idx`` whose
+    reconstructor row reads a moved pixel joins the slot's touched channels (``touched = -1``, on
+    ``stack`` from ``c0 + nt``). Returns the new count ``nt``.
+    """
+    wf.g_now[c] = g
+    for q in range(wf.ptr[c], wf.ptr[c + 1]):
+        px = wf.pix[q]
+        acc = 0.0
+        for q2 in range(wf.row_ptr[px], wf.row_ptr[px + 1]):
+            j = wf.row_ch[q2]
+            acc += wf.row_val[q2] * wf.g_now[j]
+            if touched[j] == 0 and wf.seg_of[j] == g_idx:
+                touched[j] = -1  # re-estimated only: no pulse or crosstalk reached it
+                stack[c0 + nt] = j
+                nt += 1
+        wf.surf[px] = acc
+    return nt
+
+
 #: The control law and sensor, as ``_run_slots`` takes them: seed, ``POLICIES`` / ``RULES`` /
 #: ``REVERSALS`` codes, gain ``lambda``, sign of mu on Q, the largest sector bound, the clamp
 #: ``[lo, hi]`` (V), tolerance (nm), pulse limit, the sensor array (see ``_sense``), the capacitance
@@ -266,14 +303,15 @@ Work = namedtuple("Work", "inp touched stack trace_of")
 #: (slot, segment) ``sum_e2, conv, max_e``; per (slot, traced channel) ``trace``; per (slot, segment) the
 #: true errors' ``true_sum_e2, true_max_e`` (the wavefront sensor's runs; NaN with the remnant sensor).
 SlotRecord = namedtuple("SlotRecord", "channel w measured true error sum_e2 conv max_e trace true_sum_e2 true_max_e")
-#: The wavefront sensor as ``_run_slots`` takes it (``remnant.mirror.reconstructor``): ``on`` (0: the remnant
-#: sensor, and the arrays are unused), the influence matrix in CSC (``ptr, pix, a_val``) with the
-#: reconstructor's rows on the same positions (``r_val``), the influence matrix in CSR (``row_ptr, row_ch,
-#: row_val``: the channels each pixel sees), the segment of each channel, the goal surface ``A r_d`` (P,),
-#: and two caches derived from the engine state (rebuilt at the start and after a resume): the surface
-#: ``A r`` (P,) and each channel's remnant. (The kernel unpacks them before its ``prange``: read through
-#: the tuple inside the parallel loop, numba 0.68 lost the writes to ``g_now``.) Last, each channel's
-#: noise gain ``||R[j, :]||_2`` (N,), for the re-entry margin of :data:`REESTIMATE_SIGMAS`.
+#: The wavefront sensor as ``_run_slots`` takes it (``remnant.mirror.reconstructor``; ``Run.step`` passes
+#: None for the remnant sensor, whose pack has ``on`` 0 and unused arrays): the influence matrix in CSC
+#: (``ptr, pix, a_val``) with the reconstructor's rows on the same positions (``r_val``), the influence
+#: matrix in CSR (``row_ptr, row_ch, row_val``: the channels each pixel sees), the segment of each
+#: channel, the goal surface ``A r_d`` (P,), and two caches derived from the engine state (rebuilt at
+#: the start and after a resume): the surface ``A r`` (P,) and each channel's remnant. (Only the serial
+#: :func:`_run_segment` reads them: read through the tuple inside a parallel loop, numba 0.68 lost the
+#: writes to ``g_now``.) Last, each channel's noise gain ``||R[j, :]||_2`` (N,), for the re-entry margin
+#: of :data:`REESTIMATE_SIGMAS`.
 Wavefront = namedtuple("Wavefront", "on ptr pix a_val r_val row_ptr row_ch row_val seg_of goal surf g_now noise_gain")
 
 
@@ -281,21 +319,58 @@ Wavefront = namedtuple("Wavefront", "on ptr pix a_val r_val row_ptr row_ch row_v
 def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain, offset, rec, wf):
     """Run ``nslots`` slots from ``slot0`` on every segment (parallel over segments).
 
-    The arguments come in packs (namedtuples, unpacked here at no cost): ``law`` (:class:`Law`),
-    ``wiring`` (:class:`Wiring`), ``target`` (the remnant targets ``gamma_d``, (N,)), ``ctrl``
-    (:data:`SchedulerPack`, the arrays of a :class:`SchedulerState`), ``work`` (:class:`Work`),
-    ``grid`` (``ActuatorBank.kernel_grid()``), ``bank`` (:data:`~remnant.preisach.bank.BankPack`),
-    ``gain``, ``offset`` (per actuator), ``rec`` (:class:`SlotRecord`) and ``wf`` (:class:`Wavefront`).
+    The arguments come in packs (namedtuples): ``law`` (:class:`Law`), ``wiring`` (:class:`Wiring`),
+    ``target`` (the remnant targets ``gamma_d``, (N,)), ``ctrl`` (:data:`SchedulerPack`, the arrays
+    of a :class:`SchedulerState`), ``work`` (:class:`Work`), ``grid`` (``ActuatorBank.kernel_grid()``),
+    ``bank`` (:data:`~remnant.preisach.bank.BankPack`), ``gain``, ``offset`` (per actuator), ``rec``
+    (:class:`SlotRecord`) and ``wf`` (:class:`Wavefront`, or None for the remnant sensor).
 
-    With the wavefront sensor (``wf.on``), the slot's pulses all go through the engine first and
+    A thin parallel shell: each segment runs in :func:`_run_segment`, one serial function compiled
+    once and called (numba's parallel analysis of a large inlined body costs a cold first run most
+    of its compile time). ``wf`` None and a :class:`Wavefront` are two type specialisations, so a
+    remnant-sensor run never compiles the wavefront path. See :func:`_run_segment` for what is written.
+    """
+    nseg = wiring.seg_ch_ptr.shape[0] - 1
+    for g_idx in prange(nseg):  # (an int64 index: the prange's own is typed twice, which compiles the body twice)
+        _run_segment(np.int64(g_idx), slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain, offset, rec, wf)
+
+
+@kernel
+def _run_slots_serial(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain, offset, rec, wf):
+    """:func:`_run_slots` on the calling thread, segment after segment (the same results).
+
+    For a mirror of one segment, or one thread, where the parallel shell has nothing to share out
+    and would only cost a first run its compiling (see :func:`slot_kernel`).
+    """
+    for g_idx in range(wiring.seg_ch_ptr.shape[0] - 1):
+        _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain, offset, rec, wf)
+
+
+def slot_kernel(segments: int, threads: int):
+    """The slot-loop kernel for a mirror of ``segments`` segments run on ``threads`` threads.
+
+    :func:`_run_slots` (parallel over segments) when both exceed 1, else :func:`_run_slots_serial`.
+    Both run :func:`_run_segment` per segment, and segments share nothing, so they give the same
+    results bit for bit; only the kernel a run uses is compiled.
+    """
+    return _run_slots if segments > 1 and threads > 1 else _run_slots_serial
+
+
+@kernel
+def _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain, offset, rec, wf):
+    """Run ``nslots`` slots from ``slot0`` on segment ``g_idx`` (the arguments of :func:`_run_slots`).
+
+    With the wavefront sensor (``wf`` not None), the slot's pulses all go through the engine first and
     move the surface; then every channel that was touched, or whose reconstructor row reads a pixel
-    that moved, gets a fresh estimate (:func:`_estimate`) and the law's update as a reading.
+    that moved, gets a fresh estimate (:func:`_estimate`) and the law's update as a reading. The
+    tests ``wf is not None`` are resolved when numba compiles each specialisation (dead branches of a
+    None argument are pruned before typing).
 
     Writes per slot and driver the pulsed channel (-1 when idle), ``w``, the
     measured and true remnant and the error; per slot and segment the sum of
     squared errors, the converged count and max ``|e|``; for traced channels
     (``trace_of[c] >= 0``) the amplitude they felt in each slot into
-    ``rec.trace`` (which must come in zeroed). All state arrays are updated in
+    ``rec.trace`` (which must come in zeroed). All state arrays of the segment are updated in
     place.
     """
     seed, policy, rule, aware = law.seed, law.policy, law.rule, law.aware
@@ -316,268 +391,253 @@ def _run_slots(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain,
     rec_ch, rec_w, rec_meas, rec_true, rec_err = rec.channel, rec.w, rec.measured, rec.true, rec.error
     rec_sum_e2, rec_conv_seg, rec_maxe_seg, rec_trace = rec.sum_e2, rec.conv, rec.max_e, rec.trace
     rec_true_sum, rec_true_max = rec.true_sum_e2, rec.true_max_e
-    wf_on, wf_ptr, wf_pix, wf_row_ptr, wf_row_ch, wf_row_val = wf.on, wf.ptr, wf.pix, wf.row_ptr, wf.row_ch, wf.row_val
-    wf_seg_of, wf_surf, wf_g_now, wf_gain = wf.seg_of, wf.surf, wf.g_now, wf.noise_gain
-    nseg = seg_ch_ptr.shape[0] - 1
-    for g_idx in prange(nseg):
-        c0, c1 = seg_ch_ptr[g_idx], seg_ch_ptr[g_idx + 1]
-        d0, d1 = seg_drv_ptr[g_idx], seg_drv_ptr[g_idx + 1]
-        for s in range(nslots):
-            slot = slot0 + s
+    c0, c1 = seg_ch_ptr[g_idx], seg_ch_ptr[g_idx + 1]
+    d0, d1 = seg_drv_ptr[g_idx], seg_drv_ptr[g_idx + 1]
+    for s in range(nslots):
+        slot = slot0 + s
+        for d in range(d0, d1):
+            rec_ch[s, d] = -1
+            rec_w[s, d] = np.nan
+            rec_meas[s, d] = np.nan
+            rec_true[s, d] = np.nan
+            rec_err[s, d] = np.nan
+        busy = False
+        dirty = False
+        for d in range(d0, d1):
+            if drv_active[d] > 0:
+                busy = True
+        if busy:
+            sum_w = 0.0
+            nt = 0  # touched channels, kept on this segment's slice of ``stack``
+            # 1. every driver picks a channel and pulses it; crosstalk spreads to others
             for d in range(d0, d1):
-                rec_ch[s, d] = -1
-                rec_w[s, d] = np.nan
-                rec_meas[s, d] = np.nan
-                rec_true[s, d] = np.nan
-                rec_err[s, d] = np.nan
-            busy = False
-            dirty = False
-            for d in range(d0, d1):
-                if drv_active[d] > 0:
-                    busy = True
-            if busy:
-                sum_w = 0.0
-                nt = 0  # touched channels, kept on this segment's slice of ``stack``
-                # 1. every driver picks a channel and pulses it; crosstalk spreads to others
-                for d in range(d0, d1):
-                    if drv_active[d] == 0:
-                        continue
-                    a, b = drv_ch_ptr[d], drv_ch_ptr[d + 1]
-                    m = b - a
-                    pick = -1
-                    if policy == 0:
-                        for k in range(m):
-                            pos = (rr_ptr[d] + k) % m
-                            c = drv_ch[a + pos]
-                            if status[c] == ACTIVE:
+                if drv_active[d] == 0:
+                    continue
+                a, b = drv_ch_ptr[d], drv_ch_ptr[d + 1]
+                m = b - a
+                pick = -1
+                if policy == 0:
+                    for k in range(m):
+                        pos = (rr_ptr[d] + k) % m
+                        c = drv_ch[a + pos]
+                        if status[c] == ACTIVE:
+                            pick = c
+                            rr_ptr[d] = (pos + 1) % m
+                            break
+                else:
+                    # channels that have not had their first pulse come first (largest |e|
+                    # first among them), then the active channel with the largest |e|
+                    worst = -1.0
+                    for k in range(a, b):
+                        c = drv_ch[k]
+                        if status[c] == ACTIVE:
+                            x = abs(e_meas[c]) + (1e300 if pulses[c] == 0 else 0.0)
+                            if x > worst:
+                                worst = x
                                 pick = c
-                                rr_ptr[d] = (pos + 1) % m
-                                break
-                    else:
-                        # channels that have not had their first pulse come first (largest |e|
-                        # first among them), then the active channel with the largest |e|
-                        worst = -1.0
-                        for k in range(a, b):
-                            c = drv_ch[k]
-                            if status[c] == ACTIVE:
-                                x = abs(e_meas[c]) + (1e300 if pulses[c] == 0 else 0.0)
-                                if x > worst:
-                                    worst = x
-                                    pick = c
-                    if pick < 0:
-                        continue
-                    w = w_next[pick]
-                    rec_ch[s, d] = pick
-                    rec_w[s, d] = w
-                    sum_w += w
-                    if touched[pick] == 0:
-                        stack[c0 + nt] = pick
+                if pick < 0:
+                    continue
+                w = w_next[pick]
+                rec_ch[s, d] = pick
+                rec_w[s, d] = w
+                sum_w += w
+                if touched[pick] == 0:
+                    stack[c0 + nt] = pick
+                    nt += 1
+                touched[pick] = d + 2  # 0 untouched, 1 crosstalk only, d + 2 pulsed by driver d
+                inp[pick] += w
+                for k in range(xt_ptr[pick], xt_ptr[pick + 1]):
+                    i = xt_idx[k]
+                    if touched[i] == 0:
+                        touched[i] = 1
+                        stack[c0 + nt] = i
                         nt += 1
-                    touched[pick] = d + 2  # 0 untouched, 1 crosstalk only, d + 2 pulsed by driver d
-                    inp[pick] += w
-                    for k in range(xt_ptr[pick], xt_ptr[pick + 1]):
-                        i = xt_idx[k]
-                        if touched[i] == 0:
-                            touched[i] = 1
-                            stack[c0 + nt] = i
-                            nt += 1
-                        inp[i] += xt_val[k] * w
-                    drv_energy[d] += cap_f * w * w
-                if aware >= 2:
-                    # the drivers of a slot pulse at once, so a pulsed channel also feels the crosstalk
-                    # of the others (round-robin on interleaved drivers pulses row neighbours together:
-                    # 2 c w more on dm-32x32). The controller knows the matrix: it takes that crosstalk
-                    # off the channel's own amplitude (to first order in c) so that the channel reaches
-                    # the depth it aims at (``w_next``); the neighbours' share follows the change, and
-                    # COMPENSATE sweeps settle the chain (near beta2 the reset curve has ~6 nm/V).
-                    # A reset cannot be compensated (its driver is at alpha2 already), and a reset
-                    # held below alpha2 leaves relays off: a negative pulse next to a reset waits a slot.
-                    for d in range(d0, d1):
-                        p = rec_ch[s, d]
-                        if aware != 2 or p < 0 or w_next[p] < RESET_LEVEL * hi:
-                            continue
-                        for k in range(xt_ptr[p], xt_ptr[p + 1]):
-                            q = xt_idx[k]
-                            if touched[q] >= 2 and rec_w[s, touched[q] - 2] < 0.0:
-                                dq = touched[q] - 2
-                                wq = rec_w[s, dq]
-                                inp[q] -= wq
-                                for k2 in range(xt_ptr[q], xt_ptr[q + 1]):
-                                    inp[xt_idx[k2]] -= xt_val[k2] * wq
-                                drv_energy[dq] -= cap_f * wq * wq
-                                sum_w -= wq
-                                rec_ch[s, dq] = -1
-                                rec_w[s, dq] = np.nan
-                                touched[q] = 1
-                    for d in range(COMPENSATE * (d1 - d0)):
-                        d = d0 + d % (d1 - d0)
-                        p = rec_ch[s, d]
-                        if p < 0:
-                            continue
-                        w = rec_w[s, d]
-                        dw = min(max(w + w_next[p] - inp[p], lo), hi) - w
-                        if dw != 0.0:
-                            inp[p] += dw
-                            for k in range(xt_ptr[p], xt_ptr[p + 1]):
-                                inp[xt_idx[k]] += xt_val[k] * dw
-                            drv_energy[d] += cap_f * ((w + dw) * (w + dw) - w * w)
-                            sum_w += dw
-                            rec_w[s, d] = w + dw
-                if c_all != 0.0:
-                    for k in range(c0, c1):
-                        c = seg_ch[k]
-                        own = rec_w[s, touched[c] - 2] if touched[c] >= 2 else 0.0
-                        if touched[c] == 0:
-                            touched[c] = 1
-                            stack[c0 + nt] = c
-                            nt += 1
-                        inp[c] += c_all * (sum_w - own)
-                # 2. the engine pulses every touched channel (its remnant waits in ``inp`` for the reading);
-                # with the wavefront sensor the pixels it moves are summed again from their rows (not
-                # incremented, so the surface stays the same function of the remnants as after a resume),
-                # and every channel whose reconstructor row reads a moved pixel joins the touched ones
-                nt0 = nt
-                for k in range(nt0):
-                    c = stack[c0 + k]
-                    amp = inp[c]
-                    if trace_of[c] >= 0:
-                        rec_trace[s, trace_of[c]] = amp
-                    g = _pulse_one(c, amp, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops)
-                    inp[c] = g
-                    if touched[c] >= 2:
-                        pulses[c] += 1
-                    else:  # reached only through crosstalk: C a^2 on its electrode, booked to its driver
-                        drv_xt_energy[driver_of[c]] += cap_f * amp * amp
-                    if wf_on and g != wf_g_now[c]:
-                        wf_g_now[c] = g
-                        for q in range(wf_ptr[c], wf_ptr[c + 1]):
-                            px = wf_pix[q]
-                            acc = 0.0
-                            for q2 in range(wf_row_ptr[px], wf_row_ptr[px + 1]):
-                                j = wf_row_ch[q2]
-                                acc += wf_row_val[q2] * wf_g_now[j]
-                                if touched[j] == 0 and wf_seg_of[j] == g_idx:
-                                    touched[j] = -1  # re-estimated only: no pulse or crosstalk reached it
-                                    stack[c0 + nt] = j
-                                    nt += 1
-                            wf_surf[px] = acc
-                # 3. the sensor reads them: each one's remnant, or the wavefront sensor's estimate
-                for k in range(nt):
-                    c = stack[c0 + k]
-                    pulsed_here = touched[c] - 2
-                    margin = 0.0
-                    if touched[c] < 0:  # the estimate's 3-sigma noise: sensor[0] x ||R[c, :]||_2
-                        margin = REESTIMATE_SIGMAS * sensor[0] * wf_gain[c]
-                    touched[c] = 0
-                    g = inp[c]
-                    inp[c] = 0.0
-                    if wf_on:
-                        g = wf_g_now[c]
-                        x, ok = _estimate(c, slot, seed, sensor, wf, True)
-                        y = x + target[c]
-                    else:
-                        y, ok = _sense(g, slot, seed, c, sensor, True)
-                    e, re, ok = _judge(c, y, ok, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_conv, g_idx,
-                                       drv_active, driver_of, pulses, margin)
-                    seg_reentries[g_idx] += re
-                    if ok:  # keep the segment's max |e| without rescanning every slot
-                        x = abs(e)
-                        if x >= seg_maxe[g_idx]:
-                            seg_maxe[g_idx] = x
-                            seg_arg[g_idx] = c
-                        elif c == seg_arg[g_idx]:
-                            dirty = True
-                    if not ok:  # a dropout: no reading, so no update; the pulse still counts
-                        if pulsed_here >= 0:
-                            rec_true[s, pulsed_here] = g
-                            if status[c] == ACTIVE and pulses[c] >= max_pulses:
-                                status[c] = EXHAUSTED
-                                drv_active[driver_of[c]] -= 1
+                    inp[i] += xt_val[k] * w
+                drv_energy[d] += cap_f * w * w
+            if aware >= 2:
+                # the drivers of a slot pulse at once, so a pulsed channel also feels the crosstalk
+                # of the others (round-robin on interleaved drivers pulses row neighbours together:
+                # 2 c w more on dm-32x32). The controller knows the matrix: it takes that crosstalk
+                # off the channel's own amplitude (to first order in c) so that the channel reaches
+                # the depth it aims at (``w_next``); the neighbours' share follows the change, and
+                # COMPENSATE sweeps settle the chain (near beta2 the reset curve has ~6 nm/V).
+                # A reset cannot be compensated (its driver is at alpha2 already), and a reset
+                # held below alpha2 leaves relays off: a negative pulse next to a reset waits a slot.
+                for d in range(d0, d1):
+                    p = rec_ch[s, d]
+                    if aware != 2 or p < 0 or w_next[p] < RESET_LEVEL * hi:
                         continue
+                    for k in range(xt_ptr[p], xt_ptr[p + 1]):
+                        q = xt_idx[k]
+                        if touched[q] >= 2 and rec_w[s, touched[q] - 2] < 0.0:
+                            dq = touched[q] - 2
+                            wq = rec_w[s, dq]
+                            inp[q] -= wq
+                            for k2 in range(xt_ptr[q], xt_ptr[q + 1]):
+                                inp[xt_idx[k2]] -= xt_val[k2] * wq
+                            drv_energy[dq] -= cap_f * wq * wq
+                            sum_w -= wq
+                            rec_ch[s, dq] = -1
+                            rec_w[s, dq] = np.nan
+                            touched[q] = 1
+                for d in range(COMPENSATE * (d1 - d0)):
+                    d = d0 + d % (d1 - d0)
+                    p = rec_ch[s, d]
+                    if p < 0:
+                        continue
+                    w = rec_w[s, d]
+                    dw = min(max(w + w_next[p] - inp[p], lo), hi) - w
+                    if dw != 0.0:
+                        inp[p] += dw
+                        for k in range(xt_ptr[p], xt_ptr[p + 1]):
+                            inp[xt_idx[k]] += xt_val[k] * dw
+                        drv_energy[d] += cap_f * ((w + dw) * (w + dw) - w * w)
+                        sum_w += dw
+                        rec_w[s, d] = w + dw
+            if c_all != 0.0:
+                for k in range(c0, c1):
+                    c = seg_ch[k]
+                    own = rec_w[s, touched[c] - 2] if touched[c] >= 2 else 0.0
+                    if touched[c] == 0:
+                        touched[c] = 1
+                        stack[c0 + nt] = c
+                        nt += 1
+                    inp[c] += c_all * (sum_w - own)
+            # 2. the engine pulses every touched channel (its remnant waits in ``inp`` for the reading);
+            # with the wavefront sensor the pixels it moves are summed again from their rows (not
+            # incremented, so the surface stays the same function of the remnants as after a resume),
+            # and every channel whose reconstructor row reads a moved pixel joins the touched ones
+            nt0 = nt
+            for k in range(nt0):
+                c = stack[c0 + k]
+                amp = inp[c]
+                if trace_of[c] >= 0:
+                    rec_trace[s, trace_of[c]] = amp
+                g = _pulse_one(c, amp, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops)
+                inp[c] = g
+                if touched[c] >= 2:
+                    pulses[c] += 1
+                else:  # reached only through crosstalk: C a^2 on its electrode, booked to its driver
+                    drv_xt_energy[driver_of[c]] += cap_f * amp * amp
+                if wf is not None and g != wf.g_now[c]:
+                    nt = _move_surface(c, g, wf, g_idx, touched, stack, c0, nt)
+            # 3. the sensor reads them: each one's remnant, or the wavefront sensor's estimate
+            for k in range(nt):
+                c = stack[c0 + k]
+                pulsed_here = touched[c] - 2
+                margin = 0.0
+                if wf is not None and touched[c] < 0:  # the estimate's 3-sigma noise: sensor[0] x ||R[c, :]||_2
+                    margin = REESTIMATE_SIGMAS * sensor[0] * wf.noise_gain[c]
+                touched[c] = 0
+                g = inp[c]
+                inp[c] = 0.0
+                if wf is not None:
+                    g = wf.g_now[c]
+                    x, ok = _estimate(c, slot, seed, sensor, wf, sensor[1])
+                    y = x + target[c]
+                else:
+                    y, ok = _sense(g, slot, seed, c, sensor, sensor[1])
+                e, re, ok = _judge(c, y, ok, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_conv, g_idx,
+                                   drv_active, driver_of, pulses, margin)
+                seg_reentries[g_idx] += re
+                if ok:  # keep the segment's max |e| without rescanning every slot
+                    x = abs(e)
+                    if x >= seg_maxe[g_idx]:
+                        seg_maxe[g_idx] = x
+                        seg_arg[g_idx] = c
+                    elif c == seg_arg[g_idx]:
+                        dirty = True
+                if not ok:  # a dropout: no reading, so no update; the pulse still counts
                     if pulsed_here >= 0:
-                        d = pulsed_here
-                        rec_true[s, d] = g
-                        rec_meas[s, d] = e + target[c]
-                        rec_err[s, d] = e
-                        wk = rec_w[s, d]
-                        if aware >= 2:  # the one-sided approach: boost holds its slope estimate (nm/V), kicks
-                            # its re-approaches in a row that overshot, (w_prev, g_prev) a point of its reset
-                            # curve (rising branch), w_last the shallowest depth (lowest height) that overshot
-                            w_next[c], boost[c], w_prev[c], g_prev[c], kicks[c], w_last[c] = _approach(
-                                aware, wk, e, w_prev[c], g_prev[c], e + target[c], boost[c], kicks[c], w_last[c], lam,
-                                sign, slope_max, lo, hi, floor, tol, S, c, depth[c])
-                        else:
-                            if aware and _weak(wk, w_prev[c], e + target[c], g_prev[c], target[c], sign):
-                                boost[c] = min(2.0 * boost[c], MAX_BOOST)
-                            else:
-                                boost[c] = 1.0
-                            w_next[c] = _next_amplitude(rule, wk, e, w_prev[c], g_prev[c], e + target[c], lam,
-                                                        sign, slope_max, lo, hi, aware, S, c, depth[c], boost[c])
-                            w_prev[c] = wk
-                            g_prev[c] = e + target[c]
-                            w_last[c] = wk
+                        rec_true[s, pulsed_here] = g
                         if status[c] == ACTIVE and pulses[c] >= max_pulses:
                             status[c] = EXHAUSTED
                             drv_active[driver_of[c]] -= 1
-                    elif pulses[c] > 0 and aware >= 2:
-                        # disturbed by crosstalk, one-sided approach: a lift (positive crosstalk) is wiped
-                        # out by the next pulse down to the deepest input, so the error that counts is
-                        # the one after its own last pulse; a fall (crosstalk deeper than that) is real.
-                        # The last pair stays: both points are still on the channel's reset curve.
-                        # Right after its reset pulse (kicks < 0) it keeps its re-approach from the overshoot.
-                        # (reversal="rise": mirrored, a fall is wiped out by the next pulse up, a lift is real)
-                        if kicks[c] >= 0:
-                            if aware == 3:
-                                e_eff = max(e * sign, (g_prev[c] - target[c]) * sign) * sign
-                            else:
-                                e_eff = min(e * sign, (g_prev[c] - target[c]) * sign) * sign
-                            w_next[c] = _approach(aware, w_prev[c], e_eff, np.nan, np.nan, e_eff + target[c],
-                                                  boost[c], kicks[c], w_last[c], lam, sign, slope_max, lo, hi, floor,
-                                                  tol, S, c, depth[c])[0]
-                    elif pulses[c] > 0:
-                        # disturbed by crosstalk: the next pulse answers the new error, and the
-                        # secant's last pair no longer describes this state. A channel not pulsed
-                        # yet keeps its first guess, which overrides a small disturbance.
-                        w_next[c] = _next_amplitude(0, w_last[c], e, np.nan, np.nan, 0.0, lam, sign, slope_max,
-                                                    lo, hi, aware, S, c, depth[c], 1.0)
-                        e_own = g_prev[c] - target[c]  # the error right after its last own pulse
-                        knocked = aware != 0 and e_own * e < 0.0 and abs(e_own) > abs(e)
-                        if w_prev[c] == w_prev[c]:  # the first disturbance since its own pulse
-                            kicks[c] = kicks[c] + 1 if knocked else 0
-                        if knocked and kicks[c] >= KICK_LOOP:
-                            # caught in a loop: that pulse overshot, crosstalk knocks the channel back
-                            # past its target before it can correct, and re-applying w_last restores
-                            # the overshoot. Aim between the dead zone's edge and w_last instead, at
-                            # the secant through both.
-                            direction = -sign if e > 0.0 else sign
-                            m_edge, M_edge = _dead_zone(S, c, depth[c])
-                            edge = M_edge if direction > 0.0 else m_edge
-                            if (w_last[c] - edge) * direction > 0.0:
-                                w_next[c] = edge + (w_last[c] - edge) * abs(e) / (abs(e) + abs(e_own))
-                        w_prev[c] = np.nan
-                        boost[c] = 1.0
-            # 4. per-slot summary of the segment (rescan for max |e| only when its holder fell)
-            if dirty:
-                maxe = -1.0
-                for k in range(c0, c1):
-                    x = abs(e_meas[seg_ch[k]])
-                    if x > maxe:
-                        maxe = x
-                        seg_arg[g_idx] = seg_ch[k]
-                seg_maxe[g_idx] = maxe
-            rec_sum_e2[s, g_idx] = seg_sum_e2[g_idx]
-            rec_conv_seg[s, g_idx] = seg_conv[g_idx]
-            rec_maxe_seg[s, g_idx] = seg_maxe[g_idx]
-            t2, tmax = np.nan, np.nan
-            if wf_on:  # the true errors beside the estimated ones (the cache holds every remnant)
-                t2, tmax = 0.0, 0.0
-                for k in range(c0, c1):
-                    c = seg_ch[k]
-                    x = wf_g_now[c] - target[c]
-                    t2 += x * x
-                    tmax = max(tmax, abs(x))
-            rec_true_sum[s, g_idx] = t2
-            rec_true_max[s, g_idx] = tmax
+                    continue
+                if pulsed_here >= 0:
+                    d = pulsed_here
+                    rec_true[s, d] = g
+                    rec_meas[s, d] = e + target[c]
+                    rec_err[s, d] = e
+                    wk = rec_w[s, d]
+                    if aware >= 2:  # the one-sided approach: boost holds its slope estimate (nm/V), kicks
+                        # its re-approaches in a row that overshot, (w_prev, g_prev) a point of its reset
+                        # curve (rising branch), w_last the shallowest depth (lowest height) that overshot
+                        w_next[c], boost[c], w_prev[c], g_prev[c], kicks[c], w_last[c] = _approach(
+                            aware, wk, e, w_prev[c], g_prev[c], e + target[c], boost[c], kicks[c], w_last[c], lam,
+                            sign, slope_max, lo, hi, floor, tol, S, c, depth[c])
+                    else:
+                        if aware and _weak(wk, w_prev[c], e + target[c], g_prev[c], target[c], sign):
+                            boost[c] = min(2.0 * boost[c], MAX_BOOST)
+                        else:
+                            boost[c] = 1.0
+                        w_next[c] = _next_amplitude(rule, wk, e, w_prev[c], g_prev[c], e + target[c], lam,
+                                                    sign, slope_max, lo, hi, aware, S, c, depth[c], boost[c])
+                        w_prev[c] = wk
+                        g_prev[c] = e + target[c]
+                        w_last[c] = wk
+                    if status[c] == ACTIVE and pulses[c] >= max_pulses:
+                        status[c] = EXHAUSTED
+                        drv_active[driver_of[c]] -= 1
+                elif pulses[c] > 0 and aware >= 2:
+                    # disturbed by crosstalk, one-sided approach: a lift (positive crosstalk) is wiped
+                    # out by the next pulse down to the deepest input, so the error that counts is
+                    # the one after its own last pulse; a fall (crosstalk deeper than that) is real.
+                    # The last pair stays: both points are still on the channel's reset curve.
+                    # Right after its reset pulse (kicks < 0) it keeps its re-approach from the overshoot.
+                    # (reversal="rise": mirrored, a fall is wiped out by the next pulse up, a lift is real)
+                    if kicks[c] >= 0:
+                        if aware == 3:
+                            e_eff = max(e * sign, (g_prev[c] - target[c]) * sign) * sign
+                        else:
+                            e_eff = min(e * sign, (g_prev[c] - target[c]) * sign) * sign
+                        w_next[c] = _approach(aware, w_prev[c], e_eff, np.nan, np.nan, e_eff + target[c],
+                                              boost[c], kicks[c], w_last[c], lam, sign, slope_max, lo, hi, floor,
+                                              tol, S, c, depth[c])[0]
+                elif pulses[c] > 0:
+                    # disturbed by crosstalk: the next pulse answers the new error, and the
+                    # secant's last pair no longer describes this state. A channel not pulsed
+                    # yet keeps its first guess, which overrides a small disturbance.
+                    w_next[c] = _next_amplitude(np.int64(0), w_last[c], e, np.nan, np.nan, 0.0, lam, sign, slope_max,
+                                                lo, hi, aware, S, c, depth[c], 1.0)
+                    e_own = g_prev[c] - target[c]  # the error right after its last own pulse
+                    knocked = aware != 0 and e_own * e < 0.0 and abs(e_own) > abs(e)
+                    if w_prev[c] == w_prev[c]:  # the first disturbance since its own pulse
+                        kicks[c] = kicks[c] + 1 if knocked else 0
+                    if knocked and kicks[c] >= KICK_LOOP:
+                        # caught in a loop: that pulse overshot, crosstalk knocks the channel back
+                        # past its target before it can correct, and re-applying w_last restores
+                        # the overshoot. Aim between the dead zone's edge and w_last instead, at
+                        # the secant through both.
+                        direction = -sign if e > 0.0 else sign
+                        m_edge, M_edge = _dead_zone(S, c, depth[c])
+                        edge = M_edge if direction > 0.0 else m_edge
+                        if (w_last[c] - edge) * direction > 0.0:
+                            w_next[c] = edge + (w_last[c] - edge) * abs(e) / (abs(e) + abs(e_own))
+                    w_prev[c] = np.nan
+                    boost[c] = 1.0
+        # 4. per-slot summary of the segment (rescan for max |e| only when its holder fell)
+        if dirty:
+            maxe = -1.0
+            for k in range(c0, c1):
+                x = abs(e_meas[seg_ch[k]])
+                if x > maxe:
+                    maxe = x
+                    seg_arg[g_idx] = seg_ch[k]
+            seg_maxe[g_idx] = maxe
+        rec_sum_e2[s, g_idx] = seg_sum_e2[g_idx]
+        rec_conv_seg[s, g_idx] = seg_conv[g_idx]
+        rec_maxe_seg[s, g_idx] = seg_maxe[g_idx]
+        t2, tmax = np.nan, np.nan
+        if wf is not None:  # the true errors beside the estimated ones (the cache holds every remnant)
+            t2, tmax = 0.0, 0.0
+            for k in range(c0, c1):
+                c = seg_ch[k]
+                x = wf.g_now[c] - target[c]
+                t2 += x * x
+                tmax = max(tmax, abs(x))
+        rec_true_sum[s, g_idx] = t2
+        rec_true_max[s, g_idx] = tmax
 
 
 @dataclass

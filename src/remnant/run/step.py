@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from ..control.laws import REVERSALS, RULES
@@ -16,8 +17,8 @@ from ..control.scheduler import (
     Wiring,
     Work,
     _estimate_many,
-    _run_slots,
     _sense_many,
+    slot_kernel,
 )
 from ..declare import pack
 from ..errors import InputError
@@ -101,8 +102,9 @@ class Run:
         if not self._synced:
             sync_wavefront(self.wavefront, b.output)
             self._synced = True
-        _run_slots(st.slot, nslots, law, wiring, self.plan.remnant_target, pack(st), self._work, b.kernel_grid(),
-                   pack(b.state), b.gain, b.offset, rec_, self.wavefront)
+        kern = slot_kernel(m.segments, numba.get_num_threads())
+        kern(st.slot, nslots, law, wiring, self.plan.remnant_target, pack(st), self._work, b.kernel_grid(),
+             pack(b.state), b.gain, b.offset, rec_, self.wavefront if self.wavefront.on else None)
         # slots after every segment finished did nothing: drop them
         busy = np.flatnonzero((rec_ch >= 0).any(axis=1))
         used = int(busy[-1]) + 1 if busy.size else 0

@@ -1,7 +1,8 @@
 """The one place where numba's compilation flags are set.
 
 Every kernel in the package is decorated with :func:`kernel` (serial),
-:func:`inline_kernel` (a helper inlined into its callers) or
+:func:`inline_kernel` (a helper inlined into its callers),
+:func:`noalloc_kernel` (serial, allocating nothing, no reference counting) or
 :func:`parallel_kernel` (``prange`` over actuators). Nothing else calls
 ``numba.njit`` directly.
 
@@ -50,6 +51,18 @@ def inline_kernel(fn):
     it called, but then giant-1024's shaping loop took 1.27x the CPU time.
     """
     return numba.njit(cache=CACHE, fastmath=set(FASTMATH), error_model="numpy", inline="always")(fn)
+
+
+def noalloc_kernel(fn):
+    """Compile ``fn`` as a serial kernel that allocates nothing, without numba's reference counting.
+
+    For a large body called from a thin parallel shell (the scheduler's per-segment slot loop) and
+    for the helpers it calls: with numba's reference counts of their array arguments, giant-1024's
+    slot loop took 2.9 CPU s instead of 2.4 with the body so compiled, and 2.18 instead of 1.98 s
+    with its law and sensor helpers so compiled too (1 thread, measured 2026-12-18). An allocation
+    inside such a kernel fails to compile.
+    """
+    return numba.njit(cache=CACHE, fastmath=set(FASTMATH), error_model="numpy", _nrt=False)(fn)
 
 
 def parallel_kernel(fn):

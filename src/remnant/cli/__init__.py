@@ -433,14 +433,23 @@ def _run_dask(spec, target, seed, clamp, address, segments_per_task, out_path, o
             raise _interrupted(exc, out_path) from None
 
 
+#: Wall seconds a cold default ``remnant run`` (dm-32x32, fresh ``NUMBA_CACHE_DIR``) spent compiling
+#: each group of kernels, by numba's compile events on the 2-core host of 2026-12-18 (load about 2):
+#: the slot loop with its law and sensor (``_run_segment``), the engine's pulse kernel with its
+#: output kernel (``_pulse``), its sampled kernel (``_apply``). The cold-cache line adds up the cold ones.
+COLD_COMPILE_S = {"_run_segment": 10.0, "_pulse": 4.0, "_apply": 4.0}
+
+
 def _cold_cache_note() -> None:
     """One line on stderr when numba's cache cannot serve a run's kernels yet (the first run compiles them)."""
     from .._jit import uncached
-    from ..control.scheduler import _run_slots
+    from ..control.scheduler import _run_segment
     from ..preisach import kernels as K
 
-    if uncached(_run_slots, K._pulse, K._apply):
-        click.echo("compiling kernels (first run only, about 40 s)", err=True)
+    cold = uncached(_run_segment, K._pulse, K._apply)
+    if cold:
+        secs = sum(COLD_COMPILE_S.get(name, 0.0) for name in cold)
+        click.echo(f"compiling kernels (first run only, about {secs:.0f} s)", err=True)
 
 
 @cli.command("run")

@@ -44,7 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._jit import inline_kernel, kernel, parallel_kernel, prange
+from .._jit import inline_kernel, noalloc_kernel, parallel_kernel, prange
 from ..errors import InputError
 from ..preisach import ActuatorBank
 from ..preisach.kernels import _clip, _everett, _move
@@ -76,7 +76,7 @@ def _dead_zone(S, i, K):
     return 0.0, max(top, 0.0)
 
 
-@kernel
+@noalloc_kernel
 def _next_amplitude(rule, w, e, w_prev, g_prev, g, lam, sign, slope_max, lo, hi, aware, S, i, K, boost):
     """The next amplitude from the last pulse ``w`` and its error ``e`` (fixed gain or secant).
 
@@ -290,7 +290,7 @@ def _rising(w, e, w_prev, g_prev, g, slope, kicks, w_over, lam, sign, slope_max,
     return min(nxt, hi), slope, w_eff, g, 0, w_over
 
 
-@kernel
+@noalloc_kernel
 def _approach(aware, w, e, w_prev, g_prev, g, slope, kicks, w_over, lam, sign, slope_max, lo, hi, floor, tol, S, i,
               K):
     """The one-sided approach of ``reversal`` code ``aware``: 2 from above (:func:`_one_sided`), 3 from below

@@ -68,9 +68,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .._jit import inline_kernel, kernel, parallel_kernel, prange
+from .._jit import inline_kernel, kernel, noalloc_kernel, parallel_kernel, prange
 from ..declare import array_field, array_fields, pack_type
-from ..preisach.kernels import _cell, _clip, _interp, _move_called, _pulse_general
+from ..preisach.kernels import _clip, _everett, _move, _move_called
 from .laws import RESET_LEVEL, _approach, _dead_zone, _next_amplitude, _weak
 
 ACTIVE, CONVERGED, EXHAUSTED, EXCLUDED = 0, 1, 2, 3
@@ -131,7 +131,7 @@ def _reading(g, slot, seed, c, k, sensor):
     return x
 
 
-@kernel
+@noalloc_kernel
 def _sense(g, slot, seed, c, sensor, dropout):
     """What the sensor reports for a channel whose remnant is ``g``: ``(value, ok)``.
 
@@ -139,8 +139,9 @@ def _sense(g, slot, seed, c, sensor, dropout):
     ``dropout``: ``sensor[1]`` in the slots, 0 for none) gives no reading; with ``readings = 3`` the
     median of three independent readings is reported, which rejects a single outlier.
 
-    Called, not inlined, and always with the same argument types (``c`` int64, ``dropout`` a float,
-    not a literal flag): one compiled copy serves the slot loop and :func:`_sense_many`.
+    Called, not inlined (without reference counting, which would cost every call), and always with
+    the same argument types (``c`` int64, ``dropout`` a float, not a literal flag): one compiled copy
+    serves the slot loop and :func:`_sense_many`.
     """
     if dropout > 0.0 and _uniform(seed, slot, c + _DROPOUT_KEY) < dropout:
         return np.nan, False
@@ -167,20 +168,19 @@ def _sense_many(seed, slot, g, sensor, out):
 def _pulse_one(i, w, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops):
     """Pulse 0 -> w -> 0 on actuator ``i`` (its input at zero); return its remnant.
 
-    The engine's one-pass pulse (``_pulse_general``: stack, sums and drops exactly as the two moves
-    ``0 -> w -> 0`` leave them), called rather than inlined: three inlined moves cost a cold first
-    run about 6 CPU s of compiling.
+    The two moves of the pulse are the engine's ``_move`` inlined (called, they cost giant-1024's slot
+    loop a quarter more time); the rare move back to zero of an actuator left elsewhere is called.
     """
     zero = _clip(0.0, u_min, u_max)
     K = depth[i]
     if last[i] != zero:
         K = _move_called(S, P, i, K, last[i], zero, T, u_min, inv_du, n, drops)
-    pz, fz = _cell(zero, u_min, inv_du, n)
-    K = _pulse_general(S, P, i, K, _clip(w, u_min, u_max), zero, pz, fz, T, u_min, inv_du, n, drops)
+    wc = _clip(w, u_min, u_max)
+    K = _move(S, P, i, K, zero, wc, T, u_min, inv_du, n, drops)
+    K = _move(S, P, i, K, wc, zero, T, u_min, inv_du, n, drops)
     depth[i] = K
     last[i] = zero
-    pb, fb = _cell(S[i, K], u_min, inv_du, n)
-    return gain[i] * (P[i, K] + 2.0 * _interp(T, pz, fz, pb, fb)) + offset[i]
+    return gain[i] * (P[i, K] + 2.0 * _everett(T, u_min, inv_du, n, zero, S[i, K])) + offset[i]
 
 
 # offsets of the wavefront sensor's random streams of one pixel (apart from every channel's streams)
@@ -188,7 +188,7 @@ _PIXEL_KEY = 1 << 52
 _PIXEL_DROP_KEY = (1 << 52) + (1 << 50)
 
 
-@kernel
+@noalloc_kernel
 def _estimate(j, slot, seed, sensor, wf, dropout):
     """The wavefront sensor's estimate of channel ``j``'s error: ``(R[j, :] (h - A r_d), ok)`` at ``slot``.
 
@@ -263,28 +263,74 @@ def _judge(c, y, ok, target, tol, max_pulses, e_meas, status, seg_sum_e2, seg_co
     return e, reentered, True
 
 
-@kernel
-def _move_surface(c, g, wf, g_idx, touched, stack, c0, nt):
-    """The wavefront sensor after a pulse left channel ``c`` at remnant ``g``: update the caches; return ``nt``.
+@noalloc_kernel
+def _move_surface(c, g, wf, g_idx, slot, touched, stack, c0, nt, npx):
+    """The wavefront sensor after a pulse left channel ``c`` at remnant ``g``: ``(nt, npx)``.
 
-    The pixels ``c`` moves are summed again from their rows (not incremented, so the surface stays the
-    same function of the remnants as after a resume), and every channel of segment ``g_idx`` whose
-    reconstructor row reads a moved pixel joins the slot's touched channels (``touched = -1``, on
-    ``stack`` from ``c0 + nt``). Returns the new count ``nt``.
+    Sets the remnant cache and lists each pixel ``c`` moves once per slot (``wf.px_stamp``, on
+    ``wf.moved`` from ``wf.px_ptr[g_idx] + npx``); the first time a pixel is listed, every channel
+    of segment ``g_idx`` whose reconstructor row reads it and that the slot has not touched yet
+    joins the touched ones (``touched = -1``, on ``stack`` from ``c0 + nt``). A pixel listed again
+    adds nobody (its row's channels are all touched by then). :func:`_sum_moved` then sums each
+    listed pixel once, from its row.
     """
     wf.g_now[c] = g
+    m0 = wf.px_ptr[g_idx]
     for q in range(wf.ptr[c], wf.ptr[c + 1]):
         px = wf.pix[q]
-        acc = 0.0
+        if wf.px_stamp[px] == slot:
+            continue
+        wf.px_stamp[px] = slot
+        wf.moved[m0 + npx] = px
+        npx += 1
         for q2 in range(wf.row_ptr[px], wf.row_ptr[px + 1]):
             j = wf.row_ch[q2]
-            acc += wf.row_val[q2] * wf.g_now[j]
             if touched[j] == 0 and wf.seg_of[j] == g_idx:
                 touched[j] = -1  # re-estimated only: no pulse or crosstalk reached it
                 stack[c0 + nt] = j
                 nt += 1
+    return nt, npx
+
+
+@noalloc_kernel
+def _sum_moved(wf, g_idx, npx):
+    """Sum each pixel the slot moved (``wf.moved``, listed by :func:`_move_surface`) again from its row.
+
+    Summed afresh, not incremented, so the surface stays the same function of the remnants as after
+    a resume; once per pixel and slot, after every pulse of the slot, which gives the value the last
+    of several sums would give (the same row, the same remnants, the same order).
+    """
+    m0 = wf.px_ptr[g_idx]
+    for k in range(npx):
+        px = wf.moved[m0 + k]
+        acc = 0.0
+        for q2 in range(wf.row_ptr[px], wf.row_ptr[px + 1]):
+            acc += wf.row_val[q2] * wf.g_now[wf.row_ch[q2]]
         wf.surf[px] = acc
-    return nt
+
+
+@noalloc_kernel
+def _estimate_slot(j, slot, seed, sensor, wf, dropout):
+    """:func:`_estimate` inside the slot loop: each pixel's reading (dropout and noise) hashed once per slot.
+
+    The first channel of a slot that reads a pixel stores its dropout flag and its noisy height
+    (``wf.h_stamp``, ``wf.h_drop``, ``wf.h_val``); the others read them. The same hashes and the same
+    sums as :func:`_estimate`, bit for bit.
+    """
+    acc = 0.0
+    for q in range(wf.ptr[j], wf.ptr[j + 1]):
+        p = wf.pix[q]
+        if wf.h_stamp[p] != slot:
+            wf.h_stamp[p] = slot
+            wf.h_drop[p] = 1 if dropout > 0.0 and _uniform(seed, slot, p + _PIXEL_DROP_KEY) < dropout else 0
+            h = wf.surf[p]
+            if sensor[0] > 0.0:
+                h += sensor[0] * _normal(seed, slot, p + _PIXEL_KEY)
+            wf.h_val[p] = h
+        if wf.h_drop[p] != 0:
+            return np.nan, False
+        acc += wf.r_val[q] * (wf.h_val[p] - wf.goal[p])
+    return acc, True
 
 
 #: The control law and sensor, as ``_run_slots`` takes them: seed, ``POLICIES`` / ``RULES`` /
@@ -310,9 +356,13 @@ SlotRecord = namedtuple("SlotRecord", "channel w measured true error sum_e2 conv
 #: channel, the goal surface ``A r_d`` (P,), and two caches derived from the engine state (rebuilt at
 #: the start and after a resume): the surface ``A r`` (P,) and each channel's remnant. (Only the serial
 #: :func:`_run_segment` reads them: read through the tuple inside a parallel loop, numba 0.68 lost the
-#: writes to ``g_now``.) Last, each channel's noise gain ``||R[j, :]||_2`` (N,), for the re-entry margin
-#: of :data:`REESTIMATE_SIGMAS`.
-Wavefront = namedtuple("Wavefront", "on ptr pix a_val r_val row_ptr row_ch row_val seg_of goal surf g_now noise_gain")
+#: writes to ``g_now``.) Then each channel's noise gain ``||R[j, :]||_2`` (N,), for the re-entry margin
+#: of :data:`REESTIMATE_SIGMAS`. Last, the slot loop's per-pixel scratch (P,), reset with the caches:
+#: the moved pixels' slot stamp ``px_stamp`` and list ``moved`` (segment ``g``'s part from
+#: ``px_ptr[g]``, (G + 1,)), and each read pixel's slot stamp ``h_stamp``, dropout flag ``h_drop`` and
+#: noisy height ``h_val`` (see :func:`_move_surface`, :func:`_estimate_slot`).
+Wavefront = namedtuple("Wavefront", "on ptr pix a_val r_val row_ptr row_ch row_val seg_of goal surf g_now noise_gain "
+                                    "px_ptr px_stamp moved h_stamp h_drop h_val")
 
 
 @parallel_kernel
@@ -356,7 +406,7 @@ def slot_kernel(segments: int, threads: int):
     return _run_slots if segments > 1 and threads > 1 else _run_slots_serial
 
 
-@kernel
+@noalloc_kernel
 def _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain, offset, rec, wf):
     """Run ``nslots`` slots from ``slot0`` on segment ``g_idx`` (the arguments of :func:`_run_slots`).
 
@@ -504,10 +554,12 @@ def _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, ba
                         nt += 1
                     inp[c] += c_all * (sum_w - own)
             # 2. the engine pulses every touched channel (its remnant waits in ``inp`` for the reading);
-            # with the wavefront sensor the pixels it moves are summed again from their rows (not
-            # incremented, so the surface stays the same function of the remnants as after a resume),
-            # and every channel whose reconstructor row reads a moved pixel joins the touched ones
+            # with the wavefront sensor the pixels it moves are listed, once each, and every channel whose
+            # reconstructor row reads a moved pixel joins the touched ones; then each listed pixel is
+            # summed again from its row (not incremented, so the surface stays the same function of the
+            # remnants as after a resume)
             nt0 = nt
+            npx = 0
             for k in range(nt0):
                 c = stack[c0 + k]
                 amp = inp[c]
@@ -520,7 +572,9 @@ def _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, ba
                 else:  # reached only through crosstalk: C a^2 on its electrode, booked to its driver
                     drv_xt_energy[driver_of[c]] += cap_f * amp * amp
                 if wf is not None and g != wf.g_now[c]:
-                    nt = _move_surface(c, g, wf, g_idx, touched, stack, c0, nt)
+                    nt, npx = _move_surface(c, g, wf, g_idx, slot, touched, stack, c0, nt, npx)
+            if wf is not None and npx > 0:
+                _sum_moved(wf, g_idx, npx)
             # 3. the sensor reads them: each one's remnant, or the wavefront sensor's estimate
             for k in range(nt):
                 c = stack[c0 + k]
@@ -533,7 +587,7 @@ def _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, ba
                 inp[c] = 0.0
                 if wf is not None:
                     g = wf.g_now[c]
-                    x, ok = _estimate(c, slot, seed, sensor, wf, sensor[1])
+                    x, ok = _estimate_slot(c, slot, seed, sensor, wf, sensor[1])
                     y = x + target[c]
                 else:
                     y, ok = _sense(g, slot, seed, c, sensor, sensor[1])

@@ -43,14 +43,22 @@ def wavefront_pack(mirror: Mirror, remnant_target: np.ndarray, remnant: np.ndarr
     ``A r_d`` and the caches (surface, per-channel remnant) of the engine state whose output is ``remnant``."""
     if rec is None:
         return Wavefront(np.int64(0), _EMPTY_I, _EMPTY_I, _EMPTY_F, _EMPTY_F, _EMPTY_I, _EMPTY_I, _EMPTY_F,
-                         _EMPTY_I, _EMPTY_F, _EMPTY_F.copy(), _EMPTY_F.copy(), _EMPTY_F)
+                         _EMPTY_I, _EMPTY_F, _EMPTY_F.copy(), _EMPTY_F.copy(), _EMPTY_F,
+                         _EMPTY_I, _EMPTY_I.copy(), _EMPTY_I.copy(), _EMPTY_I.copy(), _EMPTY_I.copy(), _EMPTY_F.copy())
     N = mirror.channels
     P = rec.row_ptr.shape[0] - 1
     A = sp.csc_matrix((rec.a_val, rec.pix, rec.ptr), shape=(P, N))
     goal = np.ascontiguousarray(A @ np.asarray(remnant_target, dtype=np.float64))
+    seg_of = np.ascontiguousarray(mirror.layout.segment_of, dtype=np.int64)
+    # the slot loop lists the pixels a segment's pulses move in that segment's part of ``moved``:
+    # a pixel that some channel sees belongs to that channel's segment (segments share no influence)
+    seen = np.flatnonzero(np.diff(rec.row_ptr) > 0)
+    per_seg = np.bincount(seg_of[rec.row_ch[rec.row_ptr[seen]]], minlength=mirror.segments)
+    px_ptr = np.concatenate([[0], np.cumsum(per_seg)]).astype(np.int64)
     wf = Wavefront(np.int64(1), rec.ptr, rec.pix, rec.a_val, rec.r_val, rec.row_ptr, rec.row_ch, rec.row_val,
-                   np.ascontiguousarray(mirror.layout.segment_of, dtype=np.int64), goal, np.zeros(P), np.zeros(N),
-                   np.ascontiguousarray(rec.noise_gain, dtype=np.float64))
+                   seg_of, goal, np.zeros(P), np.zeros(N), np.ascontiguousarray(rec.noise_gain, dtype=np.float64),
+                   px_ptr, np.full(P, -1, dtype=np.int64), np.zeros(max(int(px_ptr[-1]), 1), dtype=np.int64),
+                   np.full(P, -1, dtype=np.int64), np.zeros(P, dtype=np.int64), np.zeros(P))
     sync_wavefront(wf, remnant)
     return wf
 
@@ -59,5 +67,7 @@ def sync_wavefront(wf: Wavefront, remnant: np.ndarray) -> None:
     """Rebuild the pack's caches from the channels' remnants (at the start, and after a resume), in place."""
     if not wf.on:
         return
+    wf.px_stamp[:] = -1  # the slot loop's per-pixel scratch starts afresh with the caches
+    wf.h_stamp[:] = -1
     wf.g_now[:] = remnant
     _surface_rows(wf.row_ptr, wf.row_ch, wf.row_val, wf.g_now, wf.surf)

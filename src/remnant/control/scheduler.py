@@ -396,14 +396,22 @@ def _run_slots_serial(slot0, nslots, law, wiring, target, ctrl, work, grid, bank
         _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain, offset, rec, wf)
 
 
+def _run_single(slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain, offset, rec, wf):
+    """:func:`_run_slots` for a mirror of one segment: :func:`_run_segment` called directly (no shell to compile)."""
+    _run_segment(0, slot0, nslots, law, wiring, target, ctrl, work, grid, bank, gain, offset, rec, wf)
+
+
 def slot_kernel(segments: int, threads: int):
     """The slot-loop kernel for a mirror of ``segments`` segments run on ``threads`` threads.
 
-    :func:`_run_slots` (parallel over segments) when both exceed 1, else :func:`_run_slots_serial`.
-    Both run :func:`_run_segment` per segment, and segments share nothing, so they give the same
-    results bit for bit; only the kernel a run uses is compiled.
+    :func:`_run_slots` (parallel over segments) when both exceed 1, :func:`_run_single` for one
+    segment, else :func:`_run_slots_serial`. All run :func:`_run_segment` per segment, and segments
+    share nothing, so they give the same results bit for bit; only the kernel a run uses is compiled
+    (a shell costs a cold first run about a second: the unboxing of its argument packs).
     """
-    return _run_slots if segments > 1 and threads > 1 else _run_slots_serial
+    if segments == 1:
+        return _run_single
+    return _run_slots if threads > 1 else _run_slots_serial
 
 
 @noalloc_kernel

@@ -433,11 +433,12 @@ def _run_dask(spec, target, seed, clamp, address, segments_per_task, out_path, o
             raise _interrupted(exc, out_path) from None
 
 
-#: Wall seconds a cold default ``remnant run`` (dm-32x32, fresh ``NUMBA_CACHE_DIR``) spent compiling
-#: each group of kernels, by numba's compile events on the 2-core host of 2026-12-18 (load about 2):
-#: the slot loop with its law and sensor (``_run_segment``), the engine's pulse kernel with its
-#: output kernel (``_pulse``), its sampled kernel (``_apply``). The cold-cache line adds up the cold ones.
-COLD_COMPILE_S = {"_run_segment": 10.0, "_pulse": 4.0, "_apply": 4.0}
+#: CPU seconds a cold default ``remnant run`` (dm-32x32, fresh ``NUMBA_CACHE_DIR``) spent compiling each
+#: group of kernels, timed with numba's compile events on the 2-core host, 2026-12-18 (two cold runs,
+#: 21.2 CPU s each in all): the slot loop with its law and sensor (``_run_segment``, with ``_sense_many``),
+#: the engine's pulse kernel with its output kernel (``_pulse``), its sampled kernel (``_apply``). About the
+#: wall time on a quiet host, more on a busy one. The cold-cache line adds up the cold groups.
+COLD_COMPILE_S = {"_run_segment": 11.0, "_pulse": 4.0, "_apply": 4.0}
 
 
 def _cold_cache_note() -> None:

@@ -43,9 +43,9 @@ crosstalk lowered it. The drivers of a slot take the crosstalk of the slot's
 other pulses off their own amplitudes, and a negative pulse next to a reset
 waits a slot.
 
-The slot loop runs inside one numba kernel (parallel over segments, which
-share nothing); the Python side calls it once per chunk of slots so that
-observers and progress bars see the run as it goes.
+The slot loop runs compiled: one serial body per segment (:func:`_run_segment`), under a thin
+shell parallel over segments, which share nothing (:func:`slot_kernel` picks the shell); the Python
+side calls it once per chunk of slots so that observers and progress bars see the run as it goes.
 
 With the wavefront sensor (``[sensor] kind = "wavefront"``, the :class:`Wavefront` pack) the
 sensor reads the surface instead: the slot's pulses move the pupil pixels, and every channel whose

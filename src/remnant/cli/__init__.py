@@ -445,7 +445,7 @@ def _run_dask(spec, target, seed, clamp, address, segments_per_task, out_path, o
 #: 21.2 CPU s each in all): the slot loop with its law and sensor (``_run_segment``, with ``_sense_many``),
 #: the engine's pulse kernel with its output kernel (``_pulse``), its sampled kernel (``_apply``). About the
 #: wall time on a quiet host, more on a busy one. The cold-cache line adds up the cold groups.
-COLD_COMPILE_S = {"_run_segment": 11.0, "_pulse": 4.0, "_apply": 4.0}
+COLD_COMPILE_S = {"_run_segment": 10.0, "_pulse_rows": 2.5, "_apply_rows": 1.5}
 
 
 def _cold_cache_note() -> None:
@@ -454,7 +454,7 @@ def _cold_cache_note() -> None:
     from ..control.scheduler import _run_segment
     from ..preisach import kernels as K
 
-    cold = uncached(_run_segment, K._pulse, K._apply)
+    cold = uncached(_run_segment, K._pulse_rows, K._apply_rows)
     if cold:
         secs = sum(COLD_COMPILE_S.get(name, 0.0) for name in cold)
         click.echo(f"compiling kernels (first run only, about {secs:.0f} s)", err=True)

@@ -158,10 +158,19 @@ def _real_array(name: str, value, shape: tuple) -> np.ndarray:
 _SERIAL_WORK = 1 << 15
 
 
-def _launch(kernel, work: int, *args) -> None:
-    """Call the parallel ``kernel(*args)``, on one thread when ``work`` is below ``_SERIAL_WORK``."""
+def _launch(kernel, work: int, *args, body=None, rows: int = 0) -> None:
+    """Call the parallel ``kernel(*args)``, on one thread when ``work`` is below ``_SERIAL_WORK``.
+
+    With ``body`` (the kernel's serial body over rows ``r0 <= r < r1``, e.g.
+    :func:`~remnant.preisach.kernels._pulse_rows`), a small call runs ``body(0, rows, *args)``
+    instead: the same code and the same bits, and a run whose engine calls are all small never
+    compiles the parallel kernel (a cold first run saves its compile time).
+    """
     if work >= _SERIAL_WORK:
         kernel(*args)
+        return
+    if body is not None:
+        body(0, rows, *args)
         return
     threads = set_threads(None)
     if threads == 1:
@@ -316,7 +325,7 @@ class ActuatorBank:
         T, lo, hi, inv, n = self.kernel_grid()
         s = self.state
         _launch(self._kernels._apply, U.size, U, T, lo, hi, inv, n, s.stack, s.psum, s.depth, s.last, self.gain,
-                self.offset, s.drops, out)
+                self.offset, s.drops, out, body=getattr(self._kernels, "_apply_rows", None), rows=U.shape[0])
 
     def apply(self, U, out=None) -> np.ndarray:
         """Apply input samples and advance the state.
@@ -413,7 +422,8 @@ class ActuatorBank:
         T, lo, hi, inv, n = self.kernel_grid()
         s = self.state
         _launch(self._kernels._pulse, 4 * W.size, idx, W, T, lo, hi, inv, n, s.stack, s.psum, s.depth, s.last,
-                self.gain, self.offset, s.drops, out)
+                self.gain, self.offset, s.drops, out, body=getattr(self._kernels, "_pulse_rows", None),
+                rows=W.shape[0])
 
     def _channels(self, channels) -> np.ndarray:
         if channels is None:
@@ -441,7 +451,8 @@ class ActuatorBank:
         out = np.empty(self.count)
         T, lo, hi, inv, n = self.kernel_grid()
         s = self.state
-        _launch(K._output, 4 * self.count, T, lo, inv, n, s.stack, s.psum, s.depth, s.last, self.gain, self.offset, out)
+        _launch(K._output, 4 * self.count, T, lo, inv, n, s.stack, s.psum, s.depth, s.last, self.gain, self.offset, out,
+                body=K._output_rows, rows=self.count)
         return out
 
     @property

@@ -71,6 +71,17 @@ Every setting comes from the training loops alone:
    ``lam`` in ``AUTO_LAMS`` (quarter decades ``1e-12 .. 1``). All on the
    engine's cells, with one free offset per loop. (Round 4 also had the
    authors' ridge on relays, ``BASELINE``, as a candidate; ``rules="round4"``.)
+   **Round 6** (``rules="round6"``) adds two priors on the Everett function
+   ``E`` itself (``E_PRIORS``), on its node table ``E = C mu`` (``C`` the fixed
+   cumulative sum of :func:`remnant.preisach.material.everett_table`, the
+   diagonal nodes ``E = 0``), in the units of rule 2 (``E`` in loop spans,
+   ``alpha, beta`` in half-ranges): ``egrad`` = ``int |grad E|^2`` (first
+   differences) and ``ecurv`` = ``int (E_aa^2 + 2 E_ab^2 + E_bb^2)`` (second
+   differences, thin-plate), each over the triangle ``beta <= alpha`` with
+   every stencil's nodes inside the closed triangle (so the known zero
+   diagonal enters), plus ``SMOOTH_RIDGE`` times the ridge prior. Their
+   ``lam`` grid is ``E_LAMS``: quarter decades ``1e-12 .. 1e2``. Everything
+   else (rules 1, 2, 4-7, the blend) as round 5.
 4. **Folds** (:func:`.cv.loop_folds`, round 4): with two or more loops,
    leave one loop out over the loops whose input range lies inside the range
    of the others (within 1 % of the whole range): both the loops between two
@@ -146,6 +157,17 @@ the same folds can keep both; the ridge goes on the engine's cells, so the
 blend is one engine-exact material. These rules, a sixth synthetic sample
 (F) and the criterion for making round 5 the default were fixed before
 round 5 was run (README); it is scored on seeds 20-24.
+(5) Round 6, after the round-5 evaluation (README): the loops smaller than
+every training loop (D at 130 V) and the between-loop interpolation in
+general. A periodic loop ``(m, M)`` measures ``E`` on two lines
+(``y(u) - y(m) = 2 E(u, m)`` ascending, ``y(M) - y(u) = 2 E(M, u)``
+descending), and ``E = 0`` on the diagonal, so such a loop asks for ``E``
+*between* lines where it is measured; the density priors (``grad``: third
+derivatives of ``E``) interpolate like a high-order polynomial, a prior on
+``E`` itself far more conservatively. Round 6 adds the ``egrad`` and
+``ecurv`` candidates (rule 3). These rules, a seventh synthetic sample (G)
+and the adoption criterion were fixed before round 6 was run (README); it
+is scored on seeds 25-29.
 
 Other methods
 -------------

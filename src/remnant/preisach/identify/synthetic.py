@@ -296,3 +296,40 @@ def sample_f(seed: int, samples: int = SAMPLES):
         return Loop(u=lp.u, y=y + noise(y, rng), name=lp.name)
 
     return m, [mk(A) for A in (300.0, 400.0, 500.0)], [mk(A) for A in (350.0, 250.0)]
+
+
+def sample_g_material() -> Material:
+    """The seventh synthetic sample (issue 16, round 6; made with the round-6 rules, before any result of them).
+
+    On [-480, 1600] V: a strongly concentrated reversible part (a band of
+    8 V on the diagonal, far narrower than a cell, so it sits on the diagonal
+    cells, its line density growing with the field; about 38 % of the largest
+    loop's span) plus a broad asymmetric
+    irreversible part (a lobe at (alpha, beta) = (900, 150) V elongated along
+    alpha and a weaker, rounder one at (400, -250) V), 80 levels.
+    """
+    def f(a, b):
+        return (12.0 * np.exp(-((a - b) ** 2) / (2 * 8.0**2)) * (1.0 + 0.5 * (a + b) / 1600.0)
+                + np.exp(-((a - 900.0) ** 2) / (2 * 450.0**2) - ((b - 150.0) ** 2) / (2 * 250.0**2))
+                + 0.5 * np.exp(-((a - 400.0) ** 2 + (b + 250.0) ** 2) / (2 * 200.0**2)))
+
+    m = Material.from_function(f, -480.0, 1600.0, 80)
+    return _scaled(m, triangle(-480.0, 1600.0, start=0.0), "sample-g")
+
+
+def sample_g(seed: int, samples: int = SAMPLES):
+    """``(material, train, held)``: loops of sample G over ``[-0.3 A, A]`` from 0 V, noise like the shared loops'.
+
+    Training A = 1000, 1300, 1600 V; held out A = 1150 V (between two
+    training loops) and A = 800 V (inside the range, smaller than every
+    training loop): the issue's second-sample setup. The shared loops' noise
+    (:func:`noise`) and a random offset of +-500 nm; no rate effect.
+    """
+    m = sample_g_material()
+    rng = np.random.default_rng(seed)
+
+    def mk(A):
+        return loop(m, triangle(-0.3 * A, A, samples, start=0.0), rng, offset=float(rng.uniform(-500, 500)),
+                    name=f"sample-g {A:g} V")
+
+    return m, [mk(A) for A in (1000.0, 1300.0, 1600.0)], [mk(A) for A in (1150.0, 800.0)]

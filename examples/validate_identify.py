@@ -35,10 +35,13 @@ synthetic loop a round is scored on was seen while its rules were changed.
 Round 5 (the blend with the authors' ridge on the cells): seeds 20-24 and
 sample F (symmetric loops on +-500 V, a rate lag and creep), made before
 any result of it.
+Round 6 (priors on the Everett function as extra candidates): seeds 25-29
+and sample G (a concentrated reversible part and a broad asymmetric lobe on
+[-480, 1600] V), made before any result of it.
 
 Methods: ``default`` = identify() as shipped (auto, round-5 rules since
 round 5 met its adoption criterion);
-``round5`` .. ``round2`` = auto with the rules of those rounds; ``baseline`` = ridge,
+``round6`` .. ``round2`` = auto with the rules of those rounds; ``baseline`` = ridge,
 lam 0.1, relays at the cell centres, 64 levels, the symmetric grid, one
 offset per loop; ``smooth`` = the earlier default (issue 7) on its
 symmetric grid. Held-out RMS as % of the held-out loop's span (its offset the
@@ -65,6 +68,7 @@ SHARED = [DATA / f"pnzt-loop-{v}V.csv" for v in (1300, 1400, 1600)]
 
 METHODS = {
     "default": dict(),
+    "round6": dict(rules="round6"),
     "round5": dict(rules="round5"),
     "round4": dict(rules="round4"),
     "round3": dict(rules="round3"),
@@ -148,7 +152,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--first-seed", type=int, default=15,
-                    help="round 1 used seeds 0-4, round 2 seeds 5-9, round 3 10-14, round 4 15-19, round 5 20-24")
+                    help="round 1 used seeds 0-4, round 2 seeds 5-9, round 3 10-14, round 4 15-19, round 5 20-24, "
+                         "round 6 25-29")
     ap.add_argument("--json", default=None)
     ap.add_argument("--noise", action="store_true")
     ap.add_argument("--skip-shared", action="store_true")
@@ -172,6 +177,7 @@ def main(argv=None) -> int:
         "sample D [-60, 240] V": lambda s: syn.sample_d(s),
         "sample E [-600, 1200] V": lambda s: syn.sample_e(s),
         "sample F [-500, 500] V": lambda s: syn.sample_f(s),
+        "sample G [-480, 1600] V": lambda s: syn.sample_g(s),
     }
     only = [o.strip() for o in args.only.split(",") if o.strip()] if args.only else None
     if only and not any(o in label for label in cases for o in only):

@@ -351,3 +351,46 @@ def test_round5_blend_is_the_chosen_mix_of_the_prior_fit_and_the_ridge_on_cells(
     np.testing.assert_allclose(res.material.mu, 0.5 * A.material.mu + 0.5 * R.material.mu, rtol=1e-9, atol=1e-12)
     for k, (u, y) in enumerate(loops):  # each loop's offset is its least-squares one
         assert res.offset[k] == pytest.approx(predict(res, (u, y)).offset, abs=1e-9)
+
+
+def test_everett_priors_are_the_continuum_integrals_of_E_and_vanish_on_a_linear_E():
+    """Round 6: E = C w is the engine's Everett node table; ``egrad``/``ecurv`` are int |grad E|^2 and the
+    thin-plate integral of E over the triangle (dimensionless), PSD, zero for E = c (alpha - beta)."""
+    from remnant.preisach.identify import everett_operator, penalty
+    from remnant.preisach.material import everett_table
+
+    rng = np.random.default_rng(3)
+    ii, jj = np.tril_indices(N)
+    w = rng.standard_normal(ii.size)
+    mu = np.zeros((N, N))
+    mu[ii, jj] = w
+    pn, qn = np.tril_indices(N + 1)
+    np.testing.assert_allclose(everett_operator(N) @ w, everett_table(mu)[pn, qn], atol=1e-12)
+    for n in (8, 16):
+        du = 2.0 / n
+        x = -1.0 + du * np.arange(n + 1)
+        C = everett_operator(n)
+        pn, qn = np.tril_indices(n + 1)
+        lin = x[pn] - x[qn]
+        quad = lin**2
+        # on the triangle over [-1, 1]: int |grad (a - b)|^2 = 2 * area 2 = 4; thin-plate of (a - b)^2: 16 * 2 = 32
+        for E, prior, exact in ((lin, "egrad", 4.0), (quad, "ecurv", 32.0), (lin, "ecurv", 0.0)):
+            wE = np.linalg.lstsq(C, E, rcond=None)[0]
+            np.testing.assert_allclose(C @ wE, E, atol=1e-12)
+            P = penalty(n, du, prior, ridge=0.0)
+            assert abs(wE @ P @ wE - exact) <= exact / n + 1e-9, (prior, n, wE @ P @ wE)
+        P = penalty(n, du, "ecurv")
+        assert np.linalg.eigvalsh(P).min() > 0.0  # the small ridge makes it definite
+        assert np.linalg.eigvalsh(penalty(n, du, "egrad", ridge=0.0)).min() > -1e-9
+
+
+def test_round6_chooses_among_density_and_everett_priors():
+    from remnant.preisach.identify import E_PRIORS, PRIORS
+
+    data = _loops(_material(True))
+    r6 = identify(data, levels=N, grid=GRID, rules="round6", uncertainty=False)
+    r5 = identify(data, levels=N, grid=GRID, rules="round5", uncertainty=False)
+    assert set(r6.prior_scores) == set(PRIORS + E_PRIORS) and set(r5.prior_scores) == set(PRIORS)
+    assert r6.prior_scores[r6.prior][1] <= min(v[1] for v in r6.prior_scores.values())
+    fixed = identify(data, levels=N, grid=GRID, prior="ecurv", uncertainty=False)
+    assert fixed.prior == "ecurv" and fixed.rms_pct < 5.0

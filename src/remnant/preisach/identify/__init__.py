@@ -191,6 +191,7 @@ Other methods
 from .api import (
     AUTO_LAMS,
     BASELINE,
+    E_LAMS,
     METHODS,
     RIDGE_GRID,
     ROUNDS,
@@ -207,7 +208,7 @@ from .api import (
 from .cv import inside_folds, loop_folds
 from .design import DESIGNS, design_matrix
 from .loops import COLUMNS, MIN_SAMPLES, Loop, load_loop
-from .solvers import PRIORS, SMOOTH_RIDGE, penalty
+from .solvers import E_PRIORS, PRIORS, SMOOTH_RIDGE, everett_operator, penalty
 
 __all__ = [
     "Loop",
@@ -222,9 +223,12 @@ __all__ = [
     "inside_folds",
     "loop_folds",
     "penalty",
+    "everett_operator",
     "METHODS",
     "DESIGNS",
     "PRIORS",
+    "E_PRIORS",
+    "E_LAMS",
     "COLUMNS",
     "MIN_SAMPLES",
     "AUTO_LAMS",

@@ -24,11 +24,13 @@ from .cv import (
 )
 from .design import DESIGNS, _grid, design_matrix
 from .loops import Loop, _as_loop
-from .solvers import PRIORS, _merge_columns, fit, penalty, structure
+from .solvers import E_PRIORS, PRIORS, _merge_columns, fit, penalty, structure
 
 METHODS = ("auto", "smooth", "ridge", "lstsq", "nnls", "bounded")
 #: Candidate prior weights of the ``auto`` method (dimensionless, see the package doc): quarter decades 1e-12 .. 1.
 AUTO_LAMS = tuple(float(v) for v in 10.0 ** np.arange(-12.0, 0.01, 0.25))
+#: Candidate weights of the Everett priors ``E_PRIORS`` (round 6, dimensionless): quarter decades 1e-12 .. 1e2.
+E_LAMS = tuple(float(v) for v in 10.0 ** np.arange(-12.0, 2.01, 0.25))
 #: Hand-picked gradient weight of the ``smooth`` method (nm^2 of misfit per unit of
 #: ``int |grad rho|^2``, rho in nm/V^2), chosen after looking at held-out loops. Kept for reference.
 SMOOTH_LAM = 1e10
@@ -39,12 +41,14 @@ RIDGE_GRID = tuple(float(v) for v in 10.0 ** np.arange(-3, 4))
 #: Blocks each held-out loop is cut into for the spread of a score (rule 5).
 SCORE_BLOCKS = 8
 #: The rules of ``auto`` by evaluation round (README): selection folds (rule 4), choice (rule 6), and
-#: whether the authors' ridge is a candidate (rule 3). ``"round5"`` is the default.
+#: whether the authors' ridge is a candidate (rule 3), the blend (rule 6) and the Everett priors
+#: (rule 3, round 6). ``"round5"`` is the default.
 ROUNDS = {
-    "round2": {"folds": "between", "choice": "min", "baseline": False, "blend": False},
-    "round3": {"folds": "between", "choice": "1se", "baseline": False, "blend": False},
-    "round4": {"folds": "inside", "choice": "min", "baseline": True, "blend": False},
-    "round5": {"folds": "inside", "choice": "min", "baseline": False, "blend": True},
+    "round2": {"folds": "between", "choice": "min", "baseline": False, "blend": False, "everett": False},
+    "round3": {"folds": "between", "choice": "1se", "baseline": False, "blend": False, "everett": False},
+    "round4": {"folds": "inside", "choice": "min", "baseline": True, "blend": False, "everett": False},
+    "round5": {"folds": "inside", "choice": "min", "baseline": False, "blend": True, "everett": False},
+    "round6": {"folds": "inside", "choice": "min", "baseline": False, "blend": True, "everett": True},
 }
 #: Candidate shares ``t`` of the prior fit in the round-5 blend with the authors' ridge on the cells (rule 6).
 BLENDS = tuple(round(0.1 * i, 1) for i in range(11))
@@ -189,8 +193,8 @@ def _check_method(method, lam, design, prior):
     if prior is not None:
         if method != "auto":
             raise InputError("prior applies to the auto method only")
-        if prior not in PRIORS:
-            raise InputError(f"prior must be one of {', '.join(PRIORS)}, got {prior!r}")
+        if prior not in PRIORS + E_PRIORS:
+            raise InputError(f"prior must be one of {', '.join(PRIORS + E_PRIORS)}, got {prior!r}")
     if lam is None:
         lam = "cv" if method in ("smooth", "auto") else 0.1
     if isinstance(lam, str):
@@ -234,13 +238,15 @@ def _select_auto(loops, Xs, n, offsets, scale, priors, rules="round5", Xr=None):
     best = None
     per_prior = {}
     for pr in priors:
-        E = prior_scores(loops, Xs, penalty(n, 2.0 / n, pr), AUTO_LAMS, offsets, scale, ks=ks, blocks=SCORE_BLOCKS)
+        lams = E_LAMS if pr in E_PRIORS else AUTO_LAMS
+        E = prior_scores(loops, Xs, penalty(n, 2.0 / n, pr), lams, offsets, scale, ks=ks, blocks=SCORE_BLOCKS)
         e = E.mean(axis=0)
         c = int(np.argmin(e))
-        per_prior[pr] = (AUTO_LAMS[c], float(100.0 * np.sqrt(e[c])))
+        per_prior[pr] = (lams[c], float(100.0 * np.sqrt(e[c])))
         if best is None or e[c] < best[0]:
             best = (float(e[c]), pr, c, e, E)
     _, pr, c, e, E = best
+    lams = E_LAMS if pr in E_PRIORS else AUTO_LAMS
     notes = []
     if rule["baseline"] and Xr is not None:
         eb = float(baseline_scores(loops, Xr, n, offsets, ks, SCORE_BLOCKS).mean())
@@ -252,21 +258,21 @@ def _select_auto(loops, Xs, n, offsets, scale, priors, rules="round5", Xr=None):
     if rule["choice"] == "1se":
         c1 = one_se_step(E, c)
         if c1 != c:
-            notes.append(f"one-standard-error rule: lam {AUTO_LAMS[c1]:g} instead of the lowest score's "
-                         f"{AUTO_LAMS[c]:g} (CV {100.0 * np.sqrt(e[c1]):.2f} against "
+            notes.append(f"one-standard-error rule: lam {lams[c1]:g} instead of the lowest score's "
+                         f"{lams[c]:g} (CV {100.0 * np.sqrt(e[c1]):.2f} against "
                          f"{100.0 * np.sqrt(e[c]):.2f} % of span)")
         c = c1
-    if c in (0, len(AUTO_LAMS) - 1):
-        notes.append(f"the chosen lam {AUTO_LAMS[c]:g} is at the edge of the candidate grid")
-    scores = {v: float(100.0 * np.sqrt(e[i])) for i, v in enumerate(AUTO_LAMS)}
+    if c in (0, len(lams) - 1):
+        notes.append(f"the chosen lam {lams[c]:g} is at the edge of the candidate grid")
+    scores = {v: float(100.0 * np.sqrt(e[i])) for i, v in enumerate(lams)}
     blend = None
     if rule["blend"]:
-        blend, eb = _blend_choice(loops, Xs, n, offsets, scale, pr, AUTO_LAMS[c], ks)
+        blend, eb = _blend_choice(loops, Xs, n, offsets, scale, pr, lams[c], ks)
         if eb is not None:
             notes.append(f"blend with the authors' ridge on the cells: t = {blend:g} of the prior fit, CV "
                          f"{100.0 * np.sqrt(eb[BLENDS.index(blend)]):.2f} % of span (t = 1: "
                          f"{100.0 * np.sqrt(eb[-1]):.2f} %, t = 0: {100.0 * np.sqrt(eb[0]):.2f} %)")
-    return pr, AUTO_LAMS[c], scores, per_prior, notes, blend
+    return pr, lams[c], scores, per_prior, notes, blend
 
 
 def _blend_choice(loops, Xs, n, offsets, scale, pr, lam, ks):
@@ -319,13 +325,13 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
         One free output offset per loop, or one for all.
     name : str
         Name of the material.
-    prior : {"grad", "curv", "ridge"}, optional
+    prior : {"grad", "curv", "ridge", "egrad", "ecurv"}, optional
         ``auto`` only: fix the density prior instead of choosing it (the authors' ridge is then
         no candidate).
     uncertainty : bool
         Also estimate the held-out error of the whole procedure (see
         :func:`validate`); stored in ``result.validation``.
-    rules : {"round5", "round4", "round3", "round2"}
+    rules : {"round5", "round6", "round4", "round3", "round2"}
         ``auto`` with ``lam="cv"``: the selection rules of an evaluation
         round (``ROUNDS``; README, "Identification"); the default is the
         current one, the others reproduce earlier tables.
@@ -367,7 +373,8 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
             if ROUNDS[rules]["baseline"] and not prior:
                 Xr = [design_matrix(lp.u, (lo, hi), n, "relay") for lp in loops]
             used_prior, lam, cv_scores, per_prior, notes, blend = _select_auto(
-                loops, Xs, n, offsets, scale, (prior,) if prior else PRIORS, rules, Xr)
+                loops, Xs, n, offsets, scale,
+                (prior,) if prior else PRIORS + (E_PRIORS if ROUNDS[rules]["everett"] else ()), rules, Xr)
             if used_prior == BASELINE:  # the authors' ridge won the inner cross-validation
                 Xs, fit_design, scale, du, lw = Xr, "relay", 1.0, 1.0, False
         else:

@@ -16,6 +16,8 @@ from ...errors import InputError
 SMOOTH_RIDGE = 1e-8
 #: Priors on the density of the ``auto`` method (and ``grad`` of the ``smooth`` one); see :func:`penalty`.
 PRIORS = ("grad", "curv", "ridge")
+#: Priors on the Everett function ``E`` itself (round 6); see :func:`penalty`.
+E_PRIORS = ("egrad", "ecurv")
 
 
 # ---------------------------------------------------------------------------
@@ -95,11 +97,26 @@ def penalty(n: int, du: float, prior: str = "grad", ridge: float = SMOOTH_RIDGE)
     plus ``ridge * (int rho^2 + int rho_d^2)`` for ``grad`` and ``curv`` (their
     null spaces are constants or linear functions). The integrals are
     continuum ones, so one weight means the same at any ``n``.
+
+    On the Everett function (round 6; ``E = C w`` on the nodes
+    ``0 <= q <= p <= n``, :func:`everett_operator`, ``E = 0`` on the diagonal
+    nodes), over the triangle ``beta <= alpha`` with every stencil's nodes in it:
+
+    ``"egrad"``
+        ``int |grad E|^2`` (first differences),
+    ``"ecurv"``
+        ``int (E_aa^2 + 2 E_ab^2 + E_bb^2)`` (second differences, thin-plate;
+        its null space is ``E = c (alpha - beta)``, a uniform reversible line density),
+
+    each plus ``ridge * (int rho^2 + int rho_d^2)``. These two are dense
+    (``C`` is a cumulative sum) and returned as an ndarray; the others are sparse.
     """
     import scipy.sparse as sp
 
-    if prior not in PRIORS:
-        raise InputError(f"prior must be one of {PRIORS}, got {prior!r}")
+    if prior not in PRIORS + E_PRIORS:
+        raise InputError(f"prior must be one of {PRIORS + E_PRIORS}, got {prior!r}")
+    if prior in E_PRIORS:
+        return _everett_penalty(n, du, prior, ridge)
     ii, jj = np.tril_indices(n)
     p = ii.size
     idx = -np.ones((n + 2, n + 2), dtype=np.int64)  # padded: -1 outside the triangle
@@ -143,6 +160,54 @@ def penalty(n: int, du: float, prior: str = "grad", ridge: float = SMOOTH_RIDGE)
     return ((G.T @ G) + sp.diags(ridge * ridge_w)).tocsc()
 
 
+def everett_operator(n: int) -> np.ndarray:
+    """Dense ``C`` (nodes x cells) with ``C @ w`` the Everett node table ``E(x_p, x_q)``, ``q <= p``.
+
+    Rows in ``np.tril_indices(n + 1)`` order, columns in ``np.tril_indices(n)``
+    order: ``E(x_p, x_q)`` is the total weight of the cells ``q <= j <= i < p``
+    (as :func:`remnant.preisach.material.everett_table`); zero on ``p = q``.
+    """
+    ii, jj = np.tril_indices(n)
+    pn, qn = np.tril_indices(n + 1)
+    return ((pn[:, None] > ii[None, :]) & (qn[:, None] <= jj[None, :])).astype(np.float64)
+
+
+def _everett_penalty(n: int, du: float, prior: str, ridge: float) -> np.ndarray:
+    import scipy.sparse as sp
+
+    pn, qn = np.tril_indices(n + 1)
+    idx = -np.ones((n + 3, n + 3), dtype=np.int64)  # padded: -1 outside the closed triangle
+    idx[pn, qn] = np.arange(pn.size)
+    if prior == "egrad":  # int |E_a|^2 + |E_b|^2: (dE / du)^2 * du^2 per edge
+        stencils = [(((0, 0, -1.0), (1, 0, 1.0)), 1.0), (((0, 0, -1.0), (0, 1, 1.0)), 1.0)]
+    else:  # int E_aa^2 + 2 E_ab^2 + E_bb^2: (d2E / du^2)^2 * du^2 per stencil
+        stencils = [(((-1, 0, 1.0), (0, 0, -2.0), (1, 0, 1.0)), 1.0 / du),
+                    (((0, -1, 1.0), (0, 0, -2.0), (0, 1, 1.0)), 1.0 / du),
+                    (((0, 0, 1.0), (1, 0, -1.0), (0, 1, -1.0), (1, 1, 1.0)), np.sqrt(2.0) / du)]
+    r_i, c_i, vals = [], [], []
+    k = 0
+    for st, scale in stencils:
+        cols, ok = [], np.ones(pn.size, bool)
+        for da, db, _ in st:
+            a, b = pn + da, qn + db
+            inside = (a >= 0) & (b >= 0) & (a <= n) & (b <= a)
+            c = np.where(inside, idx[np.clip(a, 0, n + 2), np.clip(b, 0, n + 2)], -1)
+            ok &= inside & (c >= 0)
+            cols.append(c)
+        m = int(ok.sum())
+        for c, (_, _, coef) in zip(cols, st, strict=True):
+            r_i.append(np.arange(k, k + m))
+            c_i.append(c[ok])
+            vals.append(np.full(m, coef * scale))
+        k += m
+    G = sp.csr_matrix((np.concatenate(vals), (np.concatenate(r_i), np.concatenate(c_i))), shape=(k, pn.size))
+    GC = G @ everett_operator(n)
+    ii, jj = np.tril_indices(n)
+    P = GC.T @ GC
+    P[np.diag_indices_from(P)] += ridge * np.where(ii > jj, du**-2.0, du**-1.0)
+    return P
+
+
 def penalty_path(Xc, yc, rw, P, lams):
     """Weights minimising ``sum rw (yc - Xc w)^2 + lam w P w`` for every ``lam`` in ``lams``, one factorisation.
 
@@ -155,10 +220,14 @@ def penalty_path(Xc, yc, rw, P, lams):
     for lam in lams:
         if not lam > 0:
             raise InputError(f"the prior's weight must be > 0, got {lam:g}")
-    fac = spl.splu(P)
     sq = np.sqrt(rw)
     A = Xc * sq[:, None]
-    Z = fac.solve(np.ascontiguousarray(A.T))
+    if isinstance(P, np.ndarray):  # the dense Everett priors
+        import scipy.linalg as sla
+
+        Z = sla.cho_solve(sla.cho_factor(P), A.T)
+    else:
+        Z = spl.splu(P).solve(np.ascontiguousarray(A.T))
     K = A @ Z
     s, V = np.linalg.eigh(0.5 * (K + K.T))
     s = np.clip(s, 0.0, None)

@@ -212,7 +212,14 @@ def penalty_path(Xc, yc, rw, P, lams):
     """Weights minimising ``sum rw (yc - Xc w)^2 + lam w P w`` for every ``lam`` in ``lams``, one factorisation.
 
     ``w = P^-1 A^T (A P^-1 A^T + lam I)^-1 b`` with ``A = sqrt(rw) Xc``; one
-    eigendecomposition of the (rows x rows) ``A P^-1 A^T`` gives every ``lam``.
+    eigendecomposition of the (rows x rows) ``A P^-1 A^T`` gives every ``lam``
+    (sparse ``P``: the density priors of rounds 2-5, kept as they were so
+    those rounds reproduce). That eigendecomposition loses the small
+    eigenvalues when ``P`` is nearly singular (a relative residual of the
+    normal equations of 0.2 at ``lam = 1e-10`` with the ``ecurv`` prior on the
+    shared loops), so for a dense ``P`` (the Everett priors, round 6) the
+    problem is taken to standard form, ``P = R^T R``, ``v = R w``, and solved
+    by one SVD of ``A R^-1`` (relative residual about 1e-12 at every ``lam``).
     """
     import scipy.sparse.linalg as spl
 
@@ -222,12 +229,14 @@ def penalty_path(Xc, yc, rw, P, lams):
             raise InputError(f"the prior's weight must be > 0, got {lam:g}")
     sq = np.sqrt(rw)
     A = Xc * sq[:, None]
-    if isinstance(P, np.ndarray):  # the dense Everett priors
+    if isinstance(P, np.ndarray):  # the dense Everett priors: standard form and an SVD (see the doc)
         import scipy.linalg as sla
 
-        Z = sla.cho_solve(sla.cho_factor(P), A.T)
-    else:
-        Z = spl.splu(P).solve(np.ascontiguousarray(A.T))
+        R = sla.cholesky(P)  # P = R^T R
+        U, sv, Vt = np.linalg.svd(sla.solve_triangular(R, A.T, trans="T").T, full_matrices=False)
+        c = U.T @ (yc * sq)
+        return [sla.solve_triangular(R, Vt.T @ (sv * c / (sv**2 + lam))) for lam in lams]
+    Z = spl.splu(P).solve(np.ascontiguousarray(A.T))
     K = A @ Z
     s, V = np.linalg.eigh(0.5 * (K + K.T))
     s = np.clip(s, 0.0, None)

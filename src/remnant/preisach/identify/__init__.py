@@ -167,7 +167,9 @@ derivatives of ``E``) interpolate like a high-order polynomial, a prior on
 ``E`` itself far more conservatively. Round 6 adds the ``egrad`` and
 ``ecurv`` candidates (rule 3). These rules, a seventh synthetic sample (G)
 and the adoption criterion were fixed before round 6 was run (README); it
-is scored on seeds 25-29.
+is scored on seeds 25-29. It did not meet the criterion: it had the lower mean on 1 of
+the 9 synthetic cases (D), and it equalled round 5 elsewhere (the density priors won
+the inner folds). So round 5 stays the default.
 
 Other methods
 -------------

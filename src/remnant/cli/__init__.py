@@ -441,11 +441,12 @@ def _run_dask(spec, target, seed, clamp, address, segments_per_task, out_path, o
 
 
 #: CPU seconds a cold default ``remnant run`` (dm-32x32, fresh ``NUMBA_CACHE_DIR``) spent compiling each
-#: group of kernels, timed with numba's compile events on the 2-core host, 2026-12-18 (two cold runs,
-#: 21.2 CPU s each in all): the slot loop with its law and sensor (``_run_segment``, with ``_sense_many``),
-#: the engine's pulse kernel with its output kernel (``_pulse``), its sampled kernel (``_apply``). About the
-#: wall time on a quiet host, more on a busy one. The cold-cache line adds up the cold groups.
-COLD_COMPILE_S = {"_run_segment": 10.0, "_pulse_rows": 2.5, "_apply_rows": 1.5}
+#: group of kernels, timed with numba's compile events on the 2-core host, 2026-12-18 (17.5 CPU s in all,
+#: 14.5 of them compiling): the slot loop with its law and sensor (``_run_segment``, with ``_sense_many``),
+#: the engine's serial pulse body with its output (``_pulse_py``), its sampled kernel (``_apply_py``, the
+#: serial body and the parallel one the traces use). About the wall time on a quiet host, more on a busy
+#: one. The cold-cache line adds up the cold groups (named by their Python function).
+COLD_COMPILE_S = {"_run_segment": 11.0, "_pulse_py": 2.6, "_apply_py": 0.9}
 
 
 def _cold_cache_note() -> None:

@@ -161,16 +161,17 @@ _SERIAL_WORK = 1 << 15
 def _launch(kernel, work: int, *args, body=None, rows: int = 0) -> None:
     """Call the parallel ``kernel(*args)``, on one thread when ``work`` is below ``_SERIAL_WORK``.
 
-    With ``body`` (the kernel's serial body over rows ``r0 <= r < r1``, e.g.
-    :func:`~remnant.preisach.kernels._pulse_rows`), a small call runs ``body(0, rows, *args)``
-    instead: the same code and the same bits, and a run whose engine calls are all small never
-    compiles the parallel kernel (a cold first run saves its compile time).
+    With ``body`` (the serial compilation of the same source over rows ``r0 <= r < r1``, e.g.
+    :func:`~remnant.preisach.kernels._pulse_rows`), the kernel is called as ``kernel(0, rows,
+    *args)`` and a small call runs ``body(0, rows, *args)`` instead: the same code and the same
+    bits, and a run whose engine calls are all small never compiles the parallel kernel (a cold
+    first run saves its compile time).
     """
+    if body is not None:
+        (kernel if work >= _SERIAL_WORK else body)(0, rows, *args)
+        return
     if work >= _SERIAL_WORK:
         kernel(*args)
-        return
-    if body is not None:
-        body(0, rows, *args)
         return
     threads = set_threads(None)
     if threads == 1:

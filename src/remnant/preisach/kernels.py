@@ -205,13 +205,13 @@ def _clip(x, u_min, u_max):
     return x
 
 
-@kernel
-def _apply_rows(r0, r1, U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops, Y):
+def _apply_py(r0, r1, U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops, Y):
     """Stream the samples ``U[i, :]`` through actuator ``i`` for ``r0 <= i < r1``; write ``Y[i, :]``.
 
-    The serial body of :func:`_apply` (which runs it over chunks of rows on threads); called
-    directly for small calls, so a run whose engine calls are all small never compiles a
-    parallel kernel.
+    Compiled twice from this one source: :func:`_apply` (parallel, rows on threads) and
+    :func:`_apply_rows` (serial: numba reads ``prange`` as ``range``), which small calls use,
+    so a run whose engine calls are all small never compiles the parallel kernel. The same
+    code, so the same bits.
 
     One pass per row. Along a monotone segment that wipes nothing out, the
     segment start ``S[K]`` (its cell), the cached sum and the wipe-out
@@ -228,7 +228,7 @@ def _apply_rows(r0, r1, U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, 
     outputs are bit for bit those of :func:`_move`.
     """
     steps = U.shape[1]
-    for i in range(r0, r1):
+    for i in prange(r0, r1):
         K = depth[i]
         up = last[i]
         g = gain[i]
@@ -268,23 +268,8 @@ def _apply_rows(r0, r1, U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, 
         last[i] = up
 
 
-_TASKS = 256  # at most this many tasks (chunks of rows) in the thin parallel shells below
-
-
-@parallel_kernel
-def _apply(U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops, Y):
-    """:func:`_apply_rows` over every row, in at most :data:`_TASKS` chunks of rows on threads.
-
-    A thin shell: numba's parallel transform sees one loop and one call, so it compiles in a
-    fraction of the time a ``prange`` over the whole body took; the body is the same code, so
-    the results are bit for bit those of one serial call.
-    """
-    rows = U.shape[0]
-    chunk = max(1, (rows + _TASKS - 1) // _TASKS)
-    for c in prange((rows + chunk - 1) // chunk):
-        r0 = np.int64(c) * chunk
-        _apply_rows(r0, min(r0 + chunk, rows), U, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset,
-                    drops, Y)
+_apply = parallel_kernel(_apply_py)
+_apply_rows = kernel(_apply_py)
 
 
 @kernel
@@ -338,11 +323,11 @@ def _pulse_general(S, P, i, K, up, w, zero, pz, fz, T, u_min, inv_du, n, drops):
 _AHEAD = 8  # rows of prefetch distance in :func:`_pulse`
 
 
-@kernel
-def _pulse_rows(r0, r1, idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops, out):
+def _pulse_py(r0, r1, idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops, out):
     """Triangular pulses ``0 -> W[r, k] -> 0`` on actuator ``idx[r]`` for ``r0 <= r < r1``, k in order.
 
-    The serial body of :func:`_pulse` (called directly for small calls, as :func:`_apply_rows`).
+    Compiled twice, as :func:`_pulse` (parallel) and :func:`_pulse_rows` (serial, for small
+    calls), like :func:`_apply_py`.
 
     Only the turning points are processed (the operator is rate independent,
     and a monotone move is handled exactly in one step). ``out[r, k]`` is the
@@ -375,7 +360,7 @@ def _pulse_rows(r0, r1, idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, g
     zero = _clip(0.0, u_min, u_max)
     pz, fz = _cell(zero, u_min, inv_du, n)
     inside = (u_min < 0.0) & (0.0 < u_max)
-    for r in range(r0, r1):
+    for r in prange(r0, r1):
         ra = r + _AHEAD
         if ra < rows:  # ask for the stack top and partial sums of an actuator further on
             ia = idx[ra]
@@ -430,34 +415,20 @@ def _pulse_rows(r0, r1, idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, g
         last[i] = zero
 
 
-@parallel_kernel
-def _pulse(idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops, out):
-    """:func:`_pulse_rows` over every row, in at most :data:`_TASKS` chunks of rows on threads (a thin shell)."""
-    rows = W.shape[0]
-    chunk = max(1, (rows + _TASKS - 1) // _TASKS)
-    for c in prange((rows + chunk - 1) // chunk):
-        r0 = np.int64(c) * chunk
-        _pulse_rows(r0, min(r0 + chunk, rows), idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain,
-                    offset, drops, out)
+_pulse = parallel_kernel(_pulse_py)
+_pulse_rows = kernel(_pulse_py)
 
 
-@kernel
-def _output_rows(r0, r1, T, u_min, inv_du, n, S, P, depth, last, gain, offset, out):
-    """The output of actuators ``r0 <= i < r1`` at their current input (the body of :func:`_output`)."""
-    for i in range(r0, r1):
+def _output_py(r0, r1, T, u_min, inv_du, n, S, P, depth, last, gain, offset, out):
+    """The output of actuators ``r0 <= i < r1`` at their current input (:func:`_output`, :func:`_output_rows`)."""
+    for i in prange(r0, r1):
         K = depth[i]
         y = P[i, K] + 2.0 * _everett(T, u_min, inv_du, n, last[i], S[i, K])
         out[i] = gain[i] * y + offset[i]
 
 
-@parallel_kernel
-def _output(T, u_min, inv_du, n, S, P, depth, last, gain, offset, out):
-    """The output of every actuator at its current input (:func:`_output_rows` in chunks on threads)."""
-    rows = depth.shape[0]
-    chunk = max(1, (rows + _TASKS - 1) // _TASKS)
-    for c in prange((rows + chunk - 1) // chunk):
-        r0 = np.int64(c) * chunk
-        _output_rows(r0, min(r0 + chunk, rows), T, u_min, inv_du, n, S, P, depth, last, gain, offset, out)
+_output = parallel_kernel(_output_py)
+_output_rows = kernel(_output_py)
 
 
 @parallel_kernel

@@ -40,9 +40,19 @@ def _amplitudes(rng, m, shape):
 RANGES = [(-1.0, 1.0), (-3.0, 0.5), (0.0, 2.0), (-2.0, 0.0), (0.5, 2.0)]
 
 
+@pytest.fixture(params=["serial", "parallel"])
+def path(request, monkeypatch):
+    """Every call through the serial compilation of a kernel (``_pulse_rows``...), or every one through the
+    parallel one: both come from one source and must give the same bits."""
+    import remnant.preisach.bank as bank
+
+    monkeypatch.setattr(bank, "_SERIAL_WORK", 1 << 62 if request.param == "serial" else 0)
+    return request.param
+
+
 @pytest.mark.parametrize("lo, hi", RANGES)
 @pytest.mark.parametrize("capacity", [4, 7, 32])
-def test_pulses_bit_identical_to_b60b5c0(lo, hi, capacity):
+def test_pulses_bit_identical_to_b60b5c0(lo, hi, capacity, path):
     rng = np.random.default_rng(int(1000 * (hi - lo)) + capacity)
     m = _material(rng, lo, hi, 9)
     count = 300
@@ -64,7 +74,7 @@ def test_pulses_bit_identical_to_b60b5c0(lo, hi, capacity):
 
 @pytest.mark.parametrize("lo, hi", RANGES[:3])
 @pytest.mark.parametrize("capacity", [4, 32])
-def test_apply_bit_identical_to_b60b5c0(lo, hi, capacity):
+def test_apply_bit_identical_to_b60b5c0(lo, hi, capacity, path):
     rng = np.random.default_rng(int(100 * (hi - lo)) + capacity)
     m = _material(rng, lo, hi, 9)
     count, steps = 64, 257

@@ -13,6 +13,16 @@ file. This module is both the library used by ``tests/golden/test_golden.py`` an
     python tests/golden/stores.py regen [--src SRC] [CASE ...]
 
 Runs go in subprocesses with ``PYTHONPATH=SRC`` so that two source trees can be compared in one session.
+
+Two things are pinned or left out so that a digest is a function of the code, not of the machine:
+
+* OpenBLAS picks its kernels by CPU, and the planning solves round differently with each (hdm-5x5's
+  target remnants moved by 1e-10 nm between the Haswell, Sandybridge and Nehalem kernels on one
+  machine). The runs set ``OPENBLAS_CORETYPE`` (:data:`BLAS_CORE`), which any x86-64 CPU with AVX2
+  runs; elsewhere the golden test skips (:func:`blas_pinnable`).
+* A stack slot above an actuator's depth holds whatever an earlier push or pop left there; no
+  kernel reads it before writing it, so it is not state. ``stack`` and ``psum`` are digested with
+  those slots zeroed (:func:`_live`).
 """
 
 from __future__ import annotations
@@ -25,6 +35,8 @@ import subprocess
 import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+#: OpenBLAS's kernel family for the golden runs (see the module docstring)
+BLAS_CORE = "Haswell"
 REPO = os.path.dirname(os.path.dirname(HERE))
 DIGESTS = os.path.join(HERE, "digests.json")
 SEG = os.path.join(REPO, "tests", "unit", "scale", "seg-2x2.toml")
@@ -86,15 +98,41 @@ def _clean(x):
     return x
 
 
+def blas_pinnable() -> bool:
+    """Whether this machine runs OpenBLAS's :data:`BLAS_CORE` kernels (an x86-64 CPU with AVX2 and FMA)."""
+    import platform
+
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return False
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = set(next((line for line in f if line.startswith("flags")), "").split())
+    except OSError:
+        return False
+    return {"avx2", "fma"} <= flags
+
+
+def _live(group, name: str, a):
+    """``a`` with the slots above each actuator's depth zeroed, for ``stack`` and ``psum`` beside a ``depth``."""
+    import numpy as np
+
+    if name not in ("stack", "psum") or "depth" not in group or a.ndim != 2:
+        return a
+    depth = np.asarray(group["depth"][...])
+    a = a.copy()
+    a[np.arange(a.shape[1])[None, :] > depth[:, None]] = 0
+    return a
+
+
 def _walk(group, prefix=""):
     import zarr
 
     for name, node in sorted(group.members()):
         path = prefix + name
         if isinstance(node, zarr.Array):
-            yield path, node
+            yield path, node, group
         else:
-            yield path + "/", node
+            yield path + "/", node, group
             yield from _walk(node, path + "/")
 
 
@@ -105,10 +143,10 @@ def contents(store: str) -> dict[str, tuple]:
 
     root = zarr.open_group(store, mode="r")
     out = {"/": ("group", _clean(root.attrs.asdict()))}
-    for path, node in _walk(root):
+    for path, node, parent in _walk(root):
         attrs = _clean(node.attrs.asdict())
         if isinstance(node, zarr.Array):
-            a = np.asarray(node[...])
+            a = _live(parent, path.rsplit("/", 1)[-1], np.asarray(node[...]))
             digest = hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
             out[path] = (str(a.dtype), list(a.shape), digest, attrs)
         else:
@@ -133,7 +171,7 @@ def differences(a: dict, b: dict) -> list[str]:
 def run_case(name: str, out: str, src: str, numba_cache: str | None = None, timeout: float = 3600) -> str:
     """Write the store of case ``name`` to ``out`` with the package at ``src``; returns ``out``."""
     kind, args, _, _ = CASES[name]
-    env = dict(os.environ, PYTHONPATH=os.path.abspath(src), MPLBACKEND="Agg")
+    env = dict(os.environ, PYTHONPATH=os.path.abspath(src), MPLBACKEND="Agg", OPENBLAS_CORETYPE=BLAS_CORE)
     if numba_cache:
         env["NUMBA_CACHE_DIR"] = numba_cache
     if kind == "cli":

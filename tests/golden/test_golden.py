@@ -27,6 +27,8 @@ def _marks(name):
     return marks
 
 
+@pytest.mark.skipif(not stores.blas_pinnable(), reason="the digests need OpenBLAS's Haswell kernels "
+                    "(an x86-64 CPU with AVX2): other kernels round the planning solves differently")
 @pytest.mark.parametrize("name", [pytest.param(n, marks=_marks(n)) for n in sorted(GOLDEN)])
 def test_store_equals_golden(name, tmp_path):
     path = stores.run_case(name, str(tmp_path / f"{name}.zarr"), os.path.join(stores.REPO, "src"))
@@ -56,3 +58,23 @@ def test_segmented_store_state_equals_threaded():
     state = [k for k in thr if k.startswith(("engine_state/", "controller_state/")) and not k.endswith("/")]
     assert len(state) == 14
     assert {k: seg[k] for k in state} == {k: thr[k] for k in state}
+
+
+def test_digest_sees_live_stack_slots_only(tmp_path):
+    """A stack slot above an actuator's depth is left out of the digest; one at or below it is not."""
+    import numpy as np
+    import zarr
+
+    path = stores.run_case("paper-single", str(tmp_path / "p.zarr"), os.path.join(stores.REPO, "src"))
+    before = stores.digest(path)
+    depth = np.asarray(zarr.open_array(os.path.join(path, "engine_state", "depth"), mode="r")[...])
+    a = zarr.open_array(os.path.join(path, "engine_state", "stack"), mode="r+")
+    v = np.asarray(a[...])
+    assert depth[0] + 1 < v.shape[1]
+    v[0, depth[0] + 1] += 123.0  # dead: no kernel reads it before writing it
+    a[...] = v
+    assert stores.digest(path) == before
+    v[0, depth[0]] += 1e-9  # the stack top
+    a[...] = v
+    assert stores.differences(before, stores.digest(path)) == [
+        f"differs: engine_state/stack: {before['engine_state/stack']} != {stores.digest(path)['engine_state/stack']}"]

@@ -70,7 +70,7 @@ import numpy as np
 
 from .._jit import inline_kernel, kernel, noalloc_kernel, parallel_kernel, prange
 from ..declare import array_field, array_fields, pack_type
-from ..preisach.kernels import _clip, _everett, _move, _move_called
+from ..preisach.kernels import _cell, _clip, _pulse_step
 from .laws import RESET_LEVEL, _approach, _dead_zone, _next_amplitude, _weak
 
 ACTIVE, CONVERGED, EXHAUSTED, EXCLUDED = 0, 1, 2, 3
@@ -120,9 +120,13 @@ _OUTLIER_KEY = 1 << 41
 _DROPOUT_KEY = 1 << 45
 
 
-@inline_kernel
+@noalloc_kernel
 def _reading(g, slot, seed, c, k, sensor):
-    """Reading ``k`` of channel ``c``: the remnant plus noise, sometimes plus an outlier."""
+    """Reading ``k`` of channel ``c``: the remnant plus noise, sometimes plus an outlier.
+
+    Called, with ``k`` an int64 (a literal would compile one copy per reading): :func:`_sense`
+    inlined three copies of its hashes.
+    """
     x = g
     if sensor[0] > 0.0:
         x += sensor[0] * _normal(seed, slot, c + k * 2 * _OUTLIER_KEY)
@@ -145,11 +149,11 @@ def _sense(g, slot, seed, c, sensor, dropout):
     """
     if dropout > 0.0 and _uniform(seed, slot, c + _DROPOUT_KEY) < dropout:
         return np.nan, False
-    r0 = _reading(g, slot, seed, c, 0, sensor)
+    r0 = _reading(g, slot, seed, c, np.int64(0), sensor)
     if sensor[4] < 3.0:
         return r0, True
-    r1 = _reading(g, slot, seed, c, 1, sensor)
-    r2 = _reading(g, slot, seed, c, 2, sensor)
+    r1 = _reading(g, slot, seed, c, np.int64(1), sensor)
+    r2 = _reading(g, slot, seed, c, np.int64(2), sensor)
     return max(min(r0, r1), min(max(r0, r1), r2)), True
 
 
@@ -164,23 +168,22 @@ def _sense_many(seed, slot, g, sensor, out):
         out[c] = _sense(g[c], slot, seed, c, sensor, 0.0)[0]
 
 
-@inline_kernel
+@noalloc_kernel
 def _pulse_one(i, w, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops):
-    """Pulse 0 -> w -> 0 on actuator ``i`` (its input at zero); return its remnant.
+    """Pulse 0 -> w -> 0 on actuator ``i``; return its remnant (after gain and offset).
 
-    The two moves of the pulse are the engine's ``_move`` inlined (called, they cost giant-1024's slot
-    loop a quarter more time); the rare move back to zero of an actuator left elsewhere is called.
+    The engine's own pulse step (:func:`~remnant.preisach.kernels._pulse_step`, the body of
+    ``ActuatorBank.pulse``), compiled once here and called by the slot loop: an actuator not at
+    rest moves to zero first.
     """
     zero = _clip(0.0, u_min, u_max)
-    K = depth[i]
-    if last[i] != zero:
-        K = _move_called(S, P, i, K, last[i], zero, T, u_min, inv_du, n, drops)
-    wc = _clip(w, u_min, u_max)
-    K = _move(S, P, i, K, zero, wc, T, u_min, inv_du, n, drops)
-    K = _move(S, P, i, K, wc, zero, T, u_min, inv_du, n, drops)
+    pz, fz = _cell(zero, u_min, inv_du, n)
+    inside = (u_min < 0.0) & (0.0 < u_max)
+    K, y = _pulse_step(S, P, i, depth[i], last[i], w, zero, pz, fz, inside, S.shape[1], T, u_min, u_max, inv_du,
+                       n, drops)
     depth[i] = K
     last[i] = zero
-    return gain[i] * (P[i, K] + 2.0 * _everett(T, u_min, inv_du, n, zero, S[i, K])) + offset[i]
+    return gain[i] * y + offset[i]
 
 
 # offsets of the wavefront sensor's random streams of one pixel (apart from every channel's streams)

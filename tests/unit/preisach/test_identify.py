@@ -396,9 +396,10 @@ def test_round6_chooses_among_density_and_everett_priors():
     assert fixed.prior == "ecurv" and fixed.rms_pct < 5.0
 
 
-def test_everett_prior_path_solves_its_normal_equations_at_small_lam():
-    """The dense (Everett) priors go through an SVD in standard form: accurate where the eigendecomposition of
-    A P^-1 A^T was not (relative residual 0.79 at lam 1e-10 for this case; README, round 6)."""
+def test_prior_path_solves_its_normal_equations_at_small_lam():
+    """Every prior goes through an SVD in standard form: accurate where the eigendecomposition of
+    A P^-1 A^T was not (relative residual 0.79 at lam 1e-10 for ``ecurv`` in this case; README, round 6;
+    the density priors were on that path until their answers were found to depend on the BLAS kernels)."""
     from remnant.preisach.identify import penalty
     from remnant.preisach.identify.solvers import penalty_path
     from remnant.preisach.identify.synthetic import triangle
@@ -409,8 +410,8 @@ def test_everett_prior_path_solves_its_normal_equations_at_small_lam():
     Xc, y = X - X.mean(axis=0), np.sin(3.0 * u) + 0.1 * u**2
     yc, rw = y - y.mean(), np.full(u.size, 1.0 / u.size)
     A, b = Xc * np.sqrt(rw)[:, None], (y - y.mean()) * np.sqrt(rw)
-    for prior in ("ecurv", "egrad"):
+    for prior in ("ecurv", "egrad", "curv", "grad", "ridge"):
         P = penalty(n, 2.0 / n, prior)
         for lam, w in zip((1e-10, 1e-6, 1e-2), penalty_path(Xc, yc, rw, P, (1e-10, 1e-6, 1e-2)), strict=True):
-            r = A.T @ (A @ w) + lam * (P @ w) - A.T @ b
+            r = A.T @ (A @ w) + lam * (P @ w) - A.T @ b  # (P sparse for the density priors)
             assert np.linalg.norm(r) <= 1e-8 * np.linalg.norm(A.T @ b), (prior, lam)

@@ -211,17 +211,16 @@ def _everett_penalty(n: int, du: float, prior: str, ridge: float) -> np.ndarray:
 def penalty_path(Xc, yc, rw, P, lams):
     """Weights minimising ``sum rw (yc - Xc w)^2 + lam w P w`` for every ``lam`` in ``lams``, one factorisation.
 
-    ``w = P^-1 A^T (A P^-1 A^T + lam I)^-1 b`` with ``A = sqrt(rw) Xc``; one
-    eigendecomposition of the (rows x rows) ``A P^-1 A^T`` gives every ``lam``
-    (sparse ``P``: the density priors of rounds 2-5, kept as they were so
-    those rounds reproduce). That eigendecomposition loses the small
-    eigenvalues when ``P`` is nearly singular (a relative residual of the
-    normal equations of 0.2 at ``lam = 1e-10`` with the ``ecurv`` prior on the
-    shared loops), so for a dense ``P`` (the Everett priors, round 6) the
-    problem is taken to standard form, ``P = R^T R``, ``v = R w``, and solved
-    by one SVD of ``A R^-1`` (relative residual about 1e-12 at every ``lam``).
+    The problem is taken to standard form, ``P = R^T R``, ``v = R w``, and solved by one SVD of
+    ``A R^-1`` with ``A = sqrt(rw) Xc``, which gives every ``lam`` (relative residual of the normal
+    equations about 1e-12 at every ``lam``). A sparse ``P`` (the density priors) is made dense first.
+    Rounds 2-5 were scored with another path, ``w = P^-1 A^T (A P^-1 A^T + lam I)^-1 b`` by one
+    eigendecomposition of ``A P^-1 A^T``: it loses the small eigenvalues when ``P`` is nearly singular
+    (a relative residual of 207 at ``lam = 1e-10`` with the ``curv`` prior on the shared loops), so
+    its answers depended on the BLAS kernels of the machine (the default's held-out error on the
+    shared 1400 V loop was 1.37 % with one OpenBLAS kernel family and 4.73 % with another).
     """
-    import scipy.sparse.linalg as spl
+    import scipy.linalg as sla
 
     lams = [float(v) for v in lams]
     for lam in lams:
@@ -229,20 +228,11 @@ def penalty_path(Xc, yc, rw, P, lams):
             raise InputError(f"the prior's weight must be > 0, got {lam:g}")
     sq = np.sqrt(rw)
     A = Xc * sq[:, None]
-    if isinstance(P, np.ndarray):  # the dense Everett priors: standard form and an SVD (see the doc)
-        import scipy.linalg as sla
-
-        R = sla.cholesky(P)  # P = R^T R
-        U, sv, Vt = np.linalg.svd(sla.solve_triangular(R, A.T, trans="T").T, full_matrices=False)
-        c = U.T @ (yc * sq)
-        return [sla.solve_triangular(R, Vt.T @ (sv * c / (sv**2 + lam))) for lam in lams]
-    Z = spl.splu(P).solve(np.ascontiguousarray(A.T))
-    K = A @ Z
-    s, V = np.linalg.eigh(0.5 * (K + K.T))
-    s = np.clip(s, 0.0, None)
-    c = V.T @ (yc * sq)
-    ZV = Z @ V
-    return [ZV @ (c / (s + lam)) for lam in lams]
+    P = P if isinstance(P, np.ndarray) else P.toarray()
+    R = sla.cholesky(P)  # P = R^T R
+    U, sv, Vt = np.linalg.svd(sla.solve_triangular(R, A.T, trans="T").T, full_matrices=False)
+    c = U.T @ (yc * sq)
+    return [sla.solve_triangular(R, Vt.T @ (sv * c / (sv**2 + lam))) for lam in lams]
 
 
 # ---------------------------------------------------------------------------

@@ -60,8 +60,10 @@ def test_sigkill_at_random_moments_then_resume_equals_uninterrupted(work):
         status = root_attrs(store)["status"]
         assert status in ("running", "failed"), (status, where)
         ck = pointer(store)
-        assert ck is not None and ck["group"] in ("checkpoint_a", "checkpoint_b"), where
-        if k == 2:
+        # no pointer: killed inside finish, after its checkpoints were dropped and before the status was
+        # set (every final array is written; the resume below must only finalize it: "the run had ended")
+        assert ck is None or ck["group"] in ("checkpoint_a", "checkpoint_b"), where
+        if k == 2 and ck is not None:
             # kill the resume too, once it has re-opened the store, then resume again
             p = driver(folder, "resume", store, DELAY)
             reopened = wait_for(lambda store=store: root_attrs(store).get("resumes"), p, step=0.005)
@@ -75,6 +77,7 @@ def test_sigkill_at_random_moments_then_resume_equals_uninterrupted(work):
         assert r.returncode == 0, (r.stdout, r.stderr, where)
         # (a resume killed inside finish, after its checkpoints went, is only finalized by the next)
         assert ("resumed" in r.stdout and "converged" in r.stdout) or "the run had ended" in r.stdout, where
+        assert ck is not None or "the run had ended" in r.stdout, (r.stdout, where)
         assert root_attrs(store)["status"] == "complete"
         assert len(root_attrs(store)["resumes"]) >= 1
         assert assert_same_store(ref, store) > 40, where

@@ -169,21 +169,25 @@ def _sense_many(seed, slot, g, sensor, out):
 
 
 @noalloc_kernel
-def _pulse_one(i, w, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops):
-    """Pulse 0 -> w -> 0 on actuator ``i``; return its remnant (after gain and offset).
+def _pulse_touched(stack, c0, nt, inp, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops):
+    """Pulse ``0 -> inp[c] -> 0`` on each channel ``c`` of ``stack[c0 : c0 + nt]``; leave its remnant in ``inp[c]``.
 
     The engine's own pulse step (:func:`~remnant.preisach.kernels._pulse_step`, the body of
-    ``ActuatorBank.pulse``), compiled once here and called by the slot loop: an actuator not at
-    rest moves to zero first.
+    ``ActuatorBank.pulse``; an actuator not at rest moves to zero first), compiled once here, and
+    called once per slot and segment: called once per pulse, giant-1024's slot loop took 1.1-1.2x
+    the time (every call passes the fields of eight arrays). The channels must be distinct.
     """
     zero = _clip(0.0, u_min, u_max)
     pz, fz = _cell(zero, u_min, inv_du, n)
     inside = (u_min < 0.0) & (0.0 < u_max)
-    K, y = _pulse_step(S, P, i, depth[i], last[i], w, zero, pz, fz, inside, S.shape[1], T, u_min, u_max, inv_du,
-                       n, drops)
-    depth[i] = K
-    last[i] = zero
-    return gain[i] * y + offset[i]
+    cap = S.shape[1]
+    for k in range(nt):
+        c = stack[c0 + k]
+        K, y = _pulse_step(S, P, c, depth[c], last[c], inp[c], zero, pz, fz, inside, cap, T, u_min, u_max, inv_du,
+                           n, drops)
+        depth[c] = K
+        last[c] = zero
+        inp[c] = gain[c] * y + offset[c]
 
 
 # offsets of the wavefront sensor's random streams of one pixel (apart from every channel's streams)
@@ -570,22 +574,24 @@ def _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, ba
             # summed again from its row (not incremented, so the surface stays the same function of the
             # remnants as after a resume)
             nt0 = nt
-            npx = 0
             for k in range(nt0):
                 c = stack[c0 + k]
                 amp = inp[c]
                 if trace_of[c] >= 0:
                     rec_trace[s, trace_of[c]] = amp
-                g = _pulse_one(c, amp, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops)
-                inp[c] = g
                 if touched[c] >= 2:
                     pulses[c] += 1
                 else:  # reached only through crosstalk: C a^2 on its electrode, booked to its driver
                     drv_xt_energy[driver_of[c]] += cap_f * amp * amp
-                if wf is not None and g != wf.g_now[c]:
-                    nt, npx = _move_surface(c, g, wf, g_idx, slot, touched, stack, c0, nt, npx)
-            if wf is not None and npx > 0:
-                _sum_moved(wf, g_idx, npx)
+            _pulse_touched(stack, c0, nt0, inp, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops)
+            if wf is not None:
+                npx = 0
+                for k in range(nt0):
+                    c = stack[c0 + k]
+                    if inp[c] != wf.g_now[c]:
+                        nt, npx = _move_surface(c, inp[c], wf, g_idx, slot, touched, stack, c0, nt, npx)
+                if npx > 0:
+                    _sum_moved(wf, g_idx, npx)
             # 3. the sensor reads them: each one's remnant, or the wavefront sensor's estimate
             for k in range(nt):
                 c = stack[c0 + k]

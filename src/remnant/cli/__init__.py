@@ -441,12 +441,14 @@ def _run_dask(spec, target, seed, clamp, address, segments_per_task, out_path, o
 
 
 #: CPU seconds a cold default ``remnant run`` (dm-32x32, fresh ``NUMBA_CACHE_DIR``) spent compiling each
-#: group of kernels, timed with numba's compile events on the 2-core host, 2026-12-18 (17.5 CPU s in all,
-#: 14.5 of them compiling): the slot loop with its law and sensor (``_run_segment``, with ``_sense_many``),
-#: the engine's serial pulse body with its output (``_pulse_py``), its sampled kernel (``_apply_py``, the
-#: serial body and the parallel one the traces use). About the wall time on a quiet host, more on a busy
-#: one. The cold-cache line adds up the cold groups (named by their Python function).
-COLD_COMPILE_S = {"_run_segment": 11.0, "_pulse_py": 2.6, "_apply_py": 0.9}
+#: group of kernels, timed with numba's compile events on the 2-core host, 2026-12-22 (14.0 CPU s of
+#: compiling in all): the slot loop with its pulse, law and sensor (``_run_segment``: with
+#: ``_pulse_touched``, ``_approach``, ``_reading``, ``_sense_many``), the engine's serial pulse body with
+#: its output and general moves (``_pulse_py``: ``_move``, ``_pulse_general``, ``_push_cell``), its
+#: sampled kernel (``_apply_py``, the serial body and the parallel one the traces use). About the wall
+#: time on a quiet host, more on a busy one. The cold-cache line adds up the cold groups (named by their
+#: Python function).
+COLD_COMPILE_S = {"_run_segment": 9.0, "_pulse_py": 4.0, "_apply_py": 1.1}
 
 
 def _cold_cache_note() -> None:

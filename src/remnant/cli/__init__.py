@@ -441,14 +441,13 @@ def _run_dask(spec, target, seed, clamp, address, segments_per_task, out_path, o
 
 
 #: CPU seconds a cold default ``remnant run`` (dm-32x32, fresh ``NUMBA_CACHE_DIR``) spent compiling each
-#: group of kernels, timed with numba's compile events on the 2-core host, 2026-12-22 (14.0 CPU s of
-#: compiling in all): the slot loop with its pulse, law and sensor (``_run_segment``: with
-#: ``_pulse_touched``, ``_approach``, ``_reading``, ``_sense_many``), the engine's serial pulse body with
-#: its output and general moves (``_pulse_py``: ``_move``, ``_pulse_general``, ``_push_cell``), its
-#: sampled kernel (``_apply_py``, the serial body and the parallel one the traces use). About the wall
-#: time on a quiet host, more on a busy one. The cold-cache line adds up the cold groups (named by their
-#: Python function).
-COLD_COMPILE_S = {"_run_segment": 9.0, "_pulse_py": 4.0, "_apply_py": 1.1}
+#: group of kernels, timed with numba's compile events on the 2-core host, 2026-12-22 (12.9 CPU s of
+#: compiling in all): the slot loop with its law and sensor (``_run_segment``: with ``_approach``,
+#: ``_reading``, ``_sense_many``), the engine's serial pulse body with its output and general moves
+#: (``_pulse_py``: ``_move_py``, ``_pulse_general``, ``_push_cell``, ``_output_py``), its sampled kernel
+#: (``_apply_py``, the serial body and the parallel one the traces use). About the wall time on a quiet
+#: host, more on a busy one. The cold-cache line adds up the cold groups (named by their Python function).
+COLD_COMPILE_S = {"_run_segment": 6.5, "_pulse_py": 4.9, "_apply_py": 1.1}
 
 
 def _cold_cache_note() -> None:

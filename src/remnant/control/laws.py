@@ -47,7 +47,7 @@ import numpy as np
 from .._jit import inline_kernel, noalloc_kernel, parallel_kernel, prange
 from ..errors import InputError
 from ..preisach import ActuatorBank
-from ..preisach.kernels import _cell, _clip, _pulse_step
+from ..preisach.kernels import _clip, _everett, _move_inline
 
 RULES = {"fixed": 0, "secant": 1}
 REVERSALS = {"paper": 0, "edge": 1, "reset": 2, "rise": 3}
@@ -323,13 +323,13 @@ def _control(idx, w0, gamma_d, rule, lam, sign, slope_max, lo, hi, tol, max_puls
     ``pulses_out[r]``; a channel stops as soon as ``|e_k| <= tol``.
     """
     zero = _clip(0.0, u_min, u_max)
-    pz, fz = _cell(zero, u_min, inv_du, n)
-    inside = (u_min < 0.0) & (0.0 < u_max)
-    cap = S.shape[1]
     for r in prange(idx.shape[0]):
         i = idx[r]
         K = depth[i]
         up = last[i]
+        if up != zero:
+            K = _move_inline(S, P, i, K, up, zero, T, u_min, inv_du, n, drops)
+            up = zero
         w = w0[r]
         w_prev = np.nan
         g_prev = np.nan
@@ -338,10 +338,10 @@ def _control(idx, w0, gamma_d, rule, lam, sign, slope_max, lo, hi, tol, max_puls
         w_over = lo
         used = 0
         for k in range(max_pulses):
-            # the engine's pulse step (``ActuatorBank.pulse``); an actuator not at rest moves to zero first
-            K, y = _pulse_step(S, P, i, K, up, w, zero, pz, fz, inside, cap, T, u_min, u_max, inv_du, n, drops)
-            up = zero
-            g = gain[i] * y + offset[i]
+            wc = _clip(w, u_min, u_max)
+            K = _move_inline(S, P, i, K, zero, wc, T, u_min, inv_du, n, drops)
+            K = _move_inline(S, P, i, K, wc, zero, T, u_min, inv_du, n, drops)
+            g = gain[i] * (P[i, K] + 2.0 * _everett(T, u_min, inv_du, n, zero, S[i, K])) + offset[i]
             w_out[r, k] = w
             g_out[r, k] = g
             used = k + 1

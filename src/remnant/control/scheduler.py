@@ -70,7 +70,7 @@ import numpy as np
 
 from .._jit import inline_kernel, kernel, noalloc_kernel, parallel_kernel, prange
 from ..declare import array_field, array_fields, pack_type
-from ..preisach.kernels import _cell, _clip, _pulse_step
+from ..preisach.kernels import _pulse_rows
 from .laws import RESET_LEVEL, _approach, _dead_zone, _next_amplitude, _weak
 
 ACTIVE, CONVERGED, EXHAUSTED, EXCLUDED = 0, 1, 2, 3
@@ -166,28 +166,6 @@ def _sense_many(seed, slot, g, sensor, out):
     """
     for c in range(out.shape[0]):
         out[c] = _sense(g[c], slot, seed, c, sensor, 0.0)[0]
-
-
-@noalloc_kernel
-def _pulse_touched(stack, c0, nt, inp, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops):
-    """Pulse ``0 -> inp[c] -> 0`` on each channel ``c`` of ``stack[c0 : c0 + nt]``; leave its remnant in ``inp[c]``.
-
-    The engine's own pulse step (:func:`~remnant.preisach.kernels._pulse_step`, the body of
-    ``ActuatorBank.pulse``; an actuator not at rest moves to zero first), compiled once here, and
-    called once per slot and segment: called once per pulse, giant-1024's slot loop took 1.1-1.2x
-    the time (every call passes the fields of eight arrays). The channels must be distinct.
-    """
-    zero = _clip(0.0, u_min, u_max)
-    pz, fz = _cell(zero, u_min, inv_du, n)
-    inside = (u_min < 0.0) & (0.0 < u_max)
-    cap = S.shape[1]
-    for k in range(nt):
-        c = stack[c0 + k]
-        K, y = _pulse_step(S, P, c, depth[c], last[c], inp[c], zero, pz, fz, inside, cap, T, u_min, u_max, inv_du,
-                           n, drops)
-        depth[c] = K
-        last[c] = zero
-        inp[c] = gain[c] * y + offset[c]
 
 
 # offsets of the wavefront sensor's random streams of one pixel (apart from every channel's streams)
@@ -349,9 +327,10 @@ Law = namedtuple("Law", "seed policy rule aware lam sign slope_max lo hi tol max
 #: segment, drivers of each segment, channels of each driver, the driver of each channel, and the
 #: crosstalk rows (CSR).
 Wiring = namedtuple("Wiring", "seg_ch_ptr seg_ch seg_drv_ptr drv_ch_ptr drv_ch driver_of xt_ptr xt_idx xt_val")
-#: Scratch of the slot loop, per channel: input sum, touched flag, stack of touched channels, and the
-#: trace column of each channel (-1: not traced).
-Work = namedtuple("Work", "inp touched stack trace_of")
+#: Scratch of the slot loop, per channel: input sum, touched flag, stack of touched channels, the
+#: trace column of each channel (-1: not traced), and on the rows of ``stack`` the amplitudes and
+#: remnants of the slot's engine pulses ((N, 1) each: the engine's ``W`` and ``out``).
+Work = namedtuple("Work", "inp touched stack trace_of amps rems")
 #: What ``_run_slots`` writes per slot: per (slot, driver) ``channel, w, measured, true, error``; per
 #: (slot, segment) ``sum_e2, conv, max_e``; per (slot, traced channel) ``trace``; per (slot, segment) the
 #: true errors' ``true_sum_e2, true_max_e`` (the wavefront sensor's runs; NaN with the remnant sensor).
@@ -450,7 +429,7 @@ def _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, ba
     rr_ptr, drv_active = ctrl.rr_ptr, ctrl.drv_active
     seg_sum_e2, seg_conv, seg_maxe, seg_arg = ctrl.sum_e2, ctrl.conv, ctrl.max_e, ctrl.arg_e
     drv_energy, drv_xt_energy, seg_reentries = ctrl.energy_pulses_j, ctrl.energy_crosstalk_j, ctrl.reentries
-    inp, touched, stack, trace_of = work.inp, work.touched, work.stack, work.trace_of
+    inp, touched, stack, trace_of, amps, rems = work.inp, work.touched, work.stack, work.trace_of, work.amps, work.rems
     T, u_min, u_max, inv_du, n = grid
     S, P, depth, last, drops = bank.stack, bank.psum, bank.depth, bank.last, bank.drops
     rec_ch, rec_w, rec_meas, rec_true, rec_err = rec.channel, rec.w, rec.measured, rec.true, rec.error
@@ -577,13 +556,19 @@ def _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, ba
             for k in range(nt0):
                 c = stack[c0 + k]
                 amp = inp[c]
+                amps[c0 + k, 0] = amp
                 if trace_of[c] >= 0:
                     rec_trace[s, trace_of[c]] = amp
                 if touched[c] >= 2:
                     pulses[c] += 1
                 else:  # reached only through crosstalk: C a^2 on its electrode, booked to its driver
                     drv_xt_energy[driver_of[c]] += cap_f * amp * amp
-            _pulse_touched(stack, c0, nt0, inp, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops)
+            # the engine's own serial pulse kernel (``ActuatorBank.pulse``) on rows c0 .. c0 + nt0 of the
+            # segment's slice: channels ``stack``, amplitudes ``amps``, remnants into ``rems``
+            _pulse_rows(c0, c0 + nt0, stack, amps, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset,
+                        drops, rems)
+            for k in range(nt0):
+                inp[stack[c0 + k]] = rems[c0 + k, 0]
             if wf is not None:
                 npx = 0
                 for k in range(nt0):

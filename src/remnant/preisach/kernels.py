@@ -137,21 +137,19 @@ def _push_cell(S, P, i, K, x, px, fx, T, u_min, inv_du, n, drops):
     return K
 
 
-@kernel
-def _move(S, P, i, K, last, u, T, u_min, inv_du, n, drops):
+def _move_py(S, P, i, K, last, u, T, u_min, inv_du, n, drops):
     """Advance actuator ``i`` from input ``last`` to ``u`` (one monotone move).
 
     Handles a reversal at ``last`` and every wipe-out that ``u`` causes.
-    Returns the new stack depth. Called, not inlined: the engine's hot paths
-    write it specialised (the events of :func:`_apply`, the pulse step
-    :func:`_pulse_step`), and only the rare moves of a pulse on an actuator
-    not at rest come here.
+    Returns the new stack depth. The engine's hot paths write it specialised
+    (the events of :func:`_apply`, the fast path of :func:`_pulse`); the rare
+    moves of a pulse on an actuator not at rest call :func:`_move`, and the
+    single-channel controller (``laws._control``) inlines :func:`_move_inline`.
     """
     if K & 1 == 1:  # ascending segment from the minimum S[K]
         if u < last:  # reversal: ``last`` is a new maximum
             if last > S[i, K]:
-                pl, fl = _cell(last, u_min, inv_du, n)
-                K = _push_cell(S, P, i, K, last, pl, fl, T, u_min, inv_du, n, drops)
+                K = _push(S, P, i, K, last, T, u_min, inv_du, n, drops)
             else:  # the ascent had zero length: still descending from S[K-1]
                 K -= 1
             while K >= 2 and u <= S[i, K - 1]:
@@ -162,8 +160,7 @@ def _move(S, P, i, K, last, u, T, u_min, inv_du, n, drops):
     else:  # descending segment from the maximum S[K]
         if u > last:  # reversal: ``last`` is a new minimum
             if last < S[i, K] or K == 0:
-                pl, fl = _cell(last, u_min, inv_du, n)
-                K = _push_cell(S, P, i, K, last, pl, fl, T, u_min, inv_du, n, drops)
+                K = _push(S, P, i, K, last, T, u_min, inv_du, n, drops)
             else:
                 K -= 1
             while K >= 3 and u >= S[i, K - 1]:
@@ -172,6 +169,12 @@ def _move(S, P, i, K, last, u, T, u_min, inv_du, n, drops):
             while K >= 2 and u <= S[i, K - 1]:
                 K -= 2
     return K
+
+
+# One source, two compilations: called (the rare moves of the pulse kernel, which need not cost it
+# compile time), and inlined for ``laws._control``, where a call per move costs throughput.
+_move = kernel(_move_py)
+_move_inline = inline_kernel(_move_py)
 
 
 @inline_kernel
@@ -320,49 +323,6 @@ def _pulse_general(S, P, i, K, up, w, zero, pz, fz, T, u_min, inv_du, n, drops):
 _AHEAD = 8  # rows of prefetch distance in :func:`_pulse`
 
 
-@inline_kernel
-def _pulse_step(S, P, i, K, up, w, zero, pz, fz, inside, cap, T, u_min, u_max, inv_du, n, drops):
-    """One pulse ``zero -> w -> zero`` on actuator ``i`` at depth ``K`` and input ``up``: ``(K, y)``.
-
-    ``y`` is the remnant before gain and offset, ``P[K] + 2 E(0, S[K])``. ``zero`` is 0 clipped to
-    the input range, ``(pz, fz)`` its cell, ``inside`` whether ``u_min < 0 < u_max`` and ``cap`` the
-    stack capacity. The fast path or :func:`_pulse_general` (see :func:`_pulse_py`): the body of
-    :func:`_pulse` and :func:`_pulse_rows`, and of the scheduler's single pulse, so every pulse of
-    the package takes the same steps.
-    """
-    w = _clamp(w, u_min, u_max)
-    t = S[i, K]
-    sg = 1.0 if w > 0.0 else -1.0
-    sw = sg * w
-    st = sg * t
-    same = st > 0.0
-    noop = same & (sw < st)  # a closed minor loop: nothing changes
-    Kb = K - 1 if same else K
-    while Kb >= 2 and sw >= sg * S[i, Kb - 1]:
-        Kb -= 2
-    sb = S[i, Kb if Kb >= 0 else 0]
-    fast = (inside & (up == zero) & (w != 0.0) & (t != 0.0) & (K + 2 < cap) & (Kb >= 0)
-            & (sg * sb < 0.0))
-    if fast:
-        top = t if noop else w
-        pw, fw = _cell(top, u_min, inv_du, n)
-        pb, fb = _cell(sb, u_min, inv_du, n)
-        pn = P[i, Kb] + 2.0 * _interp(T, pw, fw, pb, fb)
-        K = Kb + 1
-        pk = P[i, K]  # read unconditionally, so that the choice below is a select, not a branch
-        pk = pk if noop else pn
-        S[i, K] = top
-        P[i, K] = pk
-        y = pk + 2.0 * _interp(T, pz, fz, pw, fw)
-    else:
-        K = _pulse_general(S, P, i, K, up, w, zero, pz, fz, T, u_min, inv_du, n, drops)
-        if K < 0:  # never
-            K = 0
-        pb, fb = _cell(S[i, K], u_min, inv_du, n)
-        y = P[i, K] + 2.0 * _interp(T, pz, fz, pb, fb)
-    return K, y
-
-
 def _pulse_py(r0, r1, idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gain, offset, drops, out):
     """Triangular pulses ``0 -> W[r, k] -> 0`` on actuator ``idx[r]`` for ``r0 <= r < r1``, k in order.
 
@@ -419,7 +379,36 @@ def _pulse_py(r0, r1, idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gai
         g = gain[i]
         off = offset[i]
         for k in range(pulses):
-            K, y = _pulse_step(S, P, i, K, up, W[r, k], zero, pz, fz, inside, cap, T, u_min, u_max, inv_du, n, drops)
+            w = _clamp(W[r, k], u_min, u_max)
+            t = S[i, K]
+            sg = 1.0 if w > 0.0 else -1.0
+            sw = sg * w
+            st = sg * t
+            same = st > 0.0
+            noop = same & (sw < st)  # a closed minor loop: nothing changes
+            Kb = K - 1 if same else K
+            while Kb >= 2 and sw >= sg * S[i, Kb - 1]:
+                Kb -= 2
+            sb = S[i, Kb if Kb >= 0 else 0]
+            fast = (inside & (up == zero) & (w != 0.0) & (t != 0.0) & (K + 2 < cap) & (Kb >= 0)
+                    & (sg * sb < 0.0))
+            if fast:
+                top = t if noop else w
+                pw, fw = _cell(top, u_min, inv_du, n)
+                pb, fb = _cell(sb, u_min, inv_du, n)
+                pn = P[i, Kb] + 2.0 * _interp(T, pw, fw, pb, fb)
+                K = Kb + 1
+                pk = P[i, K]  # read unconditionally, so that the choice below is a select, not a branch
+                pk = pk if noop else pn
+                S[i, K] = top
+                P[i, K] = pk
+                y = pk + 2.0 * _interp(T, pz, fz, pw, fw)
+            else:
+                K = _pulse_general(S, P, i, K, up, w, zero, pz, fz, T, u_min, inv_du, n, drops)
+                if K < 0:  # never
+                    K = 0
+                pb, fb = _cell(S[i, K], u_min, inv_du, n)
+                y = P[i, K] + 2.0 * _interp(T, pz, fz, pb, fb)
             out[r, k] = g * y + off
             up = zero
         depth[i] = K

@@ -49,7 +49,8 @@ class Run:
         self.traced = default_traced(mirror) if traced is None else _traced(traced, N)
         trace_of = np.full(N, -1, dtype=np.int64)
         trace_of[self.traced] = np.arange(self.traced.size)
-        self._work = Work(np.zeros(N), np.zeros(N, dtype=np.int64), np.zeros(N, dtype=np.int64), trace_of)
+        self._work = Work(np.zeros(N), np.zeros(N, dtype=np.int64), np.zeros(N, dtype=np.int64), trace_of,
+                          np.zeros((N, 1)), np.zeros((N, 1)))
         self.trace_bank = bank.subset(self.traced)
         self.timing: dict = {}  # build_s, plan_s, loop_s: wall seconds of the stages, for the result
         # the wavefront sensor's pack (off for the remnant sensor); its caches follow the engine state,

@@ -80,6 +80,21 @@ def offsets_of(w, groups, Xm, ym, om, rw, nloops):
 # ---------------------------------------------------------------------------
 # Priors on the density
 # ---------------------------------------------------------------------------
+def _add_stencil(rows, k, cols, ok, st, scale):
+    """Append one stencil's rows of a difference operator, from row ``k``; return the next free row.
+
+    ``rows`` = the (row, column, value) lists of the COO triplets; ``cols[t]`` the column of the
+    stencil's point ``t`` at every base point, ``ok`` the base points whose points all exist, ``st``
+    the stencil ``((da, db, coefficient), ...)`` and ``scale`` its factor.
+    """
+    m = int(ok.sum())
+    for c, (_, _, coef) in zip(cols, st, strict=True):
+        rows[0].append(np.arange(k, k + m))
+        rows[1].append(c[ok])
+        rows[2].append(np.full(m, coef * scale))
+    return k + m
+
+
 def penalty(n: int, du: float, prior: str = "grad", ridge: float = SMOOTH_RIDGE):
     """Sparse quadratic form ``P`` with ``w @ P @ w`` the prior's continuum integral (tril weight vector ``w``).
 
@@ -150,12 +165,7 @@ def penalty(n: int, du: float, prior: str = "grad", ridge: float = SMOOTH_RIDGE)
                 inside &= a == b
             ok &= inside & (c >= 0)
             cols.append(c)
-        m = int(ok.sum())
-        for c, (_, _, coef) in zip(cols, st, strict=True):
-            r_i.append(np.arange(k, k + m))
-            c_i.append(c[ok])
-            vals.append(np.full(m, coef * scale))
-        k += m
+        k = _add_stencil((r_i, c_i, vals), k, cols, ok, st, scale)
     G = sp.csr_matrix((np.concatenate(vals), (np.concatenate(r_i), np.concatenate(c_i))), shape=(k, p))
     return ((G.T @ G) + sp.diags(ridge * ridge_w)).tocsc()
 
@@ -194,12 +204,7 @@ def _everett_penalty(n: int, du: float, prior: str, ridge: float) -> np.ndarray:
             c = np.where(inside, idx[np.clip(a, 0, n + 2), np.clip(b, 0, n + 2)], -1)
             ok &= inside & (c >= 0)
             cols.append(c)
-        m = int(ok.sum())
-        for c, (_, _, coef) in zip(cols, st, strict=True):
-            r_i.append(np.arange(k, k + m))
-            c_i.append(c[ok])
-            vals.append(np.full(m, coef * scale))
-        k += m
+        k = _add_stencil((r_i, c_i, vals), k, cols, ok, st, scale)
     G = sp.csr_matrix((np.concatenate(vals), (np.concatenate(r_i), np.concatenate(c_i))), shape=(k, pn.size))
     GC = G @ everett_operator(n)
     ii, jj = np.tril_indices(n)

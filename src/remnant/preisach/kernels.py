@@ -355,14 +355,15 @@ def _pulse_py(r0, r1, idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gai
     of actuators; the lines of the stack top ``_AHEAD`` rows on are
     prefetched, so that their misses overlap with the work on this one.
     """
-    rows, pulses = W.shape
+    pulses = W.shape[1]
     cap = S.shape[1]
     zero = _clip(0.0, u_min, u_max)
     pz, fz = _cell(zero, u_min, inv_du, n)
     inside = (u_min < 0.0) & (0.0 < u_max)
     for r in prange(r0, r1):
         ra = r + _AHEAD
-        if ra < rows:  # ask for the stack top and partial sums of an actuator further on
+        if ra < r1:  # ask for the stack top and partial sums of an actuator further on (of this call's rows:
+            # the slot loop calls it on one segment's slice of its touched list while other threads fill theirs)
             ia = idx[ra]
             if ia < 0:  # never (see below)
                 ia = 0

@@ -19,11 +19,20 @@ cache
     second). Set ``REMNANT_NUMBA_CACHE=0`` to switch it off; CI instead points
     ``NUMBA_CACHE_DIR`` at a fresh folder, since numba's cache can miss an
     edit to a jitted callee in another module.
+
+    numba's cache keys a compilation by the function's module, qualified name,
+    first line, bytecode and argument types, but not by the flags: one source
+    compiled twice (``_pulse`` parallel and ``_pulse_rows`` serial) would share
+    one cache entry, and whichever was compiled first would be served to the
+    other in every later process. So every flavour but :func:`kernel`
+    compiles a copy of the function whose qualified name carries the flavour
+    (``_pulse_py.parallel``), each with its own cache index.
 """
 
 from __future__ import annotations
 
 import os
+import types
 
 import numba
 
@@ -35,9 +44,26 @@ CACHE = os.environ.get("REMNANT_NUMBA_CACHE", "1") not in ("0", "false", "no", "
 prange = numba.prange
 
 
+def _flavoured(fn, flavour: str | None):
+    """``fn`` itself (``flavour`` None), or a copy whose qualified name ends in ``.flavour``.
+
+    The copy shares the code, globals, defaults and closure, so it compiles to the same machine code
+    as ``fn`` under the same flags; only numba's cache files are named apart. ``_remnant_name`` keeps
+    the source's own name for :func:`uncached`.
+    """
+    if flavour is None:
+        out = fn
+    else:
+        out = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__, fn.__defaults__, fn.__closure__)
+        out.__qualname__ = f"{fn.__qualname__}.{flavour}"
+        out.__doc__, out.__module__, out.__kwdefaults__ = fn.__doc__, fn.__module__, fn.__kwdefaults__
+    out._remnant_name = fn.__qualname__
+    return out
+
+
 def kernel(fn):
     """Compile ``fn`` as a serial, no-Python kernel with the package's flags."""
-    return numba.njit(cache=CACHE, fastmath=set(FASTMATH), error_model="numpy")(fn)
+    return numba.njit(cache=CACHE, fastmath=set(FASTMATH), error_model="numpy")(_flavoured(fn, None))
 
 
 def inline_kernel(fn):
@@ -50,7 +76,8 @@ def inline_kernel(fn):
     run``: 54 CPU s with the engine's ``_move`` inlined everywhere, 30 s with
     it called, but then giant-1024's shaping loop took 1.27x the CPU time.
     """
-    return numba.njit(cache=CACHE, fastmath=set(FASTMATH), error_model="numpy", inline="always")(fn)
+    return numba.njit(cache=CACHE, fastmath=set(FASTMATH), error_model="numpy", inline="always")(
+        _flavoured(fn, "inline"))
 
 
 def noalloc_kernel(fn):
@@ -62,12 +89,13 @@ def noalloc_kernel(fn):
     with its law and sensor helpers so compiled too (1 thread, measured 2026-12-18). An allocation
     inside such a kernel fails to compile.
     """
-    return numba.njit(cache=CACHE, fastmath=set(FASTMATH), error_model="numpy", _nrt=False)(fn)
+    return numba.njit(cache=CACHE, fastmath=set(FASTMATH), error_model="numpy", _nrt=False)(_flavoured(fn, "noalloc"))
 
 
 def parallel_kernel(fn):
     """Compile ``fn`` as a parallel kernel (its ``prange`` loops run on threads)."""
-    return numba.njit(cache=CACHE, fastmath=set(FASTMATH), error_model="numpy", parallel=True)(fn)
+    return numba.njit(cache=CACHE, fastmath=set(FASTMATH), error_model="numpy", parallel=True)(
+        _flavoured(fn, "parallel"))
 
 
 def uncached(*dispatchers) -> list[str]:
@@ -88,7 +116,7 @@ def uncached(*dispatchers) -> list[str]:
         except Exception:  # an unreadable index: numba will recompile
             warm = False
         if not warm:
-            cold.append(d.py_func.__qualname__)
+            cold.append(getattr(d.py_func, "_remnant_name", d.py_func.__qualname__))
     return cold
 
 

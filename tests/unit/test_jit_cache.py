@@ -38,3 +38,49 @@ def test_uncached_after_source_edit(tmp_path):
     again = importlib.util.module_from_spec(spec)  # what the next process sees
     spec.loader.exec_module(again)
     assert _jit.uncached(again.twice) == ["twice"]
+
+
+_TWINS = '''from remnant._jit import kernel, parallel_kernel, prange
+
+
+def _scale_py(x, out):
+    for i in prange(x.shape[0]):
+        out[i] = 2.0 * x[i]
+
+
+scale = parallel_kernel(_scale_py)
+scale_rows = kernel(_scale_py)
+'''
+
+
+def _load(path, name):
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_one_source_compiled_twice_keeps_two_cache_entries(tmp_path):
+    """The parallel and the serial compilation of one source are cached apart (numba's key has no flags).
+
+    With one shared entry, a later process got whichever flavour was compiled first: the slot loop's
+    serial ``_pulse_rows`` ran the parallel ``_pulse`` nested inside its own parallel loop (100x slower
+    on 2 threads), or a bank call ran the serial code.
+    """
+    import numpy as np
+
+    if not _jit.CACHE:
+        return
+    src = tmp_path / "remnant_probe_twins.py"
+    src.write_text(_TWINS)
+    x, out = np.arange(4.0), np.zeros(4)
+    first = _load(src, "remnant_probe_twins")
+    first.scale(x, out)  # compiles and caches the parallel flavour only
+    assert out.tolist() == [0.0, 2.0, 4.0, 6.0]
+    nxt = _load(src, "remnant_probe_twins_next")  # what the next process sees
+    assert _jit.uncached(nxt.scale, nxt.scale_rows) == ["_scale_py"]  # the serial flavour is not cached yet
+    nxt.scale_rows(x, out)
+    assert not nxt.scale_rows.stats.cache_hits  # compiled, not served the parallel code
+    nxt.scale(x, out)
+    assert sum(nxt.scale.stats.cache_hits.values()) == 1  # the parallel one still comes from the cache

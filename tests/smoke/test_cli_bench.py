@@ -36,3 +36,14 @@ def test_help_everywhere():
     for args in (["--help"], ["bench", "--help"], ["bench", "engine", "--help"]):
         res = runner.invoke(cli, args)
         assert res.exit_code == 0 and "Example" in res.output
+
+
+def test_parallel_warning_flags_a_serial_figure_only():
+    from remnant.scale.bench import PARALLEL_WARN, parallel_warning
+
+    assert parallel_warning("pulse", 1.05, 2) is not None  # as when the cache served the serial kernel
+    assert "not running in parallel" in parallel_warning("pulse", 1.05, 2)
+    assert parallel_warning("pulse", PARALLEL_WARN, 2) is None
+    assert parallel_warning("pulse", 1.8, 2) is None
+    assert parallel_warning("pulse", 1.0, 1) is None  # one thread: nothing to compare
+    assert parallel_warning("pulse", float("nan"), 2) is None

@@ -43,7 +43,8 @@ def test_bench_shaping_quick():
     res = CliRunner().invoke(cli, ["bench", "shaping", "--quick", "--json"])
     assert res.exit_code == 0, res.output
     js = json.loads(res.stdout)  # warnings, if any, go to stderr
-    assert {"shaping_s", "engine_only_s", "ratio", "actuator_pulses", "machine", "stats", "warnings"} <= set(js)
+    assert {"shaping_s", "engine_only_s", "ratio", "actuator_pulses", "machine", "stats", "warnings",
+            "engine_only_1thread_s", "replay_speedup"} <= set(js)
     for k in ("shaping_s", "engine_only_s", "ratio"):  # medians of the repeats, which --json carries
         st = js["stats"][k]
         assert len(st["repeats"]) == 5 and st["min"] <= js[k] == st["median"] <= st["max"]

@@ -18,6 +18,7 @@ import numpy as np
 from .._jit import set_threads
 from ..errors import InputError
 from ..preisach import ActuatorBank, Material
+from ..preisach.bank import _SERIAL_WORK
 from . import _engine_b60b5c0
 
 
@@ -93,6 +94,20 @@ def triangle_blocks(W: np.ndarray, samples_per_pulse: int, block: int) -> np.nda
 
 # -- results ------------------------------------------------------------------
 SPREAD_WARN = 0.20  # (max - min) / median of the repeats above which a figure is flagged
+PARALLEL_WARN = 1.2  # a parallel figure on 2+ threads below this many times its 1-thread figure is flagged
+
+
+def parallel_warning(what: str, speedup: float, threads: int) -> str | None:
+    """A warning when ``threads`` (2 or more) ran ``what`` less than ``PARALLEL_WARN`` times faster than one.
+
+    Parallel engine calls on 2 threads run 1.5-1.9x one thread here. Far less means a busy host or a
+    kernel that is not running in parallel (numba's cache once served the serial compilation of the
+    pulse kernel to the parallel one, and the shaping benchmark's replay then ran on one thread).
+    """
+    if threads < 2 or not np.isfinite(speedup) or speedup >= PARALLEL_WARN:
+        return None
+    return (f"{what}: {threads} threads ran only {speedup:.2f}x one thread: the host is busy, or the parallel "
+            f"kernel is not running in parallel")
 
 
 @dataclass
@@ -295,6 +310,12 @@ def bench_engine(count: int = 16384, n: int = 128, samples_per_pulse: int = 50, 
     warnings = [f"{t.mode} ({t.engine}, {t.threads} thread{'s' if t.threads > 1 else ''}): the repeats spread "
                 f"{100 * t.spread:.0f} % (max - min over median)"
                 for t in timings.values() if len(t.seconds) > 1 and t.spread > SPREAD_WARN]
+    work = {"apply": count * block, "pulse": 4 * count, "pulse_train": 4 * count * n_pulses}  # per engine call
+    for mode, x in speedup.items():
+        if work[mode] >= _SERIAL_WORK:  # smaller calls run on the calling thread by design
+            pw = parallel_warning(f"{mode} (new engine)", x, max(threads))
+            if pw:
+                warnings.append(pw)
     if repeats < 5:
         warnings.append(f"only {repeats} repeats: figures are medians of fewer than 5")
     lw = load_warning()
@@ -496,11 +517,28 @@ def bench_shaping(array: str = "giant-1024", target: str = "remnant=300", seed: 
                          ("loop_ratio", t_loop / t_engine if t_engine > 0 else np.inf)):
                 phases[k].append(v)
         th = set_threads(None)
+        # the replay once more on one thread (not in the ratios): its speedup shows that it ran in parallel
+        t_one = None
+        if th > 1:
+            set_threads(1)
+            fresh = reset.copy()
+            t0 = time.perf_counter()
+            for (idx, W), o in zip(groups, outs, strict=True):
+                fresh._pulse_into(idx, W, o)
+            t_one = time.perf_counter() - t0
+            set_threads(th)
     finally:
         set_threads(saved)
     stats = {k: summary(v) for k, v in phases.items()}
     warnings = [f"{k}: the repeats spread {100 * spread_of(st):.0f} % (max - min over median)"
                 for k, st in stats.items() if repeats > 1 and spread_of(st) > SPREAD_WARN]
+    replay_speedup = None
+    if t_one is not None and stats["engine_only_s"]["median"] > 0:
+        replay_speedup = t_one / stats["engine_only_s"]["median"]
+        big = sum(W.size for _, W in groups if 4 * W.size >= _SERIAL_WORK)  # pulses in calls that run on threads
+        pw = parallel_warning("the engine-only replay", replay_speedup, th) if 2 * big >= n_pulses else None
+        if pw:
+            warnings.append(pw)
     if repeats < 5:
         warnings.append(f"only {repeats} repeats: figures are medians of fewer than 5")
     lw = load_warning()
@@ -513,6 +551,7 @@ def bench_shaping(array: str = "giant-1024", target: str = "remnant=300", seed: 
             "slots": first.slots, "driver_pulses": first.pulses, "actuator_pulses": n_pulses,
             "converged": first.converged, "build_s": t_build,
             **{k: stats[k]["median"] for k in phases}, "stats": stats, "target_ratio": 3.0,
+            "engine_only_1thread_s": t_one, "replay_speedup": replay_speedup,
             "warnings": warnings}
 
 
@@ -533,7 +572,9 @@ def format_shaping(r: dict) -> str:
         f"mirror build (pixels, influence) {r['build_s']:.2f} s  (once, not counted)",
         f"shaping: plan + reset {f('plan_s')}, control loop {f('loop_s')}, result {f('result_s')}",
         f"         total {f('shaping_s')}",
-        f"engine only, the same pulses (warm pulse kernel, the run's reset state, no allocation): {f('engine_only_s')}",
+        f"engine only, the same pulses (warm pulse kernel, the run's reset state, no allocation): {f('engine_only_s')}"
+        + (f"; on 1 thread {r['engine_only_1thread_s']:.2f} s ({r['replay_speedup']:.2f}x)"
+           if r.get("replay_speedup") is not None else ""),
         f"shaping / engine-only: {f('ratio', 'x')}; loop alone {f('loop_ratio', 'x')}; target <= "
         f"{r['target_ratio']:.0f}x"])
 

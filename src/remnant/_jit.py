@@ -24,9 +24,10 @@ cache
     first line, bytecode and argument types, but not by the flags: one source
     compiled twice (``_pulse`` parallel and ``_pulse_rows`` serial) would share
     one cache entry, and whichever was compiled first would be served to the
-    other in every later process. So every flavour but :func:`kernel`
-    compiles a copy of the function whose qualified name carries the flavour
-    (``_pulse_py.parallel``), each with its own cache index.
+    other in every later process. So every flavour compiles a copy of the
+    function whose qualified name carries the flavour (``_pulse_py.serial``,
+    ``_pulse_py.parallel``), each with its own cache index; none reads an index
+    written before flavours were named (such an index may hold the wrong one).
 """
 
 from __future__ import annotations
@@ -44,26 +45,23 @@ CACHE = os.environ.get("REMNANT_NUMBA_CACHE", "1") not in ("0", "false", "no", "
 prange = numba.prange
 
 
-def _flavoured(fn, flavour: str | None):
-    """``fn`` itself (``flavour`` None), or a copy whose qualified name ends in ``.flavour``.
+def _flavoured(fn, flavour: str):
+    """A copy of ``fn`` whose qualified name ends in ``.flavour``.
 
     The copy shares the code, globals, defaults and closure, so it compiles to the same machine code
     as ``fn`` under the same flags; only numba's cache files are named apart. ``_remnant_name`` keeps
     the source's own name for :func:`uncached`.
     """
-    if flavour is None:
-        out = fn
-    else:
-        out = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__, fn.__defaults__, fn.__closure__)
-        out.__qualname__ = f"{fn.__qualname__}.{flavour}"
-        out.__doc__, out.__module__, out.__kwdefaults__ = fn.__doc__, fn.__module__, fn.__kwdefaults__
+    out = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__, fn.__defaults__, fn.__closure__)
+    out.__qualname__ = f"{fn.__qualname__}.{flavour}"
+    out.__doc__, out.__module__, out.__kwdefaults__ = fn.__doc__, fn.__module__, fn.__kwdefaults__
     out._remnant_name = fn.__qualname__
     return out
 
 
 def kernel(fn):
     """Compile ``fn`` as a serial, no-Python kernel with the package's flags."""
-    return numba.njit(cache=CACHE, fastmath=set(FASTMATH), error_model="numpy")(_flavoured(fn, None))
+    return numba.njit(cache=CACHE, fastmath=set(FASTMATH), error_model="numpy")(_flavoured(fn, "serial"))
 
 
 def inline_kernel(fn):

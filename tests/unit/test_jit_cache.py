@@ -84,3 +84,22 @@ def test_one_source_compiled_twice_keeps_two_cache_entries(tmp_path):
     assert not nxt.scale_rows.stats.cache_hits  # compiled, not served the parallel code
     nxt.scale(x, out)
     assert sum(nxt.scale.stats.cache_hits.values()) == 1  # the parallel one still comes from the cache
+
+
+def test_an_index_written_before_flavours_were_named_is_never_read(tmp_path):
+    """An index under the source's own name (as every flavour wrote before) may hold the wrong flavour."""
+    import numba
+    import numpy as np
+
+    if not _jit.CACHE:
+        return
+    src = tmp_path / "remnant_probe_old.py"
+    src.write_text(_TWINS)
+    old = _load(src, "remnant_probe_old")
+    stale = numba.njit(cache=True, parallel=True)(old._scale_py)  # the old way: the plain qualname's index
+    x, out = np.arange(4.0), np.zeros(4)
+    stale(x, out)
+    nxt = _load(src, "remnant_probe_old_next")
+    nxt.scale_rows(x, out)
+    assert out.tolist() == [0.0, 2.0, 4.0, 6.0]
+    assert not nxt.scale_rows.stats.cache_hits  # compiled anew, not the stale parallel code

@@ -6,14 +6,19 @@ import sys
 from remnant import _jit
 
 
-def _fresh_module(tmp_path, name):
-    src = tmp_path / f"{name}.py"
-    src.write_text("from remnant._jit import kernel\n\n\n@kernel\ndef twice(x):\n    return 2.0 * x\n")
-    spec = importlib.util.spec_from_file_location(name, src)
+def _load(path, name):
+    """Execute the module file ``path`` as module ``name`` (a second name: what the next process sees)."""
+    spec = importlib.util.spec_from_file_location(name, path)
     mod = importlib.util.module_from_spec(spec)
     sys.modules[name] = mod
     spec.loader.exec_module(mod)
     return mod
+
+
+def _fresh_module(tmp_path, name):
+    src = tmp_path / f"{name}.py"
+    src.write_text("from remnant._jit import kernel\n\n\n@kernel\ndef twice(x):\n    return 2.0 * x\n")
+    return _load(src, name)
 
 
 def test_uncached_until_compiled_then_cached(tmp_path):
@@ -51,14 +56,6 @@ def _scale_py(x, out):
 scale = parallel_kernel(_scale_py)
 scale_rows = kernel(_scale_py)
 '''
-
-
-def _load(path, name):
-    spec = importlib.util.spec_from_file_location(name, path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_one_source_compiled_twice_keeps_two_cache_entries(tmp_path):

@@ -39,9 +39,7 @@ def test_uncached_after_source_edit(tmp_path):
     assert _jit.uncached(mod.twice) == []
     src = tmp_path / "remnant_probe_kernels2.py"
     src.write_text(src.read_text() + "\n# edited\n")  # another size: numba's stamp no longer matches
-    spec = importlib.util.spec_from_file_location("remnant_probe_kernels2", src)
-    again = importlib.util.module_from_spec(spec)  # what the next process sees
-    spec.loader.exec_module(again)
+    again = _load(src, "remnant_probe_kernels2_next")  # what the next process sees
     assert _jit.uncached(again.twice) == ["twice"]
 
 

@@ -156,6 +156,12 @@ def _real_array(name: str, value, shape: tuple) -> np.ndarray:
 # busy one the call waits for a descheduled worker at the closing barrier (measured here, load
 # 8 on 2 cores: a 1024-actuator pulse took 21 us on 1 thread and a median 9 ms on 2).
 _SERIAL_WORK = 1 << 15
+_PULSE_WORK = 4  # sample-equivalents of one pulse (or one output)
+
+
+def _threaded(work: int) -> bool:
+    """Whether an engine call of ``work`` sample-equivalents runs on threads (:func:`_launch`)."""
+    return work >= _SERIAL_WORK
 
 
 def _launch(kernel, work: int, *args, body=None, rows: int = 0) -> None:
@@ -168,9 +174,9 @@ def _launch(kernel, work: int, *args, body=None, rows: int = 0) -> None:
     first run saves its compile time).
     """
     if body is not None:
-        (kernel if work >= _SERIAL_WORK else body)(0, rows, *args)
+        (kernel if _threaded(work) else body)(0, rows, *args)
         return
-    if work >= _SERIAL_WORK:
+    if _threaded(work):
         kernel(*args)
         return
     threads = set_threads(None)
@@ -422,7 +428,7 @@ class ActuatorBank:
         """:meth:`pulse_train` without checks: ``idx`` distinct int64, ``W`` and ``out`` C-contiguous float64."""
         T, lo, hi, inv, n = self.kernel_grid()
         s = self.state
-        _launch(self._kernels._pulse, 4 * W.size, idx, W, T, lo, hi, inv, n, s.stack, s.psum, s.depth, s.last,
+        _launch(self._kernels._pulse, _PULSE_WORK * W.size, idx, W, T, lo, hi, inv, n, s.stack, s.psum, s.depth, s.last,
                 self.gain, self.offset, s.drops, out, body=getattr(self._kernels, "_pulse_rows", None),
                 rows=W.shape[0])
 
@@ -452,8 +458,8 @@ class ActuatorBank:
         out = np.empty(self.count)
         T, lo, hi, inv, n = self.kernel_grid()
         s = self.state
-        _launch(K._output, 4 * self.count, T, lo, inv, n, s.stack, s.psum, s.depth, s.last, self.gain, self.offset, out,
-                body=K._output_rows, rows=self.count)
+        _launch(K._output, _PULSE_WORK * self.count, T, lo, inv, n, s.stack, s.psum, s.depth, s.last, self.gain,
+                self.offset, out, body=K._output_rows, rows=self.count)
         return out
 
     @property

@@ -18,7 +18,7 @@ import numpy as np
 from .._jit import set_threads
 from ..errors import InputError
 from ..preisach import ActuatorBank, Material
-from ..preisach.bank import _SERIAL_WORK
+from ..preisach.bank import _PULSE_WORK, _threaded
 from . import _engine_b60b5c0
 
 
@@ -310,9 +310,9 @@ def bench_engine(count: int = 16384, n: int = 128, samples_per_pulse: int = 50, 
     warnings = [f"{t.mode} ({t.engine}, {t.threads} thread{'s' if t.threads > 1 else ''}): the repeats spread "
                 f"{100 * t.spread:.0f} % (max - min over median)"
                 for t in timings.values() if len(t.seconds) > 1 and t.spread > SPREAD_WARN]
-    work = {"apply": count * block, "pulse": 4 * count, "pulse_train": 4 * count * n_pulses}  # per engine call
+    work = {"apply": count * block, "pulse": _PULSE_WORK * count, "pulse_train": _PULSE_WORK * count * n_pulses}
     for mode, x in speedup.items():
-        if work[mode] >= _SERIAL_WORK:  # smaller calls run on the calling thread by design
+        if _threaded(work[mode]):  # smaller calls run on the calling thread by design
             pw = parallel_warning(f"{mode} (new engine)", x, max(threads))
             if pw:
                 warnings.append(pw)
@@ -436,6 +436,15 @@ def _engine_only_pulses(mirror, blocks):
     return groups, int(amp.size)
 
 
+def _replay(reset, groups, outs) -> float:
+    """Seconds to pulse every group ``(channels, W)`` into ``outs`` on a fresh copy of the bank ``reset``."""
+    fresh = reset.copy()
+    t0 = time.perf_counter()
+    for (idx, W), o in zip(groups, outs, strict=True):
+        fresh._pulse_into(idx, W, o)
+    return time.perf_counter() - t0
+
+
 def bench_shaping(array: str = "giant-1024", target: str = "remnant=300", seed: int = 0, threads: int | None = None,
                   chunk: int = 256, repeats: int = 5) -> dict:
     """``remnant bench shaping``: a shaping run's wall time against the engine alone on the same pulses.
@@ -498,19 +507,12 @@ def bench_shaping(array: str = "giant-1024", target: str = "remnant=300", seed: 
                 del blocks
                 outs = [np.zeros(W.shape) for _, W in groups]  # allocated and touched before any timing
                 replay = (reset, groups, outs)
-                warm = reset.copy()  # an untimed replay: compiles or loads the kernel for these argument types
-                for (idx, W), o in zip(groups, outs, strict=True):
-                    warm._pulse_into(idx, W, o)
-                del warm
+                _replay(reset, groups, outs)  # untimed: compiles or loads the kernel for these argument types
                 first = result
             elif (result.slots, result.pulses) != (first.slots, first.pulses):
                 raise RuntimeError("shaping runs of the same seed differ between repeats")
             reset, groups, outs = replay
-            fresh = reset.copy()
-            t0 = time.perf_counter()
-            for (idx, W), o in zip(groups, outs, strict=True):
-                fresh._pulse_into(idx, W, o)
-            t_engine = time.perf_counter() - t0
+            t_engine = _replay(reset, groups, outs)
             shaping = t_plan + t_loop + t_result
             for k, v in (("plan_s", t_plan), ("loop_s", t_loop), ("result_s", t_result), ("shaping_s", shaping),
                          ("engine_only_s", t_engine), ("ratio", shaping / t_engine if t_engine > 0 else np.inf),
@@ -521,11 +523,7 @@ def bench_shaping(array: str = "giant-1024", target: str = "remnant=300", seed: 
         t_one = None
         if th > 1:
             set_threads(1)
-            fresh = reset.copy()
-            t0 = time.perf_counter()
-            for (idx, W), o in zip(groups, outs, strict=True):
-                fresh._pulse_into(idx, W, o)
-            t_one = time.perf_counter() - t0
+            t_one = _replay(reset, groups, outs)
             set_threads(th)
     finally:
         set_threads(saved)
@@ -535,7 +533,7 @@ def bench_shaping(array: str = "giant-1024", target: str = "remnant=300", seed: 
     replay_speedup = None
     if t_one is not None and stats["engine_only_s"]["median"] > 0:
         replay_speedup = t_one / stats["engine_only_s"]["median"]
-        big = sum(W.size for _, W in groups if 4 * W.size >= _SERIAL_WORK)  # pulses in calls that run on threads
+        big = sum(W.size for _, W in groups if _threaded(_PULSE_WORK * W.size))  # pulses in calls on threads
         pw = parallel_warning("the engine-only replay", replay_speedup, th) if 2 * big >= n_pulses else None
         if pw:
             warnings.append(pw)

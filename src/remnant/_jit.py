@@ -4,7 +4,7 @@ Every kernel in the package is decorated with :func:`kernel` (serial),
 :func:`inline_kernel` (a helper inlined into its callers),
 :func:`noalloc_kernel` (serial, allocating nothing, no reference counting) or
 :func:`parallel_kernel` (``prange`` over actuators). Nothing else calls
-``numba.njit`` directly.
+``numba.njit`` directly. :func:`prefetch` is the one cache hint the kernels use.
 
 Flags
 -----
@@ -36,6 +36,9 @@ import os
 import types
 
 import numba
+from llvmlite import ir as llvm_ir
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from .errors import InputError
 
@@ -43,6 +46,35 @@ FASTMATH = frozenset({"nsz", "arcp", "contract", "afn"})
 CACHE = os.environ.get("REMNANT_NUMBA_CACHE", "1") not in ("0", "false", "no", "off")
 
 prange = numba.prange
+
+
+@intrinsic
+def prefetch(typingctx, arr, idx):
+    """Hint that the cache line holding ``arr[idx]`` (``arr[idx, 0]`` for a 2-D array) is wanted soon.
+
+    A no-op for the results: LLVM's ``llvm.prefetch`` (read, keep in every cache level), which never
+    faults, so an index one past the end is harmless. For kernels whose loop bodies gather many
+    per-channel arrays at scattered channels: a long body with calls holds the next channel's loads back
+    until it retires, so each one waits out a cache miss in turn; a short pass of prefetches first lets
+    them overlap. Only integer indices are accepted.
+    """
+    if not isinstance(arr, numba.types.Array) or arr.ndim not in (1, 2) or not isinstance(idx, numba.types.Integer):
+        return None
+    sig = numba.types.void(arr, idx)
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        index = context.cast(builder, args[1], signature.args[1], numba.types.intp)
+        zero = context.get_constant(numba.types.intp, 0)
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [index] if aryty.ndim == 1 else [index, zero],
+                                       wraparound=False, boundscheck=False)
+        i8p, i32 = llvm_ir.IntType(8).as_pointer(), llvm_ir.IntType(32)
+        fn = cgutils.get_or_insert_function(builder.module, llvm_ir.FunctionType(llvm_ir.VoidType(),
+                                            [i8p, i32, i32, i32]), "llvm.prefetch.p0")
+        builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])  # read, locality 3, data cache
+        return context.get_dummy_value()
+    return sig, codegen
 
 
 def _flavoured(fn, flavour: str):

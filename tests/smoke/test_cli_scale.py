@@ -44,12 +44,12 @@ def test_bench_shaping_quick():
     assert res.exit_code == 0, res.output
     js = json.loads(res.stdout)  # warnings, if any, go to stderr
     assert {"shaping_s", "engine_only_s", "ratio", "actuator_pulses", "machine", "stats", "warnings",
-            "engine_only_1thread_s", "replay_speedup"} <= set(js)
-    for k in ("shaping_s", "engine_only_s", "ratio"):  # medians of the repeats, which --json carries
+            "engine_only_1thread_s", "replay_speedup", "engine_slot_order_s", "loop_ratio_slot_order"} <= set(js)
+    for k in ("shaping_s", "engine_only_s", "ratio", "engine_slot_order_s"):  # medians of the repeats, which --json carries
         st = js["stats"][k]
         assert len(st["repeats"]) == 5 and st["min"] <= js[k] == st["median"] <= st["max"]
     table = CliRunner().invoke(cli, ["bench", "shaping", "--quick"])
-    assert "shaping / engine-only" in table.output
+    assert "shaping / engine-only" in table.output and "slot by slot" in table.output
 
 
 @pytest.mark.dask

@@ -405,44 +405,76 @@ def format_engine(result: dict) -> str:
 
 
 # -- shaping: the whole control loop against the engine alone --------------------------------
-def _engine_only_pulses(mirror, blocks):
-    """Every actuator pulse a shaping run made (driver pulses and their crosstalk), per channel in order.
+def _run_pulses(mirror, blocks):
+    """Every actuator pulse a shaping run made (driver pulses and their crosstalk): ``(slot, channel, amplitude)``.
 
-    Returns ``(channels, W)`` groups: ``W`` of shape (len(channels), k) for channels that got k pulses.
+    ``blocks`` are the run's ``(channel, w)`` records per block of slots; the amplitude a channel felt is its
+    own driver's ``w`` plus the crosstalk of the slot's other pulses (``V + V X``), plus with all-to-all
+    crosstalk ``c_all`` times the rest of its segment's pulses (every channel of a busy segment is pulsed;
+    one whose amplitude sums to exactly 0 is left out, as such a pulse changes no state).
     """
     import scipy.sparse as sp
 
     N = mirror.channels
     X = sp.csr_matrix((mirror.xt_val, mirror.xt_idx, mirror.xt_ptr), shape=(N, N))  # row j: the sources
+    seg = sp.csr_matrix((np.ones(N), (np.arange(N), mirror.layout.segment_of)), shape=(N, mirror.segments))
     slots, chans, amps = [], [], []
     row0 = 0
     for ch, w in blocks:
         s_idx, d_idx = np.nonzero(ch >= 0)
         V = sp.csr_matrix((w[s_idx, d_idx], (s_idx, ch[s_idx, d_idx])), shape=(ch.shape[0], N))
-        A = (V + V @ X).tocoo()
+        A = V + V @ X
+        if mirror.c_all != 0.0:
+            A = A + mirror.c_all * ((V @ seg) @ seg.T - V)
+        A = A.tocoo()
         slots.append(A.row + row0)
         chans.append(A.col)
         amps.append(A.data)
         row0 += ch.shape[0]
     slot, chan, amp = (np.concatenate(x) if x else np.zeros(0) for x in (slots, chans, amps))
+    return slot.astype(np.int64), chan.astype(np.int64), amp
+
+
+def _by_channel(slot, chan, amp, N):
+    """The pulses as trains, one per channel in slot order, grouped by length: ``[(channels, W, out)]``.
+
+    ``W`` (len(channels), k) for the channels that got ``k`` pulses; ``out`` is allocated (and touched) here.
+    """
     order = np.lexsort((slot, chan))
-    chan, amp = chan[order].astype(np.int64), amp[order]
+    chan, amp = chan[order], amp[order]
     counts = np.bincount(chan, minlength=N)
     start = np.concatenate([[0], np.cumsum(counts)[:-1]])
     groups = []
     for k in np.unique(counts[counts > 0]):
         idx = np.flatnonzero(counts == k)
-        groups.append((idx, np.ascontiguousarray(amp[start[idx][:, None] + np.arange(k)[None, :]])))
-    return groups, int(amp.size)
+        W = np.ascontiguousarray(amp[start[idx][:, None] + np.arange(k)[None, :]])
+        groups.append((idx, W, np.zeros(W.shape)))
+    return groups
 
 
-def _replay(reset, groups, outs) -> float:
-    """Seconds to pulse every group ``(channels, W)`` into ``outs`` on a fresh copy of the bank ``reset``."""
+def _by_slot(slot, chan, amp):
+    """The pulses in the loop's order, one engine call per slot: ``[(channels, W, out)]`` with ``W`` (n, 1).
+
+    A closed loop cannot batch a channel's pulses into a train (each amplitude waits for the reading
+    after the last pulse), so this is the engine's own cost in the order the run pulses.
+    """
+    order = np.lexsort((chan, slot))
+    slot, chan, amp = slot[order], chan[order], amp[order]
+    cuts = np.flatnonzero(np.diff(slot)) + 1
+    return [(np.ascontiguousarray(c), np.ascontiguousarray(a).reshape(-1, 1), np.zeros((a.size, 1)))
+            for c, a in zip(np.split(chan, cuts), np.split(amp, cuts), strict=True)]
+
+
+def _replay(reset, calls):
+    """Pulse every ``(channels, W, out)`` of ``calls`` in turn on a fresh copy of the bank ``reset``.
+
+    Returns ``(seconds, bank)``: the copy is made before the timing, and nothing is allocated in it.
+    """
     fresh = reset.copy()
     t0 = time.perf_counter()
-    for (idx, W), o in zip(groups, outs, strict=True):
+    for idx, W, o in calls:
         fresh._pulse_into(idx, W, o)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, fresh
 
 
 def bench_shaping(array: str = "giant-1024", target: str = "remnant=300", seed: int = 0, threads: int | None = None,
@@ -459,6 +491,11 @@ def bench_shaping(array: str = "giant-1024", target: str = "remnant=300", seed: 
     touched before the timing (no allocation or validation inside it), and
     the kernels are warm (an untimed first run and an untimed replay compile
     or load them).
+    The same pulses are replayed twice: as trains, one per channel (the engine's
+    best case, and the ratio the target is judged on), and slot by slot, one
+    call per slot (the order a closed loop must pulse in, since each amplitude
+    waits for the reading after the last pulse: the engine's floor for the
+    loop). Both replays must end in the same state.
     Figures are medians with min and max over the repeats;
     the ratios are per repeat (run and replay back to back).
     """
@@ -469,7 +506,8 @@ def bench_shaping(array: str = "giant-1024", target: str = "remnant=300", seed: 
     if repeats < 1:
         raise InputError(f"repeats must be at least 1, got {repeats}")
     saved = set_threads(None)
-    phases = {k: [] for k in ("plan_s", "loop_s", "result_s", "shaping_s", "engine_only_s", "ratio", "loop_ratio")}
+    phases = {k: [] for k in ("plan_s", "loop_s", "result_s", "shaping_s", "engine_only_s", "ratio", "loop_ratio",
+                              "engine_slot_order_s", "loop_ratio_slot_order")}
     try:
         set_threads(threads)
         spec = load_array(array)
@@ -503,27 +541,38 @@ def bench_shaping(array: str = "giant-1024", target: str = "remnant=300", seed: 
             result = run.result(0.0)
             t_result = time.perf_counter() - t0
             if replay is None:
-                groups, n_pulses = _engine_only_pulses(mirror, blocks)
+                slot, chan, amp = _run_pulses(mirror, blocks)
                 del blocks
-                outs = [np.zeros(W.shape) for _, W in groups]  # allocated and touched before any timing
-                replay = (reset, groups, outs)
-                _replay(reset, groups, outs)  # untimed: compiles or loads the kernel for these argument types
+                n_pulses = int(amp.size)
+                # outputs allocated and touched here, before any timing
+                groups, per_slot = _by_channel(slot, chan, amp, mirror.channels), _by_slot(slot, chan, amp)
+                del slot, chan, amp
+                replay = (reset, groups, per_slot)
+                # untimed: compiles or loads the kernel for these argument types; both orders must end equal
+                _, a = _replay(reset, groups)
+                _, b = _replay(reset, per_slot)
+                if not (np.array_equal(a.output, b.output) and np.array_equal(a.state.depth, b.state.depth)):
+                    raise RuntimeError("the replay by channel and the replay by slot end in different states")
+                del a, b
                 first = result
             elif (result.slots, result.pulses) != (first.slots, first.pulses):
                 raise RuntimeError("shaping runs of the same seed differ between repeats")
-            reset, groups, outs = replay
-            t_engine = _replay(reset, groups, outs)
+            reset, groups, per_slot = replay
+            t_engine = _replay(reset, groups)[0]
+            t_slots = _replay(reset, per_slot)[0]
             shaping = t_plan + t_loop + t_result
             for k, v in (("plan_s", t_plan), ("loop_s", t_loop), ("result_s", t_result), ("shaping_s", shaping),
                          ("engine_only_s", t_engine), ("ratio", shaping / t_engine if t_engine > 0 else np.inf),
-                         ("loop_ratio", t_loop / t_engine if t_engine > 0 else np.inf)):
+                         ("loop_ratio", t_loop / t_engine if t_engine > 0 else np.inf),
+                         ("engine_slot_order_s", t_slots),
+                         ("loop_ratio_slot_order", t_loop / t_slots if t_slots > 0 else np.inf)):
                 phases[k].append(v)
         th = set_threads(None)
         # the replay once more on one thread (not in the ratios): its speedup shows that it ran in parallel
         t_one = None
         if th > 1:
             set_threads(1)
-            t_one = _replay(reset, groups, outs)
+            t_one = _replay(reset, groups)[0]
             set_threads(th)
     finally:
         set_threads(saved)
@@ -533,7 +582,7 @@ def bench_shaping(array: str = "giant-1024", target: str = "remnant=300", seed: 
     replay_speedup = None
     if t_one is not None and stats["engine_only_s"]["median"] > 0:
         replay_speedup = t_one / stats["engine_only_s"]["median"]
-        big = sum(W.size for _, W in groups if _threaded(_PULSE_WORK * W.size))  # pulses in calls on threads
+        big = sum(W.size for _, W, _ in groups if _threaded(_PULSE_WORK * W.size))  # pulses in calls on threads
         pw = parallel_warning("the engine-only replay", replay_speedup, th) if 2 * big >= n_pulses else None
         if pw:
             warnings.append(pw)
@@ -574,7 +623,9 @@ def format_shaping(r: dict) -> str:
         + (f"; on 1 thread {r['engine_only_1thread_s']:.2f} s ({r['replay_speedup']:.2f}x)"
            if r.get("replay_speedup") is not None else ""),
         f"shaping / engine-only: {f('ratio', 'x')}; loop alone {f('loop_ratio', 'x')}; target <= "
-        f"{r['target_ratio']:.0f}x"])
+        f"{r['target_ratio']:.0f}x",
+        f"engine only, slot by slot (the loop's order, one call per slot): {f('engine_slot_order_s')}; "
+        f"loop / that {f('loop_ratio_slot_order', 'x')}"])
 
 
 # -- scaling: throughput against actuators and threads ---------------------------------------

@@ -45,7 +45,8 @@ def test_bench_shaping_quick():
     js = json.loads(res.stdout)  # warnings, if any, go to stderr
     assert {"shaping_s", "engine_only_s", "ratio", "actuator_pulses", "machine", "stats", "warnings",
             "engine_only_1thread_s", "replay_speedup", "engine_slot_order_s", "loop_ratio_slot_order"} <= set(js)
-    for k in ("shaping_s", "engine_only_s", "ratio", "engine_slot_order_s"):  # medians of the repeats, which --json carries
+    # medians of the repeats, which --json carries
+    for k in ("shaping_s", "engine_only_s", "ratio", "engine_slot_order_s"):
         st = js["stats"][k]
         assert len(st["repeats"]) == 5 and st["min"] <= js[k] == st["median"] <= st["max"]
     table = CliRunner().invoke(cli, ["bench", "shaping", "--quick"])

@@ -318,68 +318,6 @@ def _estimate_slot(j, slot, seed, sensor, wf, dropout):
     return acc, True
 
 
-@inline_kernel
-def _prefetch_picks(d0, d1, drv_active, drv_ch_ptr, drv_ch, rr_ptr, status, w_next, touched, inp, xt_ptr, xt_idx,
-                    xt_val):
-    """Round-robin: prefetch what a slot's picks will read, for each busy driver's next channel in turn.
-
-    In three short passes, each over drivers ``d0 .. d1``: the candidate's status, amplitude, flags and
-    crosstalk row pointer; then its crosstalk row; then its neighbours' flags and inputs. Each pass's
-    loads then overlap across the drivers (see :func:`remnant._jit.prefetch`).
-    """
-    for d in range(d0, d1):
-        if drv_active[d] > 0:
-            c = drv_ch[drv_ch_ptr[d] + rr_ptr[d]]
-            prefetch(status, c)
-            prefetch(w_next, c)
-            prefetch(xt_ptr, c)
-            prefetch(touched, c)
-            prefetch(inp, c)
-    for d in range(d0, d1):
-        if drv_active[d] > 0:
-            c = drv_ch[drv_ch_ptr[d] + rr_ptr[d]]
-            prefetch(xt_idx, xt_ptr[c])
-            prefetch(xt_val, xt_ptr[c])
-    for d in range(d0, d1):
-        if drv_active[d] > 0:
-            c = drv_ch[drv_ch_ptr[d] + rr_ptr[d]]
-            for k in range(xt_ptr[c], xt_ptr[c + 1]):
-                prefetch(touched, xt_idx[k])
-                prefetch(inp, xt_idx[k])
-
-
-@inline_kernel
-def _prefetch_touched(stack, c0, nt, S, P, depth, last, gain, offset, drops, target, ctrl, trace_of, driver_of):
-    """Prefetch every per-channel line the engine pulse, the reading and the law will read for the slot's
-    touched channels (``stack[c0:c0 + nt]``).
-
-    On giant-1024 a segment's state (about 2.8 MB) sits in L3, not L2, and the slot loop's long body
-    (calls to the engine, the sensor and the law) waits out one miss after another; one pass of hints
-    first lets them overlap. No effect on results.
-    """
-    for k in range(nt):
-        c = stack[c0 + k]
-        prefetch(S, c)
-        prefetch(P, c)
-        prefetch(depth, c)
-        prefetch(last, c)
-        prefetch(gain, c)
-        prefetch(offset, c)
-        prefetch(drops, c)
-        prefetch(target, c)
-        prefetch(trace_of, c)
-        prefetch(driver_of, c)
-        prefetch(ctrl.e_meas, c)
-        prefetch(ctrl.status, c)
-        prefetch(ctrl.pulses, c)
-        prefetch(ctrl.w_next, c)
-        prefetch(ctrl.w_prev, c)
-        prefetch(ctrl.g_prev, c)
-        prefetch(ctrl.w_last, c)
-        prefetch(ctrl.boost, c)
-        prefetch(ctrl.kicks, c)
-
-
 #: The control law and sensor, as ``_run_slots`` takes them: seed, ``POLICIES`` / ``RULES`` /
 #: ``REVERSALS`` codes, gain ``lambda``, sign of mu on Q, the largest sector bound, the clamp
 #: ``[lo, hi]`` (V), tolerance (nm), pulse limit, the sensor array (see ``_sense``), the capacitance
@@ -515,9 +453,29 @@ def _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, ba
         if busy:
             sum_w = 0.0
             nt = 0  # touched channels, kept on this segment's slice of ``stack``
-            if policy == 0:  # warm the caches for the channels the drivers will likely pick (see _prefetch_touched)
-                _prefetch_picks(d0, d1, drv_active, drv_ch_ptr, drv_ch, rr_ptr, status, w_next, touched, inp, xt_ptr,
-                                xt_idx, xt_val)
+            if policy == 0:
+                # prefetch (see remnant._jit.prefetch) what the picks will read: each busy driver's next
+                # round-robin channel, then its crosstalk row, then its neighbours; each pass's loads overlap
+                # across the drivers, where the picking loop below would wait out one miss after another
+                for d in range(d0, d1):
+                    if drv_active[d] > 0:
+                        c = drv_ch[drv_ch_ptr[d] + rr_ptr[d]]
+                        prefetch(status, c)
+                        prefetch(w_next, c)
+                        prefetch(xt_ptr, c)
+                        prefetch(touched, c)
+                        prefetch(inp, c)
+                for d in range(d0, d1):
+                    if drv_active[d] > 0:
+                        c = drv_ch[drv_ch_ptr[d] + rr_ptr[d]]
+                        prefetch(xt_idx, xt_ptr[c])
+                        prefetch(xt_val, xt_ptr[c])
+                for d in range(d0, d1):
+                    if drv_active[d] > 0:
+                        c = drv_ch[drv_ch_ptr[d] + rr_ptr[d]]
+                        for k in range(xt_ptr[c], xt_ptr[c + 1]):
+                            prefetch(touched, xt_idx[k])
+                            prefetch(inp, xt_idx[k])
             # 1. every driver picks a channel and pulses it; crosstalk spreads to others
             for d in range(d0, d1):
                 if drv_active[d] == 0:
@@ -618,8 +576,30 @@ def _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, ba
             # summed again from its row (not incremented, so the surface stays the same function of the
             # remnants as after a resume)
             nt0 = nt
-            _prefetch_touched(stack, c0, nt0, S, P, depth, last, gain, offset, drops, target, ctrl, trace_of,
-                              driver_of)
+            # prefetch every per-channel line the engine pulse, the reading and the law will read for the
+            # touched channels: a segment's state (2.8 MB on giant-1024) sits in L3, not L2, and the long body
+            # below (calls to the engine, the sensor and the law) would wait out one miss after another
+            for k in range(nt0):
+                c = stack[c0 + k]
+                prefetch(S, c)
+                prefetch(P, c)
+                prefetch(depth, c)
+                prefetch(last, c)
+                prefetch(gain, c)
+                prefetch(offset, c)
+                prefetch(drops, c)
+                prefetch(target, c)
+                prefetch(trace_of, c)
+                prefetch(driver_of, c)
+                prefetch(e_meas, c)
+                prefetch(status, c)
+                prefetch(pulses, c)
+                prefetch(w_next, c)
+                prefetch(w_prev, c)
+                prefetch(g_prev, c)
+                prefetch(w_last, c)
+                prefetch(boost, c)
+                prefetch(kicks, c)
             for k in range(nt0):
                 c = stack[c0 + k]
                 amp = inp[c]

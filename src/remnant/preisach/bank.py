@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
+import numba
 import numpy as np
 
 from .._jit import set_threads
@@ -160,8 +161,12 @@ _PULSE_WORK = 4  # sample-equivalents of one pulse (or one output)
 
 
 def _threaded(work: int) -> bool:
-    """Whether an engine call of ``work`` sample-equivalents runs on threads (:func:`_launch`)."""
-    return work >= _SERIAL_WORK
+    """Whether an engine call of ``work`` sample-equivalents runs on threads (:func:`_launch`).
+
+    Not with numba set to one thread: then a kernel with a serial flavour runs that one (the same code
+    and bits, without the parallel machinery), so a one-thread caller never compiles the parallel one.
+    """
+    return work >= _SERIAL_WORK and numba.get_num_threads() > 1
 
 
 def _launch(kernel, work: int, *args, body=None, rows: int = 0) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from .._jit import set_threads
 from ..control.laws import REVERSALS, RULES
 from ..control.scheduler import (
     ACTIVE,
@@ -128,7 +129,17 @@ class Run:
         tau = float(self.mirror.spec.pulse["tau_s"])
         m = triangle_phase(spp).size
         u = np.ascontiguousarray(triangle_train(amp.T, spp)) if amp.size else np.zeros((self.traced.size, 0))
-        y = self.trace_bank.apply(u) if u.shape[1] else u.copy()
+        if u.shape[1]:
+            # a probe of a few channels, on the calling thread: a run then never compiles the parallel
+            # sampled kernel for it (3.2 s of a cold first run); over threads it would save well under 1 ms
+            saved = set_threads(None)
+            set_threads(1)
+            try:
+                y = self.trace_bank.apply(u)
+            finally:
+                set_threads(saved)
+        else:
+            y = u.copy()
         # sample k of the pulse in slot s is at (s + (k + 1) / m) tau: strictly increasing, the last one at the
         # slot's end, (s + 1) tau, the time the store and the viewer give that slot's per-slot values
         t = (slots[:, None] + (np.arange(1, m + 1) / m)[None, :]).ravel() * tau

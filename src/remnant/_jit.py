@@ -4,7 +4,7 @@ Every kernel in the package is decorated with :func:`kernel` (serial),
 :func:`inline_kernel` (a helper inlined into its callers),
 :func:`noalloc_kernel` (serial, allocating nothing, no reference counting) or
 :func:`parallel_kernel` (``prange`` over actuators). Nothing else calls
-``numba.njit`` directly. :func:`prefetch` is the one cache hint the kernels use.
+``numba.njit`` directly. :func:`prefetch` and :func:`prefetch2` are the one cache hint the kernels use.
 
 Flags
 -----
@@ -48,33 +48,46 @@ CACHE = os.environ.get("REMNANT_NUMBA_CACHE", "1") not in ("0", "false", "no", "
 prange = numba.prange
 
 
+def _prefetch_codegen(context, builder, signature, args):
+    aryty = signature.args[0]
+    ary = context.make_array(aryty)(context, builder, args[0])
+    index = [context.cast(builder, v, t, numba.types.intp) for v, t in zip(args[1:], signature.args[1:], strict=True)]
+    index += [context.get_constant(numba.types.intp, 0)] * (aryty.ndim - len(index))
+    ptr = cgutils.get_item_pointer(context, builder, aryty, ary, index, wraparound=False, boundscheck=False)
+    i8p, i32 = llvm_ir.IntType(8).as_pointer(), llvm_ir.IntType(32)
+    fn = cgutils.get_or_insert_function(builder.module, llvm_ir.FunctionType(llvm_ir.VoidType(), [i8p, i32, i32, i32]),
+                                        "llvm.prefetch.p0")
+    builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])  # read, locality 3, data cache
+    return context.get_dummy_value()
+
+
+def _prefetch_signature(arr, *idx):
+    if not (isinstance(arr, numba.types.Array) and len(idx) <= arr.ndim <= 2
+            and all(isinstance(i, numba.types.Integer) for i in idx)):
+        return None
+    return numba.types.void(arr, *idx)
+
+
 @intrinsic
 def prefetch(typingctx, arr, idx):
     """Hint that the cache line holding ``arr[idx]`` (``arr[idx, 0]`` for a 2-D array) is wanted soon.
 
-    A no-op for the results: LLVM's ``llvm.prefetch`` (read, keep in every cache level), which never
-    faults, so an index one past the end is harmless. For kernels whose loop bodies gather many
-    per-channel arrays at scattered channels: a long body with calls holds the next channel's loads back
-    until it retires, so each one waits out a cache miss in turn; a short pass of prefetches first lets
-    them overlap. Only integer indices are accepted.
+    The package's one cache hint (with :func:`prefetch2`). A no-op for the results: LLVM's
+    ``llvm.prefetch`` (read, keep in every cache level), which never faults, so an index one past the
+    end is harmless. For kernels whose loop bodies gather many per-channel arrays at scattered
+    channels: a long body with calls holds the next channel's loads back until it retires, so each
+    one waits out a cache miss in turn; a short pass of prefetches first lets them overlap. Only
+    integer indices are accepted.
     """
-    if not isinstance(arr, numba.types.Array) or arr.ndim not in (1, 2) or not isinstance(idx, numba.types.Integer):
-        return None
-    sig = numba.types.void(arr, idx)
+    sig = _prefetch_signature(arr, idx)
+    return None if sig is None else (sig, _prefetch_codegen)
 
-    def codegen(context, builder, signature, args):
-        aryty = signature.args[0]
-        ary = context.make_array(aryty)(context, builder, args[0])
-        index = context.cast(builder, args[1], signature.args[1], numba.types.intp)
-        zero = context.get_constant(numba.types.intp, 0)
-        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [index] if aryty.ndim == 1 else [index, zero],
-                                       wraparound=False, boundscheck=False)
-        i8p, i32 = llvm_ir.IntType(8).as_pointer(), llvm_ir.IntType(32)
-        fn = cgutils.get_or_insert_function(builder.module, llvm_ir.FunctionType(llvm_ir.VoidType(),
-                                            [i8p, i32, i32, i32]), "llvm.prefetch.p0")
-        builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])  # read, locality 3, data cache
-        return context.get_dummy_value()
-    return sig, codegen
+
+@intrinsic
+def prefetch2(typingctx, arr, i, j):
+    """:func:`prefetch` of the cache line holding ``arr[i, j]`` of a 2-D array."""
+    sig = _prefetch_signature(arr, i, j)
+    return None if sig is None else (sig, _prefetch_codegen)
 
 
 def _flavoured(fn, flavour: str):

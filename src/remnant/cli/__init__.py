@@ -446,7 +446,7 @@ def _run_dask(spec, target, seed, clamp, address, segments_per_task, out_path, o
 #: ``_reading``, ``_sense_many``), the engine's serial pulse body with its output and general moves
 #: (``_pulse_py``: ``_move_py``, ``_pulse_general``, ``_push_cell``, ``_output_py``), its sampled kernel
 #: (``_apply_py``, the serial body: the trace replay runs on one thread, so a default run never compiles
-#: the parallel one). The slot loop's prefetch passes added 0.3 s to its group (later on 2026-12-22).
+#: the parallel one). The slot loop's prefetch passes added 0.1-0.3 s to its group (later on 2026-12-22).
 #: About the wall time on a quiet host, more on a busy one. The cold-cache line adds up the cold groups
 #: (named by their Python function).
 COLD_COMPILE_S = {"_run_segment": 6.8, "_pulse_py": 4.9, "_apply_py": 1.1}

@@ -457,9 +457,10 @@ def _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, ba
                 # prefetch (see remnant._jit.prefetch) what the picks will read: each busy driver's next
                 # round-robin channel, then its crosstalk row, then its neighbours; each pass's loads overlap
                 # across the drivers, where the picking loop below would wait out one miss after another
+                # (the candidate is read as the picking loop reads it, so any ``rr_ptr`` stays in bounds)
                 for d in range(d0, d1):
                     if drv_active[d] > 0:
-                        c = drv_ch[drv_ch_ptr[d] + rr_ptr[d]]
+                        c = drv_ch[drv_ch_ptr[d] + rr_ptr[d] % (drv_ch_ptr[d + 1] - drv_ch_ptr[d])]
                         prefetch(status, c)
                         prefetch(w_next, c)
                         prefetch(xt_ptr, c)
@@ -467,12 +468,12 @@ def _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, ba
                         prefetch(inp, c)
                 for d in range(d0, d1):
                     if drv_active[d] > 0:
-                        c = drv_ch[drv_ch_ptr[d] + rr_ptr[d]]
+                        c = drv_ch[drv_ch_ptr[d] + rr_ptr[d] % (drv_ch_ptr[d + 1] - drv_ch_ptr[d])]
                         prefetch(xt_idx, xt_ptr[c])
                         prefetch(xt_val, xt_ptr[c])
                 for d in range(d0, d1):
                     if drv_active[d] > 0:
-                        c = drv_ch[drv_ch_ptr[d] + rr_ptr[d]]
+                        c = drv_ch[drv_ch_ptr[d] + rr_ptr[d] % (drv_ch_ptr[d + 1] - drv_ch_ptr[d])]
                         for k in range(xt_ptr[c], xt_ptr[c + 1]):
                             prefetch(touched, xt_idx[k])
                             prefetch(inp, xt_idx[k])

@@ -5,7 +5,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
-import numba
 import numpy as np
 
 from .._jit import set_threads
@@ -161,12 +160,8 @@ _PULSE_WORK = 4  # sample-equivalents of one pulse (or one output)
 
 
 def _threaded(work: int) -> bool:
-    """Whether an engine call of ``work`` sample-equivalents runs on threads (:func:`_launch`).
-
-    Not with numba set to one thread: then a kernel with a serial flavour runs that one (the same code
-    and bits, without the parallel machinery), so a one-thread caller never compiles the parallel one.
-    """
-    return work >= _SERIAL_WORK and numba.get_num_threads() > 1
+    """Whether an engine call of ``work`` sample-equivalents runs on threads (:func:`_launch`)."""
+    return work >= _SERIAL_WORK
 
 
 def _launch(kernel, work: int, *args, body=None, rows: int = 0) -> None:
@@ -333,11 +328,13 @@ class ActuatorBank:
         m = self.material
         return m.everett, m.u_min, m.u_max, m.n / (m.u_max - m.u_min), m.n
 
-    def _run_apply(self, U, out):
+    def _run_apply(self, U, out, serial: bool = False):
+        """:meth:`apply` without checks; ``serial`` runs the serial flavour on the calling thread whatever the size
+        (for a small probe: a run then never compiles the parallel kernel for it)."""
         T, lo, hi, inv, n = self.kernel_grid()
         s = self.state
-        _launch(self._kernels._apply, U.size, U, T, lo, hi, inv, n, s.stack, s.psum, s.depth, s.last, self.gain,
-                self.offset, s.drops, out, body=getattr(self._kernels, "_apply_rows", None), rows=U.shape[0])
+        _launch(self._kernels._apply, 0 if serial else U.size, U, T, lo, hi, inv, n, s.stack, s.psum, s.depth, s.last,
+                self.gain, self.offset, s.drops, out, body=getattr(self._kernels, "_apply_rows", None), rows=U.shape[0])
 
     def apply(self, U, out=None) -> np.ndarray:
         """Apply input samples and advance the state.

@@ -34,33 +34,9 @@ When a push would overflow the capacity, the innermost closed pair
 from __future__ import annotations
 
 import numpy as np
-from llvmlite import ir
-from numba import types
-from numba.core import cgutils
-from numba.extending import intrinsic
 
 from .._jit import inline_kernel, kernel, parallel_kernel, prange
-
-
-@intrinsic
-def _prefetch(typingctx, arr, i, j):
-    """Hint the CPU to fetch the cache line of ``arr[i, j]`` (no load, no fault, no result).
-
-    ``llvm.prefetch`` (read, high locality): a kernel that walks many
-    actuators asks for the state of one several rows ahead, so that its
-    cache misses overlap instead of stalling every actuator in turn.
-    """
-    def codegen(context, builder, sig, args):
-        aryty = sig.args[0]
-        ary = context.make_array(aryty)(context, builder, args[0])
-        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1], args[2]], wraparound=False)
-        i8p = ir.IntType(8).as_pointer()
-        i32 = ir.IntType(32)
-        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
-                                            "llvm.prefetch.p0")
-        builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])
-        return context.get_dummy_value()
-    return types.void(arr, i, j), codegen
+from .._jit import prefetch2 as _prefetch
 
 
 @inline_kernel

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .._jit import set_threads
 from ..control.laws import REVERSALS, RULES
 from ..control.scheduler import (
     ACTIVE,
@@ -129,17 +128,11 @@ class Run:
         tau = float(self.mirror.spec.pulse["tau_s"])
         m = triangle_phase(spp).size
         u = np.ascontiguousarray(triangle_train(amp.T, spp)) if amp.size else np.zeros((self.traced.size, 0))
+        # a probe of a few channels (finite amplitudes of this run), on the calling thread: a run then never
+        # compiles the parallel sampled kernel for it (2-3 s of a cold first run); threads would save < 1 ms
+        y = np.empty(u.shape)
         if u.shape[1]:
-            # a probe of a few channels, on the calling thread: a run then never compiles the parallel
-            # sampled kernel for it (3.2 s of a cold first run); over threads it would save well under 1 ms
-            saved = set_threads(None)
-            set_threads(1)
-            try:
-                y = self.trace_bank.apply(u)
-            finally:
-                set_threads(saved)
-        else:
-            y = u.copy()
+            self.trace_bank._run_apply(u, y, serial=True)
         # sample k of the pulse in slot s is at (s + (k + 1) / m) tau: strictly increasing, the last one at the
         # slot's end, (s + 1) tau, the time the store and the viewer give that slot's per-slot values
         t = (slots[:, None] + (np.arange(1, m + 1) / m)[None, :]).ravel() * tau

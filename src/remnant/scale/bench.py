@@ -465,6 +465,15 @@ def _by_slot(slot, chan, amp):
             for c, a in zip(np.split(chan, cuts), np.split(amp, cuts), strict=True)]
 
 
+def _same_state(x, y) -> bool:
+    """Whether two bank states are equal: every field, the stack and its sums up to each actuator's depth
+    (the slots above it are no state: no kernel reads one before writing it)."""
+    if not all(np.array_equal(getattr(x, k), getattr(y, k)) for k in ("depth", "last", "drops")):
+        return False
+    live = np.arange(x.stack.shape[1])[None, :] <= x.depth[:, None]
+    return np.array_equal(x.stack[live], y.stack[live]) and np.array_equal(x.psum[live], y.psum[live])
+
+
 def _replay(reset, calls):
     """Pulse every ``(channels, W, out)`` of ``calls`` in turn on a fresh copy of the bank ``reset``.
 
@@ -551,7 +560,7 @@ def bench_shaping(array: str = "giant-1024", target: str = "remnant=300", seed: 
                 # untimed: compiles or loads the kernel for these argument types; both orders must end equal
                 _, a = _replay(reset, groups)
                 _, b = _replay(reset, per_slot)
-                if not (np.array_equal(a.output, b.output) and np.array_equal(a.state.depth, b.state.depth)):
+                if not _same_state(a.state, b.state):
                     raise RuntimeError("the replay by channel and the replay by slot end in different states")
                 del a, b
                 first = result

@@ -11,7 +11,7 @@ import pytest
 
 from remnant.mirror.arrayfile import validate
 from remnant.mirror.model import build_mirror
-from remnant.scale.bench import _by_channel, _by_slot, _replay, _run_pulses
+from remnant.scale.bench import _by_channel, _by_slot, _replay, _run_pulses, _same_state
 from remnant.shaping import plan_run, start_run
 
 
@@ -48,6 +48,7 @@ def test_both_replays_reproduce_the_run(neighbour, all_to_all):
     _, by_slot = _replay(reset, per_slot)
     _, by_channel = _replay(reset, trains)
     np.testing.assert_array_equal(by_slot.output, by_channel.output)
+    assert _same_state(by_slot.state, by_channel.state) and not _same_state(by_slot.state, reset.state)
     np.testing.assert_allclose(by_slot.output, run.bank.output, rtol=0, atol=1e-9)
     # each driver pulse's remnant, as the run recorded it, from the slot-by-slot replay's outputs
     busy = np.unique(slot)

@@ -35,8 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._jit import inline_kernel, kernel, parallel_kernel, prange
-from .._jit import prefetch2 as _prefetch
+from .._jit import inline_kernel, kernel, parallel_kernel, prange, prefetch2
 
 
 @inline_kernel
@@ -344,8 +343,8 @@ def _pulse_py(r0, r1, idx, W, T, u_min, u_max, inv_du, n, S, P, depth, last, gai
             if ia < 0:  # never (see below)
                 ia = 0
             ka = depth[ia]
-            _prefetch(S, ia, ka)
-            _prefetch(P, ia, ka)
+            prefetch2(S, ia, ka)
+            prefetch2(P, ia, ka)
         i = idx[r]
         if i < 0:  # never (the wrapper checks idx); lets the compiler drop negative-index wraparound
             i = 0

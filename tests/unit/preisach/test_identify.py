@@ -7,9 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.optimize import minimize
 
 from remnant.preisach import ActuatorBank, Material
-from remnant.preisach.identify import cross_validate, design_matrix, identify, load_loop
+from remnant.preisach.identify import CELL_RIDGE, api, cross_validate, design_matrix, identify, inside_folds, load_loop
+from remnant.preisach.identify import predict as _predict
+from remnant.preisach.identify import synthetic as _syn
 
 N = 6
 GRID = (-1.0, 1.0)
@@ -415,3 +418,103 @@ def test_prior_path_solves_its_normal_equations_at_small_lam():
         for lam, w in zip((1e-10, 1e-6, 1e-2), penalty_path(Xc, yc, rw, P, (1e-10, 1e-6, 1e-2)), strict=True):
             r = A.T @ (A @ w) + lam * (P @ w) - A.T @ b  # (P sparse for the density priors)
             assert np.linalg.norm(r) <= 1e-8 * np.linalg.norm(A.T @ b), (prior, lam)
+
+
+# ---------------------------------------------------------------------------
+# Round 7 (issue 16): a stack of every prior's best fit and the authors' ridge on the cells
+# ---------------------------------------------------------------------------
+
+
+def _objective(P, y, a):
+    return float(np.sum((P @ a - y) ** 2))
+
+
+def test_stack_weights_recover_a_convex_mix_and_are_optimal_on_the_simplex():
+    rng = np.random.default_rng(7)
+    P = rng.standard_normal((300, 5)) * 0.05
+    a_true = np.array([0.5, 0.0, 0.3, 0.2, 0.0])
+    np.testing.assert_allclose(api._stack_weights(P, P @ a_true), a_true, atol=1e-6)
+    for trial in range(5):
+        y = rng.standard_normal(300) * 0.05
+        a = api._stack_weights(P, y)
+        assert np.all(a >= 0.0) and a.sum() == pytest.approx(1.0, abs=1e-12)
+        # against a general constrained optimiser started from the centre of the simplex
+        ref = minimize(lambda x, y=y: _objective(P, y, x), np.full(5, 0.2), method="SLSQP", bounds=[(0, 1)] * 5,
+                       constraints=[{"type": "eq", "fun": lambda x: x.sum() - 1.0}],
+                       options={"ftol": 1e-15, "maxiter": 500})
+        assert _objective(P, y, a) <= ref.fun * (1 + 1e-7) + 1e-15, trial
+        for v in np.eye(5):  # no single member is better than the stack
+            assert _objective(P, y, a) <= _objective(P, y, v) + 1e-15
+
+
+def _member(train, m, lam):
+    if m == CELL_RIDGE:
+        return identify(train, levels=N, grid=GRID, method="ridge", lam=0.1, uncertainty=False)
+    return identify(train, levels=N, grid=GRID, prior=m, lam=lam, uncertainty=False)
+
+
+def test_round7_material_is_the_stack_of_its_members_and_beats_each_on_the_folds():
+    data = _loops(_material(True))
+    res = identify(data, levels=N, grid=GRID, rules="round7", uncertainty=False)
+    st = res.stack
+    assert st and all(a > 0 for _, a in st.values()) and sum(a for _, a in st.values()) == pytest.approx(1.0)
+    assert set(st) <= set(res.prior_scores) | {CELL_RIDGE}
+    for m, (lam, _) in st.items():  # each member at its own lowest-score lam
+        assert lam == (0.1 if m == CELL_RIDGE else res.prior_scores[m][0])
+    mix = sum(a * _member(data, m, lam).material.mu for m, (lam, a) in st.items())
+    np.testing.assert_allclose(res.material.mu, mix, rtol=1e-9, atol=1e-12)
+    for k, (u, y) in enumerate(data):  # each loop's offset is its least-squares one
+        assert res.offset[k] == pytest.approx(_predict(res, (u, y)).offset, abs=1e-9)
+    d = res.to_dict()["stack"]
+    assert {k: v["weight"] for k, v in d.items()} == {k: v[1] for k, v in st.items()}
+
+    # the defining property, recomputed from public fits: on the selection folds the stack's held-out
+    # error is at most that of any single member (every member of the round, weights from scratch)
+    members = {m: v[0] for m, v in res.prior_scores.items()} | {CELL_RIDGE: 0.1}
+    from remnant.preisach.identify import Loop
+
+    ks = inside_folds([Loop(u=u, y=y, name=f"loop {k}") for k, (u, y) in enumerate(data)])
+    assert ks
+    cols, ys = [], []
+    for k in ks:
+        train = [lp for j, lp in enumerate(data) if j != k]
+        y = data[k][1]
+        pred = np.column_stack([_predict(_member(train, m, lam), data[k]).fitted for m, lam in members.items()])
+        s = 1.0 / (np.ptp(y) * np.sqrt(y.size))
+        cols.append((pred - pred.mean(axis=0)) * s)
+        ys.append((y - y.mean()) * s)
+    P, Y = np.vstack(cols), np.concatenate(ys)
+    a = np.array([st.get(m, (0, 0.0))[1] for m in members])
+    for v in np.eye(len(members)):
+        assert _objective(P, Y, a) <= _objective(P, Y, v) * (1 + 1e-6) + 1e-14
+    q = len(members)
+    ref = minimize(lambda x: _objective(P, Y, x), np.full(q, 1.0 / q), method="SLSQP", bounds=[(0, 1)] * q,
+                   constraints=[{"type": "eq", "fun": lambda x: x.sum() - 1.0}],
+                   options={"ftol": 1e-15, "maxiter": 500})
+    assert _objective(P, Y, a) <= ref.fun * (1 + 1e-6) + 1e-14  # the best mix on the simplex, not just a vertex
+    from remnant.preisach.identify.report import text
+
+    if len(st) > 1:
+        assert "stack:" in text(res)[0]
+
+
+def test_round7_with_one_loop_is_the_lowest_score_prior_alone():
+    u, y = _loops(_material(False))[0]
+    res = identify([(u, y)], levels=N, grid=GRID, rules="round7", uncertainty=False)
+    assert res.stack == {res.prior: (res.lam, 1.0)}
+    alone = identify([(u, y)], levels=N, grid=GRID, prior=res.prior, lam=res.lam, uncertainty=False)
+    np.testing.assert_allclose(res.material.mu, alone.material.mu, rtol=1e-12, atol=1e-14)
+
+
+def test_sample_h_is_the_setup_its_docstring_gives():
+    m, train, held = _syn.sample_h(3)
+    assert (m.u_min, m.u_max) == (-2400.0, 800.0)
+    for lp, A in zip(train + held, (1600, 2000, 2400, 1800, 1200), strict=True):
+        assert lp.u.min() == pytest.approx(-A, rel=0.02) and lp.u.max() == pytest.approx(A / 3, rel=0.02)
+    big = _syn.loop(m, train[-1].u).y  # noiseless, no lag: scaled to SPAN_NM
+    assert np.ptp(big) == pytest.approx(_syn.SPAN_NM, rel=1e-9)
+    loops = train + held
+    assert set(inside_folds(loops)) >= {3, 4}
+    # the drift leaves a loop open by at most DRIFT_MAX of its span, plus the noise
+    for lp in train:
+        assert abs(lp.y[-1] - lp.y[0]) < (_syn.DRIFT_MAX + 0.05) * np.ptp(lp.y)

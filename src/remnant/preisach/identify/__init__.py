@@ -107,6 +107,16 @@ Every setting comes from the training loops alone:
    Then ``A`` and ``R`` are fitted on all training loops and blended (each
    loop's offset its least-squares one); ``result.blend`` is ``t``. A
    ``lam`` at an end of ``AUTO_LAMS`` is reported in ``result.notes``.
+   **Round 7** (``rules="round7"``, the candidates of round 6): every prior
+   takes its lowest-score ``lam``; these five fits and ``R`` are the members
+   of a *stack*. On each selection fold every member is fitted on the
+   fold's training loops and predicts the held-out loop; the shares
+   ``a_m >= 0``, ``sum a_m = 1`` minimise the sum over folds of
+   ``mean_t (r - mean r)^2 / span^2`` of the stacked prediction (each fold
+   weighing 1; shares below ``STACK_MIN`` dropped). The material is
+   ``sum_m a_m mu_m``, each member fitted on all training loops;
+   ``result.stack`` holds ``member -> (lam, a)``; ``prior`` and ``lam`` are
+   the lowest-score prior's. With one loop the lowest-score prior alone.
    (Round 4: the lowest score among the priors and the authors' ridge on
    relays, no blend. Round 3: the one-standard-error rule -- from the best
    (prior, lam), walk up ``AUTO_LAMS`` within that prior while each step's
@@ -170,6 +180,19 @@ and the adoption criterion were fixed before round 6 was run (README); it
 is scored on seeds 25-29. It did not meet the criterion: it had the lower mean on 1 of
 the 9 synthetic cases (D), and it equalled round 5 elsewhere (the density priors won
 the inner folds). So round 5 stays the default.
+(6) Round 7, after the round-6 evaluation (README): the failures that are
+left are high-variance picks. One (prior, lam) out of about 200 candidates
+is chosen by two or three folds, and a weak one can win by chance (D, seed
+24: ``curv`` at lam 3e-11, 15 % of span on the 130 V loop; D ranges 1.2 ..
+15 %). The E priors predicted D's smaller loop well in the seeds where they
+won the inner folds, and never won elsewhere. Stacking (Breiman 1996) keeps
+every prior family's best fit and the authors' ridge, and lets the same
+folds weigh them: an average of diverse fits has a lower variance than the
+pick of one, and a member that is good on the fold of the smallest loop
+keeps a share without being all or nothing. The round-5 blend is the
+two-member case of it. These rules, an eighth synthetic sample (H) and the
+adoption criterion were fixed before round 7 was run (README); it is
+scored on seeds 30-34.
 
 Other methods
 -------------
@@ -193,6 +216,7 @@ Other methods
 from .api import (
     AUTO_LAMS,
     BASELINE,
+    CELL_RIDGE,
     E_LAMS,
     METHODS,
     RIDGE_GRID,
@@ -238,6 +262,7 @@ __all__ = [
     "SCORE_BLOCKS",
     "ROUNDS",
     "BASELINE",
+    "CELL_RIDGE",
     "SMOOTH_LAM",
     "SMOOTH_GRID",
     "SMOOTH_RIDGE",

@@ -49,11 +49,16 @@ ROUNDS = {
     "round4": {"folds": "inside", "choice": "min", "baseline": True, "blend": False, "everett": False},
     "round5": {"folds": "inside", "choice": "min", "baseline": False, "blend": True, "everett": False},
     "round6": {"folds": "inside", "choice": "min", "baseline": False, "blend": True, "everett": True},
+    "round7": {"folds": "inside", "choice": "stack", "baseline": False, "blend": False, "everett": True},
 }
 #: Candidate shares ``t`` of the prior fit in the round-5 blend with the authors' ridge on the cells (rule 6).
 BLENDS = tuple(round(0.1 * i, 1) for i in range(11))
 #: The name of the authors' ridge among the candidates of ``auto`` (``result.prior``).
 BASELINE = "baseline"
+#: The name of the authors' ridge on the engine's cells among the members of the round-7 stack (``result.stack``).
+CELL_RIDGE = "authors-ridge-cells"
+#: Stack weights below this share are dropped and the rest renormalised (round 7, rule 6).
+STACK_MIN = 1e-6
 
 LoopLike = str | Path | Loop | tuple
 
@@ -132,6 +137,12 @@ class IdentificationResult:
         ``auto`` round 5: the share ``t`` of the prior fit in the material
         ``t * mu_prior + (1 - t) * mu_ridge`` (the authors' ridge on the
         cells); None for the other rules and methods.
+    stack : dict or None
+        ``auto`` round 7: ``member -> (lam, a)``, the material being
+        ``sum_m a_m * mu_m`` (``a_m >= 0``, ``sum a_m = 1``; members: every
+        prior at its lowest-score lam and ``CELL_RIDGE``, the authors' ridge
+        on the cells at lam 0.1); only members with ``a_m > 0``. ``prior``
+        and ``lam`` are then the lowest-score prior's. None otherwise.
     """
 
     material: Material
@@ -154,6 +165,7 @@ class IdentificationResult:
     validation: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
     blend: float | None = None
+    stack: dict | None = None
 
     def to_dict(self) -> dict:
         """JSON-ready summary (the ``--json`` output of ``remnant identify``)."""
@@ -170,6 +182,8 @@ class IdentificationResult:
                if self.prior_scores else {}),
             **({"validation": self.validation} if self.validation else {}),
             **({"blend": self.blend} if self.blend is not None else {}),
+            **({"stack": {k: {"lam": v[0], "weight": v[1]} for k, v in self.stack.items()}}
+               if self.stack is not None else {}),
             "notes": list(self.notes),
         }
 
@@ -228,10 +242,11 @@ def _prepare(loops, levels, grid, design):
 
 
 def _select_auto(loops, Xs, n, offsets, scale, priors, rules="round5", Xr=None):
-    """(prior, lam, cv_scores of that prior, {prior: (lam, score)}, notes, blend) by rules 3-6.
+    """(prior, lam, cv_scores of that prior, {prior: (lam, score)}, notes, blend, stack) by rules 3-6.
 
     ``Xr`` (relay designs) is needed when the round has the ``baseline``
-    candidate; ``blend`` is the share ``t`` of the prior fit (round 5), else None.
+    candidate; ``blend`` is the share ``t`` of the prior fit (round 5), else
+    None; ``stack`` is ``{member: (lam, a)}`` (round 7), else None.
     """
     rule = ROUNDS[rules]
     ks, _ = loop_folds(loops, "select", rule["folds"])
@@ -254,7 +269,7 @@ def _select_auto(loops, Xs, n, offsets, scale, priors, rules="round5", Xr=None):
         if eb < e[c]:
             notes.append(f"the authors' ridge (relay design, lam {BASELINE_LAM:g}) scored best in the "
                          f"cross-validation: {100.0 * np.sqrt(eb):.2f} against {100.0 * np.sqrt(e[c]):.2f} % of span")
-            return BASELINE, BASELINE_LAM, {}, per_prior, notes, None
+            return BASELINE, BASELINE_LAM, {}, per_prior, notes, None, None
     if rule["choice"] == "1se":
         c1 = one_se_step(E, c)
         if c1 != c:
@@ -265,14 +280,74 @@ def _select_auto(loops, Xs, n, offsets, scale, priors, rules="round5", Xr=None):
     if c in (0, len(lams) - 1):
         notes.append(f"the chosen lam {lams[c]:g} is at the edge of the candidate grid")
     scores = {v: float(100.0 * np.sqrt(e[i])) for i, v in enumerate(lams)}
-    blend = None
+    blend = stack = None
+    if rule["choice"] == "stack":
+        stack = _stack_choice(loops, Xs, n, offsets, scale, {p: v[0] for p, v in per_prior.items()}, ks, pr)
+        notes.append("stack of " + " + ".join(f"{a:.3g} x {m}" for m, (_, a) in stack.items())
+                     + " (weights from the held-out loops of the selection folds)")
     if rule["blend"]:
         blend, eb = _blend_choice(loops, Xs, n, offsets, scale, pr, lams[c], ks)
         if eb is not None:
             notes.append(f"blend with the authors' ridge on the cells: t = {blend:g} of the prior fit, CV "
                          f"{100.0 * np.sqrt(eb[BLENDS.index(blend)]):.2f} % of span (t = 1: "
                          f"{100.0 * np.sqrt(eb[-1]):.2f} %, t = 0: {100.0 * np.sqrt(eb[0]):.2f} %)")
-    return pr, lams[c], scores, per_prior, notes, blend
+    return pr, lams[c], scores, per_prior, notes, blend, stack
+
+
+def _member_weights(loops, Xs, n, offsets, scale, member, lam):
+    """Cell weights (nm) of one stack member fitted on ``loops``: a prior of ``auto`` or ``CELL_RIDGE``."""
+    if member == CELL_RIDGE:
+        return fit(loops, Xs, n, 1.0, "ridge", BASELINE_LAM, None, offsets)[0]
+    return fit(loops, Xs, n, 2.0 / n, "auto", lam, None, offsets, prior=member, loop_weights=True, scale=scale)[0]
+
+
+def _stack_weights(P: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``a >= 0``, ``sum a = 1`` minimising ``|P a - y|^2`` (NNLS with the sum as a heavy extra row, renormalised).
+
+    Shares below ``STACK_MIN`` are dropped and the rest renormalised.
+    """
+    from scipy.optimize import nnls
+
+    heavy = 1e4 * max(1.0, float(np.abs(P).max()) * np.sqrt(P.shape[0]))
+    A = np.vstack([P, np.full((1, P.shape[1]), heavy)])
+    a, _ = nnls(A, np.append(y, heavy), maxiter=50 * P.shape[1])
+    if not a.sum() > 0:
+        raise ArithmeticError("stack weights: no solution")
+    a = a / a.sum()
+    a[a < STACK_MIN] = 0.0
+    return a / a.sum()
+
+
+def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best):
+    """Rule 6 (round 7): ``{member: (lam, a)}`` over the priors at their lowest-score ``lams`` and ``CELL_RIDGE``.
+
+    On each selection fold ``k`` every member is fitted on the fold's
+    training loops and predicts loop ``k``; the shares ``a`` minimise the sum
+    over folds of ``mean_t (r - mean r)^2 / span^2`` of the stacked
+    prediction (each held-out loop's offset its least-squares one, each fold
+    weighing 1). No folds (one loop): ``{best: (lam, 1)}``.
+    """
+    members = list(lams) + [CELL_RIDGE]
+    mlam = {**lams, CELL_RIDGE: BASELINE_LAM}
+    if not ks:
+        return {best: (lams[best], 1.0)}
+    rows, rhs = [], []
+    for k in ks:
+        tr = [j for j in range(len(loops)) if j != k]
+        TL, TX = [loops[j] for j in tr], [Xs[j] for j in tr]
+        P = np.column_stack([Xs[k] @ _member_weights(TL, TX, n, offsets, scale, m, mlam[m]) for m in members])
+        y = loops[k].y
+        s = 1.0 / (np.ptp(y) * np.sqrt(y.size))
+        rows.append((P - P.mean(axis=0)) * s)
+        rhs.append((y - y.mean()) * s)
+    a = _stack_weights(np.vstack(rows), np.concatenate(rhs))
+    return {m: (float(mlam[m]), float(a[i])) for i, m in enumerate(members) if a[i] > 0}
+
+
+def _ls_offsets(loops, Xs, w, offsets) -> np.ndarray:
+    """Each loop's least-squares offset for the weights ``w`` (``offsets="shared"``: their mean for all)."""
+    means = np.array([float(np.mean(lp.y - X @ w)) for lp, X in zip(loops, Xs, strict=True)])
+    return means if offsets == "loop" else np.full(len(loops), means.mean())
 
 
 def _blend_choice(loops, Xs, n, offsets, scale, pr, lam, ks):
@@ -331,7 +406,7 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
     uncertainty : bool
         Also estimate the held-out error of the whole procedure (see
         :func:`validate`); stored in ``result.validation``.
-    rules : {"round5", "round6", "round4", "round3", "round2"}
+    rules : {"round5", "round7", "round6", "round4", "round3", "round2"}
         ``auto`` with ``lam="cv"``: the selection rules of an evaluation
         round (``ROUNDS``; README, "Identification"); the default is the
         current one, the others reproduce earlier tables.
@@ -363,7 +438,7 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
         bounds = (bl, bh)
     cv_scores, per_prior, notes = {}, {}, []
     fit_design = design
-    blend = None
+    blend = stack = None
     used_prior = None
     if method == "auto":
         scale = span if span > 0 else 1.0
@@ -372,7 +447,7 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
             Xr = None
             if ROUNDS[rules]["baseline"] and not prior:
                 Xr = [design_matrix(lp.u, (lo, hi), n, "relay") for lp in loops]
-            used_prior, lam, cv_scores, per_prior, notes, blend = _select_auto(
+            used_prior, lam, cv_scores, per_prior, notes, blend, stack = _select_auto(
                 loops, Xs, n, offsets, scale,
                 (prior,) if prior else PRIORS + (E_PRIORS if ROUNDS[rules]["everett"] else ()), rules, Xr)
             if used_prior == BASELINE:  # the authors' ridge won the inner cross-validation
@@ -405,8 +480,11 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
     if blend is not None and blend < 1.0:  # round 5: t A + (1 - t) R, offsets again least squares
         wR = fit(loops, Xs, n, 1.0, "ridge", BASELINE_LAM, None, offsets)[0]
         w = blend * w + (1.0 - blend) * wR
-        means = np.array([float(np.mean(lp.y - X @ w)) for lp, X in zip(loops, Xs, strict=True)])
-        off = means if offsets == "loop" else np.full(len(loops), means.mean())
+        off = _ls_offsets(loops, Xs, w, offsets)
+    if stack is not None and stack != {used_prior: (lam, 1.0)}:  # round 7: sum_m a_m mu_m
+        w = sum(a * (w if (m == used_prior and ml == lam) else _member_weights(loops, Xs, n, offsets, scale, m, ml))
+                for m, (ml, a) in stack.items())
+        off = _ls_offsets(loops, Xs, w, offsets)
     if labels is None:
         first, labels = _merge_columns(Xc)
     cond, rank, ident = structure(Xc, rw, labels, first)
@@ -424,7 +502,7 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
         rms_pct=100.0 * rms / span if span > 0 else float("nan"), condition=cond, rank=rank,
         unknowns=int(first.size), identifiable=idm, method=method, design=fit_design,
         lam=None if method in ("lstsq", "nnls", "bounded") else float(lam), levels=n, loops=fits,
-        cv_scores=cv_scores, prior=used_prior, prior_scores=per_prior, notes=notes, blend=blend)
+        cv_scores=cv_scores, prior=used_prior, prior_scores=per_prior, notes=notes, blend=blend, stack=stack)
     if uncertainty:
         res.validation = validate(loops, levels=n, method=method, lam=lam_arg, grid=(lo, hi), design=design,
                                   bounds=bounds_arg, offsets=offsets, prior=prior, _fitted=res, rules=rules)

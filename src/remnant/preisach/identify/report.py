@@ -28,6 +28,12 @@ def _setting(res) -> str:
         lam = f"lam {res.lam:.3g}" + (f" {units.split(' (')[0]}" if units and not units.startswith("dim") else "")
     if res.prior == "baseline":
         s += f" (the authors' ridge on relays at the cell centres, {lam})"
+    elif res.prior and res.stack and (len(res.stack) > 1 or res.prior not in res.stack):
+        from .api import CELL_RIDGE
+
+        parts = [f"{a:.2g} x " + ("the authors' ridge on the cells (lam 0.1)" if m == CELL_RIDGE
+                                  else f"the {m} prior fit (lam {ml:.3g})") for m, (ml, a) in res.stack.items()]
+        s += " (stack: " + " + ".join(parts) + ")"
     elif res.prior and res.blend is not None and res.blend < 1.0:
         s += (f" ({res.blend:g} x the {res.prior} prior fit" + (f" ({lam})" if lam else "")
               + f" + {1.0 - res.blend:g} x the authors' ridge on the cells (lam 0.1))")

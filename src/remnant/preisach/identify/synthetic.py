@@ -333,3 +333,49 @@ def sample_g(seed: int, samples: int = SAMPLES):
                     name=f"sample-g {A:g} V")
 
     return m, [mk(A) for A in (1000.0, 1300.0, 1600.0)], [mk(A) for A in (1150.0, 800.0)]
+
+
+#: Sample H's drift: the largest linear drift over one period, as a fraction of the loop's span (random sign and size).
+DRIFT_MAX = 0.004
+
+
+def sample_h_material() -> Material:
+    """The eighth synthetic sample (issue 16, round 7; made with the round-7 rules, before any result of them).
+
+    Negative-heavy, on [-2400, 800] V: a positive coercive lobe at (alpha,
+    beta) = (300, -900) V elongated along alpha, a compact negative lobe at
+    (-1500, -1750) V (a contraction at high negative field) and a reversible
+    band whose line density falls away from -800 V, 68 levels. Unlike A-G
+    in range, sweep direction and sign pattern.
+    """
+    def f(a, b):
+        return (np.exp(-((a - 300.0) ** 2) / (2 * 500.0**2) - ((b + 900.0) ** 2) / (2 * 350.0**2))
+                - 0.8 * np.exp(-((a + 1500.0) ** 2 + (b + 1750.0) ** 2) / (2 * 220.0**2))
+                + 0.35 * np.exp(-((a - b) ** 2) / (2 * 25.0**2)) * np.exp(-((0.5 * (a + b) + 800.0) ** 2)
+                                                                         / (2 * 900.0**2)))
+
+    m = Material.from_function(f, -2400.0, 800.0, 68)
+    return _scaled(m, triangle(-2400.0, 800.0, start=0.0), "sample-h")
+
+
+def sample_h(seed: int, samples: int = SAMPLES):
+    """``(material, train, held)``: loops of sample H over ``[-A, A/3]`` from 0 V, rate lag, drift and noise.
+
+    Training A = 1600, 2000, 2400 V; held out A = 1800 V (between two
+    training loops) and A = 1200 V (inside the range, smaller than every
+    training loop). The output passes through a lag of 0.3 % of a period,
+    then drifts linearly over the period by up to ``DRIFT_MAX`` of its span
+    (so the measured loop does not close, as a drifting sensor's), then gets
+    the shared loops' noise and a random offset of +-500 nm.
+    """
+    m = sample_h_material()
+    rng = np.random.default_rng(seed)
+
+    def mk(A):
+        lp = loop(m, triangle(-A, A / 3.0, samples, start=0.0), name=f"sample-h {A:g} V")
+        y = lag(lp.y, 0.003)
+        t = (np.arange(y.size) + 0.5) / y.size
+        y = y + float(rng.uniform(-DRIFT_MAX, DRIFT_MAX)) * float(np.ptp(y)) * (t - 0.5) + float(rng.uniform(-500, 500))
+        return Loop(u=lp.u, y=y + noise(y, rng), name=lp.name)
+
+    return m, [mk(A) for A in (1600.0, 2000.0, 2400.0)], [mk(A) for A in (1800.0, 1200.0)]

@@ -43,8 +43,8 @@ the cells, weighed by the selection folds): seeds 30-34 and sample H
 (negative-heavy loops over [-A, A/3] on [-2400, 800] V, a rate lag, a
 drift that leaves the loops open), made before any result of it.
 
-Methods: ``default`` = identify() as shipped (auto, round-5 rules since
-round 5 met its adoption criterion);
+Methods: ``default`` = identify() as shipped (auto, round-7 rules since
+round 7 met its adoption criterion; round 5 before);
 ``round6`` .. ``round2`` = auto with the rules of those rounds; ``baseline`` = ridge,
 lam 0.1, relays at the cell centres, 64 levels, the symmetric grid, one
 offset per loop; ``smooth`` = the earlier default (issue 7) on its

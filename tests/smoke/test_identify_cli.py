@@ -48,17 +48,20 @@ def test_identify_default_text(tmp_path):
     loop = _loop_file(tmp_path / "loop.csv")
     r = CliRunner().invoke(cli, ["identify", str(loop), "--levels", "8", "--out", str(tmp_path / "m.npz")])
     assert r.exit_code == 0, r.output
-    assert "auto (" in r.output and ", 8 levels (cells of 22.5 V) on [-89.7, 90.3] V" in r.output
+    assert "auto (" in r.stdout and ", 8 levels (cells of 22.5 V) on [-89.7, 90.3] V" in r.stdout
     # every number has its unit, and lam and the design line say what they are
-    assert "lam is the prior's weight against the fit residual; units: dimensionless" in r.output
-    assert "condition number" in r.output and "(dimensionless)" in r.output and "merged unknowns" in r.output
-    assert "identifiable_weights" not in r.output
-    first = r.output.splitlines()[0]
+    assert "lam is the prior's weight against the fit residual; units: dimensionless" in r.stdout
+    assert "condition number" in r.stdout and "(dimensionless)" in r.stdout and "merged unknowns" in r.stdout
+    assert "identifiable_weights" not in r.stdout
+    first = r.stdout.splitlines()[0]
     assert first.endswith(" nm") and "] V;" in first
     # the uncertainty, with units: one loop -> leave-one-quarter-out, four folds
-    assert "held-out error (leave-one-quarter-out" in r.output and "4 fold(s)" in r.output
-    held = [ln for ln in r.output.splitlines() if ln.startswith("held-out error")][0]
+    assert "held-out error (leave-one-quarter-out" in r.stdout and "4 fold(s)" in r.stdout
+    held = [ln for ln in r.stdout.splitlines() if ln.startswith("held-out error")][0]
     assert " nm = " in held and "% of span" in held and "range" in held
+    # progress goes to stderr, one line per stage, and never into the report
+    assert r.stderr.startswith("identify: choosing the setting from 1 loop(s) (rules round7)")
+    assert "identify:" not in r.stdout
 
 
 def test_identify_bad_file_exits_2(tmp_path):

@@ -749,7 +749,7 @@ def identify_cmd(loops, levels, method, prior, lam, design, umin, umax, out_path
         raise UserError("give both --umin and --umax, or neither")
     grid = None if umin is None else (umin, umax)
     res = identify(list(loops), levels=levels, method=method, lam=_number_or(lam, "cv", "--lam"), grid=grid,
-                   design=design, prior=prior)
+                   design=design, prior=prior, progress=lambda line: click.echo(f"identify: {line}", err=True))
     res.material.save(out_path)
     if plot_path:
         plot(res, plot_path)

@@ -107,7 +107,7 @@ Every setting comes from the training loops alone:
    Then ``A`` and ``R`` are fitted on all training loops and blended (each
    loop's offset its least-squares one); ``result.blend`` is ``t``. A
    ``lam`` at an end of ``AUTO_LAMS`` is reported in ``result.notes``.
-   **Round 7** (``rules="round7"``, the candidates of round 6): every prior
+   **Round 7** (the default, ``DEFAULT_RULES``; the candidates of round 6): every prior
    takes its lowest-score ``lam``; these five fits and ``R`` are the members
    of a *stack*. On each selection fold every member is fitted on the
    fold's training loops and predicts the held-out loop; the shares
@@ -192,7 +192,11 @@ pick of one, and a member that is good on the fold of the smallest loop
 keeps a share without being all or nothing. The round-5 blend is the
 two-member case of it. These rules, an eighth synthetic sample (H) and the
 adoption criterion were fixed before round 7 was run (README); it is
-scored on seeds 30-34.
+scored on seeds 30-34. It met the criterion (a lower mean than round 5 on 8
+of the 10 synthetic cases, and 2.13 against 2.18 % over the shared inside
+folds), so it is the default. It is much worse on paper() (5.47 against
+3.64 %): there the stack gives shares to members that score badly alone and
+cancel each other's errors on the inner folds only (README).
 
 Other methods
 -------------
@@ -217,6 +221,7 @@ from .api import (
     AUTO_LAMS,
     BASELINE,
     CELL_RIDGE,
+    DEFAULT_RULES,
     E_LAMS,
     METHODS,
     RIDGE_GRID,
@@ -263,6 +268,7 @@ __all__ = [
     "ROUNDS",
     "BASELINE",
     "CELL_RIDGE",
+    "DEFAULT_RULES",
     "SMOOTH_LAM",
     "SMOOTH_GRID",
     "SMOOTH_RIDGE",

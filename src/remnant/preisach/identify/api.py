@@ -42,7 +42,7 @@ RIDGE_GRID = tuple(float(v) for v in 10.0 ** np.arange(-3, 4))
 SCORE_BLOCKS = 8
 #: The rules of ``auto`` by evaluation round (README): selection folds (rule 4), choice (rule 6), and
 #: whether the authors' ridge is a candidate (rule 3), the blend (rule 6) and the Everett priors
-#: (rule 3, round 6). ``"round5"`` is the default.
+#: (rule 3, round 6).
 ROUNDS = {
     "round2": {"folds": "between", "choice": "min", "baseline": False, "blend": False, "everett": False},
     "round3": {"folds": "between", "choice": "1se", "baseline": False, "blend": False, "everett": False},
@@ -51,6 +51,8 @@ ROUNDS = {
     "round6": {"folds": "inside", "choice": "min", "baseline": False, "blend": True, "everett": True},
     "round7": {"folds": "inside", "choice": "stack", "baseline": False, "blend": False, "everett": True},
 }
+#: The default rules of ``auto``: round 7 (the stack) since it met its adoption criterion (README); before, round 5.
+DEFAULT_RULES = "round7"
 #: Candidate shares ``t`` of the prior fit in the round-5 blend with the authors' ridge on the cells (rule 6).
 BLENDS = tuple(round(0.1 * i, 1) for i in range(11))
 #: The name of the authors' ridge among the candidates of ``auto`` (``result.prior``).
@@ -241,14 +243,14 @@ def _prepare(loops, levels, grid, design):
     return loops, lo, hi, Xs
 
 
-def _select_auto(loops, Xs, n, offsets, scale, priors, rules="round5", Xr=None):
+def _select_auto(loops, Xs, n, offsets, scale, priors, rules=None, Xr=None):
     """(prior, lam, cv_scores of that prior, {prior: (lam, score)}, notes, blend, stack) by rules 3-6.
 
     ``Xr`` (relay designs) is needed when the round has the ``baseline``
     candidate; ``blend`` is the share ``t`` of the prior fit (round 5), else
     None; ``stack`` is ``{member: (lam, a)}`` (round 7), else None.
     """
-    rule = ROUNDS[rules]
+    rule = ROUNDS[rules or DEFAULT_RULES]
     ks, _ = loop_folds(loops, "select", rule["folds"])
     best = None
     per_prior = {}
@@ -377,7 +379,7 @@ def _blend_choice(loops, Xs, n, offsets, scale, pr, lam, ks):
 def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str = "auto",
              lam=None, grid=None, design: str = "cell", bounds=None, offsets: str = "loop",
              name: str = "", prior: str | None = None, uncertainty: bool = True,
-             rules: str = "round5") -> IdentificationResult:
+             rules: str | None = None, progress=None) -> IdentificationResult:
     """Identify Preisach weights from measured periodic loops (see the package doc).
 
     Parameters
@@ -406,10 +408,14 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
     uncertainty : bool
         Also estimate the held-out error of the whole procedure (see
         :func:`validate`); stored in ``result.validation``.
-    rules : {"round5", "round7", "round6", "round4", "round3", "round2"}
+    rules : {"round7", "round6", "round5", "round4", "round3", "round2"}, optional
         ``auto`` with ``lam="cv"``: the selection rules of an evaluation
-        round (``ROUNDS``; README, "Identification"); the default is the
-        current one, the others reproduce earlier tables.
+        round (``ROUNDS``; README, "Identification"); default
+        ``DEFAULT_RULES``, the current one; the others reproduce earlier
+        tables.
+    progress : callable, optional
+        Called with one line of text at the start of every stage (the
+        choice of the setting, the fit, each validation fold).
 
     Raises
     ------
@@ -421,6 +427,7 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
     lam = _check_method(method, lam, design, prior)
     if offsets not in ("loop", "shared"):
         raise InputError(f"offsets must be 'loop' or 'shared', got {offsets!r}")
+    rules = rules or DEFAULT_RULES
     if rules not in ROUNDS:
         raise InputError(f"rules must be one of {', '.join(ROUNDS)}, got {rules!r}")
     loops, lo, hi, Xs = _prepare(loops, levels, grid, design)
@@ -444,6 +451,8 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
         scale = span if span > 0 else 1.0
         du, lw = 2.0 / n, True
         if lam == "cv":
+            if progress:
+                progress(f"choosing the setting from {len(loops)} loop(s) (rules {rules})")
             Xr = None
             if ROUNDS[rules]["baseline"] and not prior:
                 Xr = [design_matrix(lp.u, (lo, hi), n, "relay") for lp in loops]
@@ -505,7 +514,8 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
         cv_scores=cv_scores, prior=used_prior, prior_scores=per_prior, notes=notes, blend=blend, stack=stack)
     if uncertainty:
         res.validation = validate(loops, levels=n, method=method, lam=lam_arg, grid=(lo, hi), design=design,
-                                  bounds=bounds_arg, offsets=offsets, prior=prior, _fitted=res, rules=rules)
+                                  bounds=bounds_arg, offsets=offsets, prior=prior, _fitted=res, rules=rules,
+                                  progress=progress)
     return res
 
 
@@ -528,7 +538,7 @@ def predict(result: IdentificationResult, loop: LoopLike) -> LoopFit:
 
 
 def validate(loops, levels=64, method="auto", lam=None, grid=None, design="cell", bounds=None, offsets="loop",
-             prior=None, _fitted=None, rules="round5") -> dict:
+             prior=None, _fitted=None, rules=None, progress=None) -> dict:
     """Held-out error of the whole identification procedure on ``loops``: the uncertainty of a fit.
 
     Two or more loops: the fold rule (:func:`remnant.preisach.identify.cv.loop_folds`);
@@ -551,7 +561,9 @@ def validate(loops, levels=64, method="auto", lam=None, grid=None, design="cell"
     between = set(between_folds(loops))
     folds = []
     if ks:
-        for k in ks:
+        for i, k in enumerate(ks):
+            if progress:
+                progress(f"held-out error: fold {i + 1} of {len(ks)}, holding out {Path(str(loops[k].name)).name}")
             train = [lp for j, lp in enumerate(loops) if j != k]
             res = identify(train, levels=levels, method=method, lam=lam, grid=(lo, hi), design=design,
                            bounds=bounds, offsets=offsets, prior=prior, uncertainty=False, rules=rules)
@@ -585,7 +597,7 @@ def validate(loops, levels=64, method="auto", lam=None, grid=None, design="cell"
 @one_blas_thread
 def cross_validate(loops: Sequence[LoopLike], levels: int = 64, method: str = "auto", lam=None,
                    grid=None, design: str = "cell", bounds=None, offsets: str = "loop", prior=None,
-                   rules: str = "round5") -> list:
+                   rules: str | None = None) -> list:
     """Fit on all loops but one and predict the held-out one, for every choice of held-out loop.
 
     The grid is fixed over all folds (``grid=None``: the range of all loops,

@@ -42,6 +42,9 @@ Round 7 (a stack of every prior family's best fit and the authors' ridge on
 the cells, weighed by the selection folds): seeds 30-34 and sample H
 (negative-heavy loops over [-A, A/3] on [-2400, 800] V, a rate lag, a
 drift that leaves the loops open), made before any result of it.
+Round 8 (the stack restricted to members within one standard error of the
+best): seeds 35-39 and sample I (biased minor loops on shifted windows of
+[-900, 900] V, not nested), made before any result of it.
 
 Methods: ``default`` = identify() as shipped (auto, round-7 rules since
 round 7 met its adoption criterion; round 5 before);
@@ -72,6 +75,7 @@ SHARED = [DATA / f"pnzt-loop-{v}V.csv" for v in (1300, 1400, 1600)]
 
 METHODS = {
     "default": dict(),
+    "round8": dict(rules="round8"),
     "round7": dict(rules="round7"),
     "round6": dict(rules="round6"),
     "round5": dict(rules="round5"),
@@ -158,7 +162,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--first-seed", type=int, default=15,
                     help="round 1 used seeds 0-4, round 2 seeds 5-9, round 3 10-14, round 4 15-19, round 5 20-24, "
-                         "round 6 25-29, round 7 30-34")
+                         "round 6 25-29, round 7 30-34, round 8 35-39")
     ap.add_argument("--json", default=None)
     ap.add_argument("--noise", action="store_true")
     ap.add_argument("--skip-shared", action="store_true")
@@ -184,6 +188,7 @@ def main(argv=None) -> int:
         "sample F [-500, 500] V": lambda s: syn.sample_f(s),
         "sample G [-480, 1600] V": lambda s: syn.sample_g(s),
         "sample H [-2400, 800] V": lambda s: syn.sample_h(s),
+        "sample I [-900, 900] V": lambda s: syn.sample_i(s),
     }
     only = [o.strip() for o in args.only.split(",") if o.strip()] if args.only else None
     if only and not any(o in label for label in cases for o in only):

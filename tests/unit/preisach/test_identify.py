@@ -524,3 +524,51 @@ def test_sample_h_is_the_setup_its_docstring_gives():
     # the drift leaves a loop open by at most DRIFT_MAX of its span, plus the noise
     for lp in train:
         assert abs(lp.y[-1] - lp.y[0]) < (_syn.DRIFT_MAX + 0.05) * np.ptp(lp.y)
+
+
+def test_within_one_se_keeps_the_best_and_members_the_blocks_cannot_tell_worse():
+    rng = np.random.default_rng(11)
+    base = rng.uniform(0.5, 1.5, 24)
+    E = np.column_stack([base + 0.3,                                  # clearly worse: every block higher
+                         base,                                        # the best
+                         base + 0.2 * (-1.0) ** np.arange(24) + 0.01,  # a hair worse on the mean, noisy
+                         base + 0.05 + rng.normal(0.0, 0.01, 24)])   # slightly but consistently worse
+    keep = api._within_one_se(E)
+    assert keep.tolist() == [False, True, True, False]
+    assert api._within_one_se(E[:1]).tolist() == [False, True, False, False]  # one block: the best alone
+
+
+def test_round8_stacks_only_members_within_one_se_of_the_best(monkeypatch):
+    data = _loops(_material(True))
+    seen = {}
+    real = api._within_one_se
+
+    def spy(E):
+        seen["E"], seen["keep"] = E, real(E)
+        return seen["keep"]
+
+    monkeypatch.setattr(api, "_within_one_se", spy)
+    r8 = identify(data, levels=N, grid=GRID, rules="round8", uncertainty=False)
+    members = list(r8.prior_scores) + [CELL_RIDGE]
+    kept = {m for m, k in zip(members, seen["keep"], strict=True) if k}
+    assert seen["E"].shape[1] == len(members) and set(r8.stack) <= kept
+    assert sum(a for _, a in r8.stack.values()) == pytest.approx(1.0)
+    best = members[int(np.argmin(seen["E"].mean(axis=0)))]
+    assert best in kept
+    mix = sum(a * _member(data, m, lam).material.mu for m, (lam, a) in r8.stack.items())
+    np.testing.assert_allclose(r8.material.mu, mix, rtol=1e-9, atol=1e-12)
+
+
+def test_sample_i_is_the_setup_its_docstring_gives():
+    from remnant.preisach.identify.cv import between_folds
+
+    m, train, held = _syn.sample_i(3)
+    assert (m.u_min, m.u_max) == (-900.0, 900.0)
+    windows = [(-600, 600), (-300, 900), (-900, 300), (-450, 750), (-400, 400)]
+    for lp, (lo, hi) in zip(train + held, windows, strict=True):
+        assert lp.u.min() == pytest.approx(lo, abs=10) and lp.u.max() == pytest.approx(hi, abs=10)
+        assert lp.u[0] == pytest.approx(0.5 * (lo + hi), abs=10)  # from the window's midpoint
+    loops = train + held
+    assert set(inside_folds(loops)) >= {3, 4} and 3 not in between_folds(loops)  # nested in none
+    big = _syn.loop(m, _syn.triangle(-900.0, 900.0, start=-900.0)).y
+    assert np.ptp(big) == pytest.approx(_syn.SPAN_NM, rel=1e-9)

@@ -117,6 +117,11 @@ Every setting comes from the training loops alone:
    ``sum_m a_m mu_m``, each member fitted on all training loops;
    ``result.stack`` holds ``member -> (lam, a)``; ``prior`` and ``lam`` are
    the lowest-score prior's. With one loop the lowest-score prior alone.
+   **Round 8** (``rules="round8"``): as round 7, but only the members within
+   one standard error of the best member enter the stack: from the same fold
+   predictions each member has its rule-5 block errors ``e_b``; member ``m``
+   enters when ``mean(d) <= sd(d) / sqrt(N)`` for ``d_b = e_b(m) - e_b(best)``
+   over the ``N`` blocks of all folds (the best, lowest mean, always enters).
    (Round 4: the lowest score among the priors and the authors' ridge on
    relays, no blend. Round 3: the one-standard-error rule -- from the best
    (prior, lam), walk up ``AUTO_LAMS`` within that prior while each step's
@@ -197,6 +202,16 @@ of the 10 synthetic cases, and 2.13 against 2.18 % over the shared inside
 folds), so it is the default. It is much worse on paper() (5.47 against
 3.64 %): there the stack gives shares to members that score badly alone and
 cancel each other's errors on the inner folds only (README).
+(7) Round 8, after the round-7 evaluation (README): on paper() round 7 gave
+0.36-0.40 of the material to ``egrad``, the member with the worst held-out
+error of its own, because on the two inner folds its errors cancel the
+others'; outside those folds they do not. Stacking on two or three folds can
+overfit so. Round 8 keeps stacking as a variance reduction among fits the
+folds cannot tell apart, and keeps a member the folds do tell worse out of
+the mix: only members within one standard error (of the paired block
+differences) of the best member enter. These rules, a ninth synthetic sample
+(I: biased minor loops that are not nested) and the adoption criterion were
+fixed before round 8 was run (README); it is scored on seeds 35-39.
 
 Other methods
 -------------

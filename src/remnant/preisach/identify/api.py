@@ -50,6 +50,7 @@ ROUNDS = {
     "round5": {"folds": "inside", "choice": "min", "baseline": False, "blend": True, "everett": False},
     "round6": {"folds": "inside", "choice": "min", "baseline": False, "blend": True, "everett": True},
     "round7": {"folds": "inside", "choice": "stack", "baseline": False, "blend": False, "everett": True},
+    "round8": {"folds": "inside", "choice": "stack1se", "baseline": False, "blend": False, "everett": True},
 }
 #: The default rules of ``auto``: round 7 (the stack) since it met its adoption criterion (README); before, round 5.
 DEFAULT_RULES = "round7"
@@ -283,8 +284,9 @@ def _select_auto(loops, Xs, n, offsets, scale, priors, rules=None, Xr=None):
         notes.append(f"the chosen lam {lams[c]:g} is at the edge of the candidate grid")
     scores = {v: float(100.0 * np.sqrt(e[i])) for i, v in enumerate(lams)}
     blend = stack = None
-    if rule["choice"] == "stack":
-        stack = _stack_choice(loops, Xs, n, offsets, scale, {p: v[0] for p, v in per_prior.items()}, ks, pr)
+    if rule["choice"] in ("stack", "stack1se"):
+        stack = _stack_choice(loops, Xs, n, offsets, scale, {p: v[0] for p, v in per_prior.items()}, ks, pr,
+                              one_se=rule["choice"] == "stack1se")
         notes.append("stack of " + " + ".join(f"{a:.3g} x {m}" for m, (_, a) in stack.items())
                      + " (weights from the held-out loops of the selection folds)")
     if rule["blend"]:
@@ -320,7 +322,7 @@ def _stack_weights(P: np.ndarray, y: np.ndarray) -> np.ndarray:
     return a / a.sum()
 
 
-def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best):
+def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best, one_se=False):
     """Rule 6 (round 7): ``{member: (lam, a)}`` over the priors at their lowest-score ``lams`` and ``CELL_RIDGE``.
 
     On each selection fold ``k`` every member is fitted on the fold's
@@ -328,12 +330,16 @@ def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best):
     over folds of ``mean_t (r - mean r)^2 / span^2`` of the stacked
     prediction (each held-out loop's offset its least-squares one, each fold
     weighing 1). No folds (one loop): ``{best: (lam, 1)}``.
+
+    ``one_se`` (round 8): only the members within one standard error of the
+    best member enter the stack (:func:`_within_one_se` on their block
+    errors from the same fold predictions).
     """
     members = list(lams) + [CELL_RIDGE]
     mlam = {**lams, CELL_RIDGE: BASELINE_LAM}
     if not ks:
         return {best: (lams[best], 1.0)}
-    rows, rhs = [], []
+    rows, rhs, blocks = [], [], []
     for k in ks:
         tr = [j for j in range(len(loops)) if j != k]
         TL, TX = [loops[j] for j in tr], [Xs[j] for j in tr]
@@ -342,8 +348,35 @@ def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best):
         s = 1.0 / (np.ptp(y) * np.sqrt(y.size))
         rows.append((P - P.mean(axis=0)) * s)
         rhs.append((y - y.mean()) * s)
-    a = _stack_weights(np.vstack(rows), np.concatenate(rhs))
+        if one_se:
+            r = y[:, None] - P
+            r = (r - r.mean(axis=0)) ** 2 / np.ptp(y) ** 2
+            blocks.append(np.array([_blocks(r[:, i], SCORE_BLOCKS) for i in range(len(members))]).T)
+    P, y = np.vstack(rows), np.concatenate(rhs)
+    keep = _within_one_se(np.vstack(blocks)) if one_se else np.ones(len(members), dtype=bool)
+    a = np.zeros(len(members))
+    a[keep] = _stack_weights(P[:, keep], y)
     return {m: (float(mlam[m]), float(a[i])) for i, m in enumerate(members) if a[i] > 0}
+
+
+def _within_one_se(E: np.ndarray) -> np.ndarray:
+    """Round 8: the columns of the block errors ``E`` (blocks, members) within one SE of the lowest mean.
+
+    Member ``m`` is kept when ``mean(d) <= sd(d) / sqrt(N)`` for the paired
+    differences ``d = E[:, m] - E[:, best]`` over the ``N`` blocks (the best
+    is always kept; with ``N < 2`` only the best).
+    """
+    E = np.asarray(E, dtype=np.float64)
+    b = int(np.argmin(E.mean(axis=0)))
+    keep = np.zeros(E.shape[1], dtype=bool)
+    keep[b] = True
+    N = E.shape[0]
+    if N < 2:
+        return keep
+    for m in range(E.shape[1]):
+        d = E[:, m] - E[:, b]
+        keep[m] |= bool(d.mean() <= d.std(ddof=1) / np.sqrt(N))
+    return keep
 
 
 def _ls_offsets(loops, Xs, w, offsets) -> np.ndarray:

@@ -379,3 +379,43 @@ def sample_h(seed: int, samples: int = SAMPLES):
         return Loop(u=lp.u, y=y + noise(y, rng), name=lp.name)
 
     return m, [mk(A) for A in (1600.0, 2000.0, 2400.0)], [mk(A) for A in (1800.0, 1200.0)]
+
+
+def sample_i_material() -> Material:
+    """The ninth synthetic sample (issue 16, round 8; made with the round-8 rules, before any result of them).
+
+    On [-900, 900] V: a round positive coercive lobe at (alpha, beta) =
+    (200, -200) V, a negative lobe at (700, 500) V elongated along the
+    diagonal, and an even reversible band, 64 levels.
+    """
+    def f(a, b):
+        s, d = (a + b) / np.sqrt(2.0), (a - b) / np.sqrt(2.0)
+        s0, d0 = (700.0 + 500.0) / np.sqrt(2.0), (700.0 - 500.0) / np.sqrt(2.0)
+        return (np.exp(-((a - 200.0) ** 2 + (b + 200.0) ** 2) / (2 * 260.0**2))
+                - 0.6 * np.exp(-((s - s0) ** 2) / (2 * 260.0**2) - ((d - d0) ** 2) / (2 * 90.0**2))
+                + 0.2 * np.exp(-((a - b) ** 2) / (2 * 30.0**2)))
+
+    m = Material.from_function(f, -900.0, 900.0, 64)
+    return _scaled(m, triangle(-900.0, 900.0, start=-900.0), "sample-i")
+
+
+def sample_i(seed: int, samples: int = SAMPLES):
+    """``(material, train, held)``: loops of sample I on shifted windows, not nested, creep and noise.
+
+    Unlike A-H, the loops are biased minor loops, not nested: training
+    windows [-600, 600], [-300, 900] and [-900, 300] V; held out [-450, 750] V
+    (inside the others' range, nested in none) and [-400, 400] V (inside the
+    range, smaller than every training loop). Each sweep starts at its
+    window's midpoint. Creep as in :func:`sample_e`, the shared loops' noise
+    and a random offset of +-500 nm.
+    """
+    m = sample_i_material()
+    rng = np.random.default_rng(seed)
+
+    def mk(lo, hi):
+        lp = loop(m, triangle(lo, hi, samples), name=f"sample-i [{lo:g}, {hi:g}] V")
+        y = (1.0 - CREEP_SHARE) * lp.y + CREEP_SHARE * lag(lp.y, CREEP_TAU) + float(rng.uniform(-500, 500))
+        return Loop(u=lp.u, y=y + noise(y, rng), name=lp.name)
+
+    return (m, [mk(-600.0, 600.0), mk(-300.0, 900.0), mk(-900.0, 300.0)],
+            [mk(-450.0, 750.0), mk(-400.0, 400.0)])

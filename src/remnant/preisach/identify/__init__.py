@@ -117,7 +117,7 @@ Every setting comes from the training loops alone:
    ``sum_m a_m mu_m``, each member fitted on all training loops;
    ``result.stack`` holds ``member -> (lam, a)``; ``prior`` and ``lam`` are
    the lowest-score prior's. With one loop the lowest-score prior alone.
-   **Round 8** (``rules="round8"``): as round 7, but only the members within
+   **Round 8** (``rules="round8"``, not adopted): as round 7, but only the members within
    one standard error of the best member enter the stack: from the same fold
    predictions each member has its rule-5 block errors ``e_b``; member ``m``
    enters when ``mean(d) <= sd(d) / sqrt(N)`` for ``d_b = e_b(m) - e_b(best)``
@@ -211,7 +211,11 @@ folds cannot tell apart, and keeps a member the folds do tell worse out of
 the mix: only members within one standard error (of the paired block
 differences) of the best member enter. These rules, a ninth synthetic sample
 (I: biased minor loops that are not nested) and the adoption criterion were
-fixed before round 8 was run (README); it is scored on seeds 35-39.
+fixed before round 8 was run (README); it is scored on seeds 35-39. It
+did not meet the criterion: a lower mean than round 7 on 4 of the 11
+synthetic cases (paper(): 3.73 against 5.48 %; B, C, and I by a hair),
+though 2.05 against 2.13 % over the shared inside folds. So round 7 stays
+the default and round 8 is kept as ``rules="round8"``.
 
 Other methods
 -------------

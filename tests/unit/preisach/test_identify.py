@@ -185,8 +185,9 @@ def test_pnzt_held_out_1400_smooth_within_issue7_target():
 @pytest.mark.skipif(not all(p.is_file() for p in PNZT), reason="PNZT loop data not available")
 def test_pnzt_default_is_leak_free_and_beats_the_baseline_on_the_inside_folds():
     """The default on the shared loops, leave one loop out: its mean over the two inside folds (1300 and
-    1400 V) is below the ridge baseline's (round 7: 2.13 against 2.35 %). Round 5 predicts 1400 V better
-    than the baseline (1.37 against 1.68 %); round 7 does not (1.76 %), which the README reports.
+    1400 V) is below the ridge baseline's (round 7: 1.94 against 2.35 %; 2.13 % before the tie fix of rule 5).
+    Round 5 predicts 1400 V better than the baseline (1.37 against 1.68 %); so does round 7 since the tie fix
+    (1.39 %; 1.76 % or 39.9 % by rounding before it).
 
     The first version (before round 7) guarded round 5's 1400 V fold only; it was written before the
     first run with the issue-7 target of 1.2 %, which round 5 missed. The setting is chosen inside each
@@ -572,3 +573,36 @@ def test_sample_i_is_the_setup_its_docstring_gives():
     assert set(inside_folds(loops)) >= {3, 4} and 3 not in between_folds(loops)  # nested in none
     big = _syn.loop(m, _syn.triangle(-900.0, 900.0, start=-900.0)).y
     assert np.ptp(big) == pytest.approx(_syn.SPAN_NM, rel=1e-9)
+
+
+def test_lowest_breaks_ties_towards_the_larger_weight_and_only_within_the_tolerance():
+    from remnant.preisach.identify.cv import TIE_RTOL, lowest
+
+    assert lowest([3.0, 1.0, 2.0]) == 1
+    tied = 1.0 + 0.5 * TIE_RTOL
+    assert lowest([1.0, tied, tied, 1.5]) == 2  # the largest weight of the tie
+    assert lowest([1.0, 1.0 + 2.0 * TIE_RTOL, 1.0]) == 2  # ties need not be contiguous
+    assert lowest([1.0, 1.0 + 2.0 * TIE_RTOL, 1.5]) == 0  # just outside the tolerance: no tie
+    assert lowest([0.0, 0.0, 1e-300]) == 1  # a zero score ties only with zero
+    for bad in ([], [1.0, np.nan], [[1.0]]):
+        with pytest.raises(ArithmeticError):
+            lowest(bad)
+
+
+@pytest.mark.skipif(not all(p.is_file() for p in PNZT), reason="PNZT loop data not available")
+def test_the_chosen_weight_does_not_follow_rounding_on_a_flat_stretch_of_the_scores(monkeypatch):
+    """The 1400 V fold of the shared loops (train 1300 + 1600 V, prior ecurv): the selection fold cannot tell
+    the weights 1e-12 .. 1e-8 apart (scores within 1e-7), while the fits along that stretch predict 1400 V
+    with 1.8 to 160 % of its span. With a plain argmin, last-bit changes of the penalty moved the choice
+    between 1e-12 and 1.8e-9 (11 grid steps, and the nested validation's 1400 V fold between 1.76 and 39.9 %
+    from one run to the next); ties now go to the larger weight, and the choice moves one step at most.
+    """
+    loops = [str(PNZT[0]), str(PNZT[2])]
+    real = api.penalty
+    chosen = []
+    for k in range(3):
+        monkeypatch.setattr(api, "penalty", lambda *a, k=k, **kw: real(*a, **kw) * (1.0 + k * 2.0**-52))
+        r = identify(loops, levels=64, grid=(-1591.19, 1596.21), prior="ecurv", uncertainty=False)
+        chosen.append(api.E_LAMS.index(r.lam))
+        assert r.stack["ecurv"][0] == r.lam
+    assert max(chosen) - min(chosen) <= 1, [api.E_LAMS[c] for c in chosen]

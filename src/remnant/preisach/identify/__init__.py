@@ -95,7 +95,11 @@ Every setting comes from the training loops alone:
    loop is cut into ``SCORE_BLOCKS = 8`` contiguous blocks of equal length
    (eighths of a period; a held-out quarter into 2), each block giving
    ``mean_block (r - mean_loop r)^2 / span^2``; the score is the mean of
-   these block errors over all folds and blocks.
+   these block errors over all folds and blocks. *Lowest score* (every
+   round, since 2026-12-22): scores within ``TIE_RTOL = 1e-4`` (relative)
+   of the lowest are a tie, which goes to the largest ``lam``
+   (:func:`.cv.lowest`); a plain argmin was decided by rounding on flat
+   stretches of the score curve (README, "Ties").
 6. **Choice** (round 5): the (prior, lam) with the lowest score is the
    prior fit ``A``. The second fit ``R`` is the authors' ridge on the
    engine's cells (``method="ridge"``, ``lam = BASELINE_LAM = 0.1`` with
@@ -199,7 +203,7 @@ two-member case of it. These rules, an eighth synthetic sample (H) and the
 adoption criterion were fixed before round 7 was run (README); it is
 scored on seeds 30-34. It met the criterion (a lower mean than round 5 on 8
 of the 10 synthetic cases, and 2.13 against 2.18 % over the shared inside
-folds), so it is the default. It is much worse on paper() (5.47 against
+folds; 1.94 % after the tie fix of rule 5), so it is the default. It is much worse on paper() (5.47 against
 3.64 %): there the stack gives shares to members that score badly alone and
 cancel each other's errors on the inner folds only (README).
 (7) Round 8, after the round-7 evaluation (README): on paper() round 7 gave
@@ -214,8 +218,15 @@ differences) of the best member enter. These rules, a ninth synthetic sample
 fixed before round 8 was run (README); it is scored on seeds 35-39. It
 did not meet the criterion: a lower mean than round 7 on 4 of the 11
 synthetic cases (paper(): 3.73 against 5.48 %; B, C, and I by a hair),
-though 2.05 against 2.13 % over the shared inside folds. So round 7 stays
-the default and round 8 is kept as ``rules="round8"``.
+though 2.05 against 2.13 % over the shared inside folds (round 7: 1.94 %
+after the tie fix). So round 7 stays the default and round 8 is kept as
+``rules="round8"``.
+(8) Ties, a numerical fix for every round (README, "Ties"): on a flat
+stretch of a prior's score curve a plain argmin chose ``lam`` by rounding,
+and fits along such a stretch can differ by orders of magnitude off the
+scored loops (the shared 1400 V fold: 1.76 or 39.9 % from run to run). Ties
+within ``TIE_RTOL`` now go to the largest ``lam``. Re-scored on seeds 30-39,
+no synthetic case changed; the shared 1400 V fold of round 7 is 1.39 %.
 
 Other methods
 -------------

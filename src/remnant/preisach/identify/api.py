@@ -17,6 +17,7 @@ from .cv import (
     baseline_scores,
     between_folds,
     loop_folds,
+    lowest,
     one_se_step,
     prior_scores,
     quarter_folds,
@@ -259,7 +260,7 @@ def _select_auto(loops, Xs, n, offsets, scale, priors, rules=None, Xr=None):
         lams = E_LAMS if pr in E_PRIORS else AUTO_LAMS
         E = prior_scores(loops, Xs, penalty(n, 2.0 / n, pr), lams, offsets, scale, ks=ks, blocks=SCORE_BLOCKS)
         e = E.mean(axis=0)
-        c = int(np.argmin(e))
+        c = lowest(e)
         per_prior[pr] = (lams[c], float(100.0 * np.sqrt(e[c])))
         if best is None or e[c] < best[0]:
             best = (float(e[c]), pr, c, e, E)
@@ -505,9 +506,9 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
             e = prior_scores(loops, Xs, penalty(n, du, "grad"), SMOOTH_GRID, offsets, 1.0, False, ks)
             cv_scores = {v: float(100.0 * np.sqrt(e[:, c].mean())) for c, v in enumerate(SMOOTH_GRID)}
             if ks:  # the geometric mean of the per-fold optima (the rule of the first identification work)
-                lam = float(10.0 ** np.mean(np.log10([SMOOTH_GRID[int(np.argmin(r))] for r in e])))
+                lam = float(10.0 ** np.mean(np.log10([SMOOTH_GRID[lowest(r)] for r in e])))
             else:
-                lam = min(cv_scores, key=cv_scores.get)
+                lam = SMOOTH_GRID[lowest(e.mean(axis=0))]
         elif lam == "cv":  # ridge: leave-one-quarter-out
             for v in RIDGE_GRID:
                 errs = []
@@ -515,7 +516,7 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
                     w, off, _ = fit(loops, Xs, n, du, method, v, bounds, offsets, keep)
                     errs.append(np.mean((Xs[k][held] @ w + off[k] - lp.y[held]) ** 2) / lp.span**2)
                 cv_scores[v] = float(100.0 * np.sqrt(np.mean(errs)))
-            lam = min(cv_scores, key=cv_scores.get)
+            lam = RIDGE_GRID[lowest([cv_scores[v] ** 2 for v in RIDGE_GRID])]
     fit_method = "ridge" if used_prior == BASELINE else method
     w, off, (Xc, rw, labels, first) = fit(loops, Xs, n, du, fit_method, lam, bounds, offsets,
                                           prior=used_prior or "grad", loop_weights=lw, scale=scale)

@@ -166,6 +166,27 @@ def baseline_scores(loops, Xr, n, offsets, ks, blocks=1) -> np.ndarray:
     return np.asarray(errs)
 
 
+#: Scores within this relative distance of the lowest are a tie, broken towards the larger weight. The
+#: scores' rounding spread (one run against another, or last-bit changes of the penalty) reaches 2e-5 at
+#: the smallest weights on the shared loops; the spread of a score over its blocks is about 1e-2.
+TIE_RTOL = 1e-4
+
+
+def lowest(e) -> int:
+    """Index of the lowest score in ``e`` (over ascending weights), ties going to the largest weight.
+
+    Scores within ``TIE_RTOL`` (relative) of the lowest count as equal: on a
+    flat stretch of the curve (weights too small to change the held-out fit)
+    a plain argmin is decided by rounding, and the fits along the stretch
+    can differ off the scored loops by orders of magnitude. The largest
+    tied weight is the most regularised of the equally good fits.
+    """
+    e = np.asarray(e, dtype=np.float64)
+    if e.ndim != 1 or e.size == 0 or not np.all(np.isfinite(e)):
+        raise ArithmeticError(f"scores must be a finite non-empty vector, got {e!r}")
+    return int(np.flatnonzero(e <= e.min() + TIE_RTOL * abs(e.min()))[-1])
+
+
 def one_se_step(E: np.ndarray, best: int) -> int:
     """Rule 6: from column ``best`` of the block errors ``E`` (blocks, lams), walk up while within one SE.
 

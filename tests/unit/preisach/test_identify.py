@@ -575,6 +575,50 @@ def test_sample_i_is_the_setup_its_docstring_gives():
     assert np.ptp(big) == pytest.approx(_syn.SPAN_NM, rel=1e-9)
 
 
+def test_stack_reuses_the_fold_fits_of_the_scores_and_gives_the_same_shares(monkeypatch):
+    """The stack takes each prior's fold fits from the scoring pass (no refit), and they are the refits' bits."""
+    data = _loops(_material(True))
+    calls = []
+    real_member, real_choice = api._member_weights, api._stack_choice
+    seen = {}
+
+    def member(loops, *a, **k):
+        calls.append((len(loops), a[4]))
+        return real_member(loops, *a, **k)
+
+    def choice(*a, **k):
+        seen["args"], seen["kw"] = a, k
+        seen["out"] = real_choice(*a, **k)
+        return seen["out"]
+
+    monkeypatch.setattr(api, "_member_weights", member)
+    monkeypatch.setattr(api, "_stack_choice", choice)
+    identify(data, levels=N, grid=GRID, rules="round7", uncertainty=False)
+    fold_calls = [m for size, m in calls if size < len(data)]
+    assert fold_calls and set(fold_calls) == {CELL_RIDGE}  # only the ridge on cells is fitted per fold
+    assert set(seen["kw"]["fold_w"]) == set(api.PRIORS + api.E_PRIORS)
+    refit = real_choice(*seen["args"], **{**seen["kw"], "fold_w": None})
+    assert refit == seen["out"]  # bit for bit: the same fits
+
+
+def test_penalties_and_their_factors_are_kept_only_up_to_the_size_limit():
+    from remnant.preisach.identify import solvers
+
+    for prior in ("grad", "ecurv"):
+        P = solvers.penalty(16, 2.0 / 16, prior)
+        assert solvers.penalty(16, 2.0 / 16, prior) is P  # kept
+        if isinstance(P, np.ndarray):
+            assert not P.flags.writeable  # a kept dense penalty cannot be changed by a caller
+        R = solvers._cholesky(P)
+        assert solvers._cholesky(P) is R
+        D = P if isinstance(P, np.ndarray) else P.toarray()
+        np.testing.assert_allclose(R.T @ R, D, rtol=1e-12, atol=1e-12 * np.abs(D).max())
+    assert solvers.penalty(16, 2.0 / 16, "grad") is not solvers.penalty(16, 2.0 / 17, "grad")
+    n = 65  # 2145 unknowns: over CACHE_MAX_UNKNOWNS, made afresh every time
+    assert n * (n + 1) // 2 > solvers.CACHE_MAX_UNKNOWNS
+    assert solvers.penalty(n, 2.0 / n, "ridge") is not solvers.penalty(n, 2.0 / n, "ridge")
+
+
 def test_lowest_breaks_ties_towards_the_larger_weight_and_only_within_the_tolerance():
     from remnant.preisach.identify.cv import TIE_RTOL, lowest
 

@@ -256,12 +256,18 @@ def _select_auto(loops, Xs, n, offsets, scale, priors, rules=None, Xr=None):
     ks, _ = loop_folds(loops, "select", rule["folds"])
     best = None
     per_prior = {}
+    stacking = rule["choice"] in ("stack", "stack1se")
+    fold_w = {}  # stacking: each prior's fold fits at its chosen lam, reused by _stack_choice
     for pr in priors:
         lams = E_LAMS if pr in E_PRIORS else AUTO_LAMS
-        E = prior_scores(loops, Xs, penalty(n, 2.0 / n, pr), lams, offsets, scale, ks=ks, blocks=SCORE_BLOCKS)
+        ws = [] if stacking else None
+        E = prior_scores(loops, Xs, penalty(n, 2.0 / n, pr), lams, offsets, scale, ks=ks, blocks=SCORE_BLOCKS,
+                         weights_out=ws)
         e = E.mean(axis=0)
         c = lowest(e)
         per_prior[pr] = (lams[c], float(100.0 * np.sqrt(e[c])))
+        if stacking and ks:
+            fold_w[pr] = [W[c] * scale for W in ws]
         if best is None or e[c] < best[0]:
             best = (float(e[c]), pr, c, e, E)
     _, pr, c, e, E = best
@@ -285,9 +291,9 @@ def _select_auto(loops, Xs, n, offsets, scale, priors, rules=None, Xr=None):
         notes.append(f"the chosen lam {lams[c]:g} is at the edge of the candidate grid")
     scores = {v: float(100.0 * np.sqrt(e[i])) for i, v in enumerate(lams)}
     blend = stack = None
-    if rule["choice"] in ("stack", "stack1se"):
+    if stacking:
         stack = _stack_choice(loops, Xs, n, offsets, scale, {p: v[0] for p, v in per_prior.items()}, ks, pr,
-                              one_se=rule["choice"] == "stack1se")
+                              one_se=rule["choice"] == "stack1se", fold_w=fold_w)
         notes.append("stack of " + " + ".join(f"{a:.3g} x {m}" for m, (_, a) in stack.items())
                      + " (weights from the held-out loops of the selection folds)")
     if rule["blend"]:
@@ -323,7 +329,7 @@ def _stack_weights(P: np.ndarray, y: np.ndarray) -> np.ndarray:
     return a / a.sum()
 
 
-def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best, one_se=False):
+def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best, one_se=False, fold_w=None):
     """Rule 6 (round 7): ``{member: (lam, a)}`` over the priors at their lowest-score ``lams`` and ``CELL_RIDGE``.
 
     On each selection fold ``k`` every member is fitted on the fold's
@@ -334,17 +340,20 @@ def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best, one_se=False):
 
     ``one_se`` (round 8): only the members within one standard error of the
     best member enter the stack (:func:`_within_one_se` on their block
-    errors from the same fold predictions).
+    errors from the same fold predictions). ``fold_w`` maps a member to its
+    weights on each fold of ``ks`` (nm), fitted already; the others are fitted here.
     """
     members = list(lams) + [CELL_RIDGE]
     mlam = {**lams, CELL_RIDGE: BASELINE_LAM}
     if not ks:
         return {best: (lams[best], 1.0)}
+    fold_w = fold_w or {}
     rows, rhs, blocks = [], [], []
-    for k in ks:
+    for i, k in enumerate(ks):
         tr = [j for j in range(len(loops)) if j != k]
         TL, TX = [loops[j] for j in tr], [Xs[j] for j in tr]
-        P = np.column_stack([Xs[k] @ _member_weights(TL, TX, n, offsets, scale, m, mlam[m]) for m in members])
+        P = np.column_stack([Xs[k] @ (fold_w[m][i] if m in fold_w else
+                                      _member_weights(TL, TX, n, offsets, scale, m, mlam[m])) for m in members])
         y = loops[k].y
         s = 1.0 / (np.ptp(y) * np.sqrt(y.size))
         rows.append((P - P.mean(axis=0)) * s)
@@ -437,19 +446,20 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
     name : str
         Name of the material.
     prior : {"grad", "curv", "ridge", "egrad", "ecurv"}, optional
-        ``auto`` only: fix the density prior instead of choosing it (the authors' ridge is then
-        no candidate).
+        ``auto`` only: fix the prior instead of choosing it (its lam is still chosen by
+        cross-validation). Round 7 then stacks that one prior fit with the authors' ridge on the
+        cells, and round 5 blends the two; in round 4 the authors' ridge on relays is no candidate.
     uncertainty : bool
         Also estimate the held-out error of the whole procedure (see
         :func:`validate`); stored in ``result.validation``.
-    rules : {"round7", "round6", "round5", "round4", "round3", "round2"}, optional
+    rules : {"round7", "round8", "round6", "round5", "round4", "round3", "round2"}, optional
         ``auto`` with ``lam="cv"``: the selection rules of an evaluation
         round (``ROUNDS``; README, "Identification"); default
         ``DEFAULT_RULES``, the current one; the others reproduce earlier
         tables.
     progress : callable, optional
-        Called with one line of text at the start of every stage (the
-        choice of the setting, the fit, each validation fold).
+        Called with one line of text at the start of every long stage (the
+        choice of the setting, each fold of the held-out validation).
 
     Raises
     ------

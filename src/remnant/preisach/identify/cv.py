@@ -102,7 +102,7 @@ def _blocks(sq: np.ndarray, blocks: int) -> list:
 
 
 def prior_scores(loops, Xs, P, lams, offsets, scale, loop_weights=True, ks=None, blocks=1,
-                 select="inside") -> np.ndarray:
+                 select="inside", weights_out=None) -> np.ndarray:
     """Relative squared CV errors, shape (folds * blocks, len(lams)), of the prior ``P`` by the fold rule.
 
     Each entry is ``mean((r - mean r)^2) / span^2`` of the held-out loop
@@ -113,6 +113,9 @@ def prior_scores(loops, Xs, P, lams, offsets, scale, loop_weights=True, ks=None,
     ``blocks > 1`` (rule 5): the mean is taken over each of ``blocks``
     contiguous blocks of the held-out loop (``max(1, blocks // 4)`` of a
     held-out quarter) instead, one row per fold and block, fold-major.
+    ``weights_out`` (a list; loop folds only) receives, per fold, the
+    weights of every ``lam`` (array ``(len(lams), unknowns)``, in units of
+    ``scale``), so a caller can reuse a fold's fit instead of repeating it.
     """
     if ks is None:
         ks, _ = loop_folds(loops, "select", select)
@@ -125,10 +128,13 @@ def prior_scores(loops, Xs, P, lams, offsets, scale, loop_weights=True, ks=None,
             y = loops[k].y / scale
             span2 = np.ptp(y) ** 2
             rows = []
-            for w in penalty_path(Xc, yc, rw, P, lams):
+            ws = penalty_path(Xc, yc, rw, P, lams)
+            for w in ws:
                 r = y - Xs[k] @ w
                 rows.append(_blocks((r - r.mean()) ** 2 / span2, blocks))
             errs.extend(np.asarray(rows).T.tolist())
+            if weights_out is not None:
+                weights_out.append(np.asarray(ws))
     else:
         for k, lp, held, keep in quarter_folds(loops):
             groups, Xm, ym, om, rw, Xc, yc = system(loops, Xs, offsets, keep, loop_weights=loop_weights,

@@ -8,6 +8,8 @@ weight when loops are weighted equally).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from ...errors import InputError
@@ -95,6 +97,11 @@ def _add_stencil(rows, k, cols, ok, st, scale):
     return k + m
 
 
+#: Penalties and their Cholesky factors are kept for reuse up to this many unknowns (n <= 64: a dense
+#: matrix is at most 35 MB, the five priors' matrices and factors of one n stay under 0.4 GB).
+CACHE_MAX_UNKNOWNS = 2080
+
+
 def penalty(n: int, du: float, prior: str = "grad", ridge: float = SMOOTH_RIDGE):
     """Sparse quadratic form ``P`` with ``w @ P @ w`` the prior's continuum integral (tril weight vector ``w``).
 
@@ -125,7 +132,24 @@ def penalty(n: int, du: float, prior: str = "grad", ridge: float = SMOOTH_RIDGE)
 
     each plus ``ridge * (int rho^2 + int rho_d^2)``. These two are dense
     (``C`` is a cumulative sum) and returned as an ndarray; the others are sparse.
+
+    Up to ``CACHE_MAX_UNKNOWNS`` unknowns the result is kept and the same
+    object returned again (a dense one read-only): do not modify it.
     """
+    if n * (n + 1) // 2 <= CACHE_MAX_UNKNOWNS:
+        return _penalty_kept(int(n), float(du), prior, float(ridge))
+    return _penalty(n, du, prior, ridge)
+
+
+@functools.lru_cache(maxsize=8)
+def _penalty_kept(n, du, prior, ridge):
+    P = _penalty(n, du, prior, ridge)
+    if isinstance(P, np.ndarray):
+        P.flags.writeable = False
+    return P
+
+
+def _penalty(n, du, prior, ridge):
     import scipy.sparse as sp
 
     if prior not in PRIORS + E_PRIORS:
@@ -233,11 +257,29 @@ def penalty_path(Xc, yc, rw, P, lams):
             raise InputError(f"the prior's weight must be > 0, got {lam:g}")
     sq = np.sqrt(rw)
     A = Xc * sq[:, None]
-    P = P if isinstance(P, np.ndarray) else P.toarray()
-    R = sla.cholesky(P)  # P = R^T R
-    U, sv, Vt = np.linalg.svd(sla.solve_triangular(R, A.T, trans="T").T, full_matrices=False)
+    R = _cholesky(P)  # P = R^T R
+    U, sv, Vt = np.linalg.svd(sla.solve_triangular(R, A.T, trans="T", check_finite=False).T, full_matrices=False)
     c = U.T @ (yc * sq)
-    return [sla.solve_triangular(R, Vt.T @ (sv * c / (sv**2 + lam))) for lam in lams]
+    return [sla.solve_triangular(R, Vt.T @ (sv * c / (sv**2 + lam)), check_finite=False) for lam in lams]
+
+
+#: Cholesky factors of recent penalties, ``id(P) -> (P, R)`` (P is held, so its id stays its own).
+_FACTORS: dict = {}
+
+
+def _cholesky(P):
+    """Upper Cholesky factor of ``P`` (dense or sparse); kept for the last few ``P`` up to ``CACHE_MAX_UNKNOWNS``."""
+    import scipy.linalg as sla
+
+    hit = _FACTORS.get(id(P))
+    if hit is not None and hit[0] is P:
+        return hit[1]
+    R = sla.cholesky(P if isinstance(P, np.ndarray) else P.toarray(), check_finite=False)
+    if P.shape[0] <= CACHE_MAX_UNKNOWNS:
+        while len(_FACTORS) >= 8:
+            _FACTORS.pop(next(iter(_FACTORS)))
+        _FACTORS[id(P)] = (P, R)
+    return R
 
 
 # ---------------------------------------------------------------------------

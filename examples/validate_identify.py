@@ -45,10 +45,14 @@ drift that leaves the loops open), made before any result of it.
 Round 8 (the stack restricted to members within one standard error of the
 best): seeds 35-39 and sample I (biased minor loops on shifted windows of
 [-900, 900] V, not nested), made before any result of it.
+Round 9 (the stack restricted to members within two standard errors of
+the best): seeds 40-44 and sample J (thin loops on [-600, 1000] V, mostly a
+reversible part quadratic in the voltage, sweeps from the top down), made
+before any result of it.
 
 Methods: ``default`` = identify() as shipped (auto, round-7 rules since
 round 7 met its adoption criterion; round 5 before);
-``round6`` .. ``round2`` = auto with the rules of those rounds; ``baseline`` = ridge,
+``round9`` .. ``round2`` = auto with the rules of those rounds; ``baseline`` = ridge,
 lam 0.1, relays at the cell centres, 64 levels, the symmetric grid, one
 offset per loop; ``smooth`` = the earlier default (issue 7) on its
 symmetric grid. Held-out RMS as % of the held-out loop's span (its offset the
@@ -75,6 +79,7 @@ SHARED = [DATA / f"pnzt-loop-{v}V.csv" for v in (1300, 1400, 1600)]
 
 METHODS = {
     "default": dict(),
+    "round9": dict(rules="round9"),
     "round8": dict(rules="round8"),
     "round7": dict(rules="round7"),
     "round6": dict(rules="round6"),
@@ -189,6 +194,7 @@ def main(argv=None) -> int:
         "sample G [-480, 1600] V": lambda s: syn.sample_g(s),
         "sample H [-2400, 800] V": lambda s: syn.sample_h(s),
         "sample I [-900, 900] V": lambda s: syn.sample_i(s),
+        "sample J [-600, 1000] V": lambda s: syn.sample_j(s),
     }
     only = [o.strip() for o in args.only.split(",") if o.strip()] if args.only else None
     if only and not any(o in label for label in cases for o in only):

@@ -314,7 +314,7 @@ def test_block_scores_average_to_the_loop_scores_and_1se_is_no_weaker():
         p0, lam0, *_ = _select_auto(loops, Xs, n, "loop", 1.0, (pr,), "round2")  # lowest score
         assert p1 == p0 == pr and lam1 >= lam0
     with pytest.raises(ValueError, match="rules must be one of"):
-        identify(loops, levels=n, rules="round9", uncertainty=False)
+        identify(loops, levels=n, rules="round99", uncertainty=False)
 
 
 def test_auto_can_choose_the_authors_ridge_and_then_fits_predicts_and_validates_with_it(monkeypatch):
@@ -534,22 +534,38 @@ def test_within_one_se_keeps_the_best_and_members_the_blocks_cannot_tell_worse()
                          base,                                        # the best
                          base + 0.2 * (-1.0) ** np.arange(24) + 0.01,  # a hair worse on the mean, noisy
                          base + 0.05 + rng.normal(0.0, 0.01, 24)])   # slightly but consistently worse
-    keep = api._within_one_se(E)
+    keep = api._within_se(E)
     assert keep.tolist() == [False, True, True, False]
-    assert api._within_one_se(E[:1]).tolist() == [False, True, False, False]  # one block: the best alone
+    assert api._within_se(E[:1]).tolist() == [False, True, False, False]  # one block: the best alone
 
 
-def test_round8_stacks_only_members_within_one_se_of_the_best(monkeypatch):
+def test_within_two_se_keeps_a_member_between_one_and_two_standard_errors_worse():
+    rng = np.random.default_rng(12)
+    base = rng.uniform(0.5, 1.5, 24)
+    u = rng.normal(size=24)
+    u = (u - u.mean()) / u.std(ddof=1)  # mean 0, sd 1 exactly
+    sd = 0.05
+    E = np.column_stack([base, base + sd * (1.5 / np.sqrt(24) + u), base + sd * (2.5 / np.sqrt(24) + u)])
+    assert api._within_se(E, 1.0).tolist() == [True, False, False]
+    assert api._within_se(E, 2.0).tolist() == [True, True, False]
+    assert api._within_se(E, 3.0).tolist() == [True, True, True]
+    with pytest.raises(ValueError):
+        api._within_se(E, 0.0)
+
+
+@pytest.mark.parametrize("rules, se", [("round8", 1.0), ("round9", 2.0)])
+def test_round8_and_9_stack_only_members_within_their_standard_errors_of_the_best(monkeypatch, rules, se):
     data = _loops(_material(True))
     seen = {}
-    real = api._within_one_se
+    real = api._within_se
 
-    def spy(E):
-        seen["E"], seen["keep"] = E, real(E)
+    def spy(E, se):
+        seen["E"], seen["se"], seen["keep"] = E, se, real(E, se)
         return seen["keep"]
 
-    monkeypatch.setattr(api, "_within_one_se", spy)
-    r8 = identify(data, levels=N, grid=GRID, rules="round8", uncertainty=False)
+    monkeypatch.setattr(api, "_within_se", spy)
+    r8 = identify(data, levels=N, grid=GRID, rules=rules, uncertainty=False)
+    assert seen["se"] == se
     members = list(r8.prior_scores) + [CELL_RIDGE]
     kept = {m for m, k in zip(members, seen["keep"], strict=True) if k}
     assert seen["E"].shape[1] == len(members) and set(r8.stack) <= kept
@@ -650,3 +666,19 @@ def test_the_chosen_weight_does_not_follow_rounding_on_a_flat_stretch_of_the_sco
         chosen.append(api.E_LAMS.index(r.lam))
         assert r.stack["ecurv"][0] == r.lam
     assert max(chosen) - min(chosen) <= 1, [api.E_LAMS[c] for c in chosen]
+
+
+def test_sample_j_is_the_setup_its_docstring_gives():
+    m, train, held = _syn.sample_j(3)
+    assert (m.u_min, m.u_max) == (-600.0, 1000.0)
+    for lp, A in zip(train + held, (600.0, 800.0, 1000.0, 700.0, 450.0), strict=True):
+        assert lp.u.max() == pytest.approx(A, abs=10) and lp.u.min() == pytest.approx(-0.6 * A, abs=10)
+        assert lp.u[0] == pytest.approx(A, abs=10) and lp.u[1] < lp.u[0]  # from the top, down first
+    assert set(inside_folds(train + held)) >= {3, 4}
+    big = _syn.loop(m, _syn.triangle(-600.0, 1000.0, start=1000.0)).y
+    assert np.ptp(big) == pytest.approx(_syn.SPAN_NM, rel=1e-9)
+    # mostly reversible: the loop's two branches at 0 V are close against its span (thin loops)
+    u = _syn.triangle(-600.0, 1000.0, start=1000.0)
+    down, up = np.flatnonzero(np.diff(u) < 0), np.flatnonzero(np.diff(u) > 0)
+    gap = abs(np.interp(0.0, u[down][::-1], big[down][::-1]) - np.interp(0.0, u[up], big[up]))
+    assert 0.02 * _syn.SPAN_NM < gap < 0.3 * _syn.SPAN_NM

@@ -126,6 +126,8 @@ Every setting comes from the training loops alone:
    predictions each member has its rule-5 block errors ``e_b``; member ``m``
    enters when ``mean(d) <= sd(d) / sqrt(N)`` for ``d_b = e_b(m) - e_b(best)``
    over the ``N`` blocks of all folds (the best, lowest mean, always enters).
+   **Round 9** (``rules="round9"``, being scored): as round 8 with *two*
+   standard errors, ``mean(d) <= 2 sd(d) / sqrt(N)``.
    (Round 4: the lowest score among the priors and the authors' ridge on
    relays, no blend. Round 3: the one-standard-error rule -- from the best
    (prior, lam), walk up ``AUTO_LAMS`` within that prior while each step's
@@ -227,6 +229,12 @@ and fits along such a stretch can differ by orders of magnitude off the
 scored loops (the shared 1400 V fold: 1.76 or 39.9 % from run to run). Ties
 within ``TIE_RTOL`` now go to the largest ``lam``. Re-scored on seeds 30-39,
 no synthetic case changed; the shared 1400 V fold of round 7 is 1.39 %.
+(9) Round 9, after round 8 and the tie fix: round 7's full stack admits a
+member the folds tell clearly worse (paper()), round 8's one-SE filter
+keeps out members that help a little; round 9 admits the members within two
+standard errors of the best. These rules, a tenth synthetic sample (J: thin,
+mostly reversible loops) and the adoption criterion were fixed before
+round 9 was run (README); it is scored on seeds 40-44.
 
 Other methods
 -------------

@@ -52,7 +52,10 @@ ROUNDS = {
     "round6": {"folds": "inside", "choice": "min", "baseline": False, "blend": True, "everett": True},
     "round7": {"folds": "inside", "choice": "stack", "baseline": False, "blend": False, "everett": True},
     "round8": {"folds": "inside", "choice": "stack1se", "baseline": False, "blend": False, "everett": True},
+    "round9": {"folds": "inside", "choice": "stack2se", "baseline": False, "blend": False, "everett": True},
 }
+#: Round 9: a member enters the stack unless it is worse than the best by more than this many standard errors.
+STACK_SE = {"stack": None, "stack1se": 1.0, "stack2se": 2.0}
 #: The default rules of ``auto``: round 7 (the stack) since it met its adoption criterion (README); before, round 5.
 DEFAULT_RULES = "round7"
 #: Candidate shares ``t`` of the prior fit in the round-5 blend with the authors' ridge on the cells (rule 6).
@@ -256,7 +259,7 @@ def _select_auto(loops, Xs, n, offsets, scale, priors, rules=None, Xr=None):
     ks, _ = loop_folds(loops, "select", rule["folds"])
     best = None
     per_prior = {}
-    stacking = rule["choice"] in ("stack", "stack1se")
+    stacking = rule["choice"] in STACK_SE
     fold_w = {}  # stacking: each prior's fold fits at its chosen lam, reused by _stack_choice
     for pr in priors:
         lams = E_LAMS if pr in E_PRIORS else AUTO_LAMS
@@ -293,7 +296,7 @@ def _select_auto(loops, Xs, n, offsets, scale, priors, rules=None, Xr=None):
     blend = stack = None
     if stacking:
         stack = _stack_choice(loops, Xs, n, offsets, scale, {p: v[0] for p, v in per_prior.items()}, ks, pr,
-                              one_se=rule["choice"] == "stack1se", fold_w=fold_w)
+                              se=STACK_SE[rule["choice"]], fold_w=fold_w)
         notes.append("stack of " + " + ".join(f"{a:.3g} x {m}" for m, (_, a) in stack.items())
                      + " (weights from the held-out loops of the selection folds)")
     if rule["blend"]:
@@ -329,7 +332,7 @@ def _stack_weights(P: np.ndarray, y: np.ndarray) -> np.ndarray:
     return a / a.sum()
 
 
-def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best, one_se=False, fold_w=None):
+def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best, se=None, fold_w=None):
     """Rule 6 (round 7): ``{member: (lam, a)}`` over the priors at their lowest-score ``lams`` and ``CELL_RIDGE``.
 
     On each selection fold ``k`` every member is fitted on the fold's
@@ -338,9 +341,9 @@ def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best, one_se=False, fo
     prediction (each held-out loop's offset its least-squares one, each fold
     weighing 1). No folds (one loop): ``{best: (lam, 1)}``.
 
-    ``one_se`` (round 8): only the members within one standard error of the
-    best member enter the stack (:func:`_within_one_se` on their block
-    errors from the same fold predictions). ``fold_w`` maps a member to its
+    ``se`` (round 8: 1, round 9: 2): only the members within ``se`` standard
+    errors of the best member enter the stack (:func:`_within_se` on their
+    block errors from the same fold predictions). ``fold_w`` maps a member to its
     weights on each fold of ``ks`` (nm), fitted already; the others are fitted here.
     """
     members = list(lams) + [CELL_RIDGE]
@@ -358,24 +361,27 @@ def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best, one_se=False, fo
         s = 1.0 / (np.ptp(y) * np.sqrt(y.size))
         rows.append((P - P.mean(axis=0)) * s)
         rhs.append((y - y.mean()) * s)
-        if one_se:
+        if se is not None:
             r = y[:, None] - P
             r = (r - r.mean(axis=0)) ** 2 / np.ptp(y) ** 2
             blocks.append(np.array([_blocks(r[:, i], SCORE_BLOCKS) for i in range(len(members))]).T)
     P, y = np.vstack(rows), np.concatenate(rhs)
-    keep = _within_one_se(np.vstack(blocks)) if one_se else np.ones(len(members), dtype=bool)
+    keep = _within_se(np.vstack(blocks), se) if se is not None else np.ones(len(members), dtype=bool)
     a = np.zeros(len(members))
     a[keep] = _stack_weights(P[:, keep], y)
     return {m: (float(mlam[m]), float(a[i])) for i, m in enumerate(members) if a[i] > 0}
 
 
-def _within_one_se(E: np.ndarray) -> np.ndarray:
-    """Round 8: the columns of the block errors ``E`` (blocks, members) within one SE of the lowest mean.
+def _within_se(E: np.ndarray, se: float = 1.0) -> np.ndarray:
+    """Rounds 8-9: the columns of the block errors ``E`` (blocks, members) within ``se`` SEs of the lowest mean.
 
-    Member ``m`` is kept when ``mean(d) <= sd(d) / sqrt(N)`` for the paired
-    differences ``d = E[:, m] - E[:, best]`` over the ``N`` blocks (the best
-    is always kept; with ``N < 2`` only the best).
+    Member ``m`` is kept when ``mean(d) <= se * sd(d) / sqrt(N)`` for the
+    paired differences ``d = E[:, m] - E[:, best]`` over the ``N`` blocks
+    (the best is always kept; with ``N < 2`` only the best). Round 8 has
+    ``se = 1``, round 9 ``se = 2``.
     """
+    if not se > 0:
+        raise ValueError(f"se must be > 0, got {se!r}")
     E = np.asarray(E, dtype=np.float64)
     b = int(np.argmin(E.mean(axis=0)))
     keep = np.zeros(E.shape[1], dtype=bool)
@@ -385,7 +391,7 @@ def _within_one_se(E: np.ndarray) -> np.ndarray:
         return keep
     for m in range(E.shape[1]):
         d = E[:, m] - E[:, b]
-        keep[m] |= bool(d.mean() <= d.std(ddof=1) / np.sqrt(N))
+        keep[m] |= bool(d.mean() <= se * d.std(ddof=1) / np.sqrt(N))
     return keep
 
 
@@ -452,7 +458,7 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
     uncertainty : bool
         Also estimate the held-out error of the whole procedure (see
         :func:`validate`); stored in ``result.validation``.
-    rules : {"round7", "round8", "round6", "round5", "round4", "round3", "round2"}, optional
+    rules : {"round7", "round9", "round8", "round6", "round5", "round4", "round3", "round2"}, optional
         ``auto`` with ``lam="cv"``: the selection rules of an evaluation
         round (``ROUNDS``; README, "Identification"); default
         ``DEFAULT_RULES``, the current one; the others reproduce earlier

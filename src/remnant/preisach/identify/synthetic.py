@@ -419,3 +419,44 @@ def sample_i(seed: int, samples: int = SAMPLES):
 
     return (m, [mk(-600.0, 600.0), mk(-300.0, 900.0), mk(-900.0, 300.0)],
             [mk(-450.0, 750.0), mk(-400.0, 400.0)])
+
+
+def sample_j_material() -> Material:
+    """The tenth synthetic sample (issue 16, round 9; made with the round-9 rules, before any result of them).
+
+    On [-600, 1000] V, mostly reversible: a band along the diagonal whose
+    line density is proportional to the input (negative below 0 V, so the
+    reversible strain is quadratic in the voltage, as an electrostrictive
+    material's), plus a thin coercive lobe at (alpha, beta) = (300, -300) V
+    and a weak negative lobe at (800, 600) V, 64 levels. Unlike A-I, the
+    loops are thin (the branches of the full loop are 24 % of its span apart
+    at 0 V): most of the output is the reversible part.
+    """
+    def f(a, b):
+        mid = 0.5 * (a + b)
+        return (1.2 * np.exp(-((a - b) ** 2) / (2 * 30.0**2)) * mid / 1000.0
+                + 0.05 * np.exp(-((a - 300.0) ** 2 + (b + 300.0) ** 2) / (2 * 150.0**2))
+                - 0.02 * np.exp(-((a - 800.0) ** 2 + (b - 600.0) ** 2) / (2 * 120.0**2)))
+
+    m = Material.from_function(f, -600.0, 1000.0, 64)
+    return _scaled(m, triangle(-600.0, 1000.0, start=1000.0), "sample-j")
+
+
+def sample_j(seed: int, samples: int = SAMPLES):
+    """``(material, train, held)``: loops of sample J over ``[-0.6 A, A]`` from ``A`` down, rate lag and noise.
+
+    Training A = 600, 800, 1000 V; held out A = 700 V (between two training
+    loops) and A = 450 V (inside the range, smaller than every training
+    loop). Each sweep starts at its top and goes down first. The output
+    passes through a lag of 0.2 % of a period, then gets the shared loops'
+    noise and a random offset of +-500 nm.
+    """
+    m = sample_j_material()
+    rng = np.random.default_rng(seed)
+
+    def mk(A):
+        lp = loop(m, triangle(-0.6 * A, A, samples, start=A), name=f"sample-j {A:g} V")
+        y = lag(lp.y, 0.002) + float(rng.uniform(-500, 500))
+        return Loop(u=lp.u, y=y + noise(y, rng), name=lp.name)
+
+    return m, [mk(A) for A in (600.0, 800.0, 1000.0)], [mk(A) for A in (700.0, 450.0)]

@@ -126,7 +126,7 @@ Every setting comes from the training loops alone:
    predictions each member has its rule-5 block errors ``e_b``; member ``m``
    enters when ``mean(d) <= sd(d) / sqrt(N)`` for ``d_b = e_b(m) - e_b(best)``
    over the ``N`` blocks of all folds (the best, lowest mean, always enters).
-   **Round 9** (``rules="round9"``, being scored): as round 8 with *two*
+   **Round 9** (``rules="round9"``, not adopted): as round 8 with *two*
    standard errors, ``mean(d) <= 2 sd(d) / sqrt(N)``.
    (Round 4: the lowest score among the priors and the authors' ridge on
    relays, no blend. Round 3: the one-standard-error rule -- from the best
@@ -234,7 +234,11 @@ member the folds tell clearly worse (paper()), round 8's one-SE filter
 keeps out members that help a little; round 9 admits the members within two
 standard errors of the best. These rules, a tenth synthetic sample (J: thin,
 mostly reversible loops) and the adoption criterion were fixed before
-round 9 was run (README); it is scored on seeds 40-44.
+round 9 was run (README); it is scored on seeds 40-44. It did not meet the
+criterion: a lower mean than round 7 on 2 of the 12 synthetic cases, and on
+paper() it is round 7 to the last digit (the member that spoils it is within
+two standard errors). So round 7 stays the default and round 9 is kept as
+``rules="round9"``.
 
 Other methods
 -------------

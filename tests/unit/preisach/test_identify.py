@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
+from remnant.errors import InputError
 from remnant.preisach import ActuatorBank, Material
 from remnant.preisach.identify import CELL_RIDGE, api, cross_validate, design_matrix, identify, inside_folds, load_loop
 from remnant.preisach.identify import predict as _predict
@@ -549,7 +550,7 @@ def test_within_two_se_keeps_a_member_between_one_and_two_standard_errors_worse(
     assert api._within_se(E, 1.0).tolist() == [True, False, False]
     assert api._within_se(E, 2.0).tolist() == [True, True, False]
     assert api._within_se(E, 3.0).tolist() == [True, True, True]
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError, match="se must be > 0"):
         api._within_se(E, 0.0)
 
 

@@ -381,7 +381,7 @@ def _within_se(E: np.ndarray, se: float = 1.0) -> np.ndarray:
     ``se = 1``, round 9 ``se = 2``.
     """
     if not se > 0:
-        raise ValueError(f"se must be > 0, got {se!r}")
+        raise InputError(f"se must be > 0, got {se!r}")
     E = np.asarray(E, dtype=np.float64)
     b = int(np.argmin(E.mean(axis=0)))
     keep = np.zeros(E.shape[1], dtype=bool)

@@ -162,19 +162,69 @@ def table(rows, key="rms_pct"):
                 "min": float(np.min(v)), "max": float(np.max(v)), "n": len(v)} for k, v in out.items()}
 
 
+def compare(rows, new, old, base):
+    """The README's comparison table (Markdown lines): ``new`` against ``old`` and ``base`` on the synthetic cases.
+
+    Per case a row over every held-out loop and one per held-out loop: mean (sd) [min .. max] of the
+    held-out RMS % of span for each method, how many loops (seed by seed) ``new`` predicts better than
+    ``base`` and than ``old``, and the mean Everett errors.
+    """
+    def cell(v):
+        v = np.asarray(v)
+        return f"{v.mean():.2f} ({v.std(ddof=1) if v.size > 1 else float('nan'):.2f}) [{v.min():.2f} .. {v.max():.2f}]"
+
+    by = {}
+    for r in rows:
+        if r["case"] != "shared PNZT":
+            by.setdefault(r["case"], {}).setdefault(r["method"], {})[(r["seed"], r["held_out"])] = r
+    lines = [f"| case | held out | {new} | {old} | {base} | {new} < {base} | {new} < {old} | "
+             f"Everett %: {new} / {old} / {base} |", "|---|---|---|---|---|---|---|---|"]
+    for case, m in by.items():
+        missing = [k for k in (new, old, base) if k not in m]
+        if missing:
+            raise SystemExit(f"--compare: {case!r} has no rows of {', '.join(missing)}")
+        held = list(dict.fromkeys(h for _, h in m[new]))
+        for h in [None] + held:
+            keys = [k for k in m[new] if h is None or k[1] == h]
+            v = {k: [m[k][key]["rms_pct"] for key in keys] for k in (new, old, base)}
+
+            def wins(other, v=v):
+                return f"{sum(a < b for a, b in zip(v[new], v[other], strict=True))}/{len(v[new])}"
+
+            ev = " / ".join(f"{np.mean([r['everett_pct'] for r in m[k].values()]):.2f}" for k in (new, old, base))
+            label = "all" if h is None else h.split(" ", 1)[1]
+            lines.append(f"| {case if h is None else ''} | {label} | {cell(v[new])} | {cell(v[old])} | {cell(v[base])} "
+                         f"| {wins(base)} | {wins(old)} | {ev if h is None else ''} |")
+    return lines
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--first-seed", type=int, default=15,
                     help="round 1 used seeds 0-4, round 2 seeds 5-9, round 3 10-14, round 4 15-19, round 5 20-24, "
-                         "round 6 25-29, round 7 30-34, round 8 35-39")
+                         "round 6 25-29, round 7 30-34, round 8 35-39, round 9 40-44")
     ap.add_argument("--json", default=None)
     ap.add_argument("--noise", action="store_true")
     ap.add_argument("--skip-shared", action="store_true")
     ap.add_argument("--only", default=None, help="comma-separated parts of case labels, e.g. 'sample D,paper'")
     ap.add_argument("--methods", default="default,round3,round2,baseline,smooth",
                     help="comma-separated, of " + ", ".join(METHODS))
+    ap.add_argument("--compare", nargs="+", metavar="F.json",
+                    help="print the README table of --methods NEW,OLD,BASE from the rows of earlier --json files")
     args = ap.parse_args(argv)
+    if args.compare:
+        rows = []
+        for f in args.compare:
+            try:
+                rows += json.loads(Path(f).read_text())["rows"]
+            except (OSError, ValueError, KeyError) as exc:
+                ap.error(f"--compare: cannot read the rows of {f}: {exc}")
+        trio = args.methods.split(",")
+        if len(trio) != 3:
+            ap.error("--compare needs --methods NEW,OLD,BASE (three methods)")
+        print("\n".join(compare(rows, *trio)))
+        return 0
     if args.noise:
         estimate_noise()
         return 0

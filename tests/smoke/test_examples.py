@@ -70,3 +70,24 @@ def test_validate_identify_one_case(tmp_path):
     # the held-out error cannot beat the noise (0.63 % of span) by much, nor be wild
     assert all(0.3 < r["rms_pct"] < 20 and r["seed"] == 15 for r in rows), rows
     assert "| sample E [-600, 1200] V | default |" in out and "| sample E [-600, 1200] V | baseline |" in out
+
+
+def test_validate_identify_compare_prints_the_readme_table_from_saved_rows(tmp_path):
+    """``--compare`` rebuilds the README's comparison table from the rows of earlier ``--json`` files."""
+    import json
+
+    vals = {"new": (1.0, 2.0, 3.0, 4.0), "old": (2.0, 1.0, 4.0, 5.0), "base": (0.5, 3.0, 3.5, 3.5)}
+    rows = [{"case": "shared PNZT", "method": "new", "held_out": "x.csv", "rms_pct": 9.0}]
+    for meth, v in vals.items():
+        for i, (seed, held) in enumerate([(1, "c 10 V"), (1, "c 20 V"), (2, "c 10 V"), (2, "c 20 V")]):
+            rows.append({"case": "case C", "method": meth, "seed": seed, "held_out": held, "rms_pct": v[i],
+                         "everett_pct": 0.1 * v[i]})
+    (tmp_path / "a.json").write_text(json.dumps({"rows": rows[:5]}))  # the rows may come in several files
+    (tmp_path / "b.json").write_text(json.dumps({"rows": rows[5:]}))
+    out = run("validate_identify.py", "--compare", "a.json", "b.json", "--methods", "new,old,base", cwd=tmp_path)
+    lines = out.splitlines()
+    assert lines[0].startswith("| case | held out | new | old | base | new < base | new < old |")
+    assert lines[2] == ("| case C | all | 2.50 (1.29) [1.00 .. 4.00] | 3.00 (1.83) [1.00 .. 5.00] "
+                        "| 2.62 (1.44) [0.50 .. 3.50] | 2/4 | 3/4 | 0.25 / 0.30 / 0.26 |")
+    assert lines[3].startswith("|  | 10 V | 2.00 (1.41) [1.00 .. 3.00] |") and lines[3].endswith("| 1/2 | 2/2 |  |")
+    assert len(lines) == 5 and "shared" not in out  # the shared loops are not in the table

@@ -198,6 +198,38 @@ def compare(rows, new, old, base):
     return lines
 
 
+def plot_compare(rows, methods, path):
+    """Every held-out loop's error (% of span, log scale) by case, one column of dots per method, means as bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import matplotlib.ticker
+
+    cases = list(dict.fromkeys(r["case"] for r in rows if r["case"] != "shared PNZT"))
+    fig, ax = plt.subplots(figsize=(1.0 + 0.9 * len(cases), 4.2))
+    width = 0.8 / len(methods)
+    for j, meth in enumerate(methods):
+        for i, case in enumerate(cases):
+            v = np.array([r["rms_pct"] for r in rows if r["case"] == case and r["method"] == meth])
+            x = i - 0.4 + (j + 0.5) * width
+            ax.plot(np.full(v.size, x), v, ".", color=f"C{j}", alpha=0.5, ms=4)
+            ax.hlines(v.mean(), x - 0.4 * width, x + 0.4 * width, color=f"C{j}", lw=2,
+                      label=meth if i == 0 else None)
+    ax.set_yscale("log")
+    ticks = [t for t in (0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0) if ax.get_ylim()[0] <= t <= ax.get_ylim()[1]]
+    ax.set_yticks(ticks, [f"{t:g}" for t in ticks])
+    ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax.set_xticks(range(len(cases)), [c.split(" [")[0] for c in cases], rotation=30, ha="right")
+    ax.set_ylabel("held-out RMS, % of span")
+    ax.set_title("held-out loops of the synthetic cases (dots: loops; bars: means)")
+    ax.legend(frameon=False, ncol=len(methods), loc="upper left")
+    ax.grid(True, axis="y", which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
@@ -212,6 +244,8 @@ def main(argv=None) -> int:
                     help="comma-separated, of " + ", ".join(METHODS))
     ap.add_argument("--compare", nargs="+", metavar="F.json",
                     help="print the README table of --methods NEW,OLD,BASE from the rows of earlier --json files")
+    ap.add_argument("--plot", default=None, metavar="F.png",
+                    help="with --compare: also draw every held-out loop's error")
     args = ap.parse_args(argv)
     if args.compare:
         rows = []
@@ -224,6 +258,8 @@ def main(argv=None) -> int:
         if len(trio) != 3:
             ap.error("--compare needs --methods NEW,OLD,BASE (three methods)")
         print("\n".join(compare(rows, *trio)))
+        if args.plot:
+            plot_compare(rows, trio, args.plot)
         return 0
     if args.noise:
         estimate_noise()

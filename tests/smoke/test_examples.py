@@ -84,7 +84,9 @@ def test_validate_identify_compare_prints_the_readme_table_from_saved_rows(tmp_p
                          "everett_pct": 0.1 * v[i]})
     (tmp_path / "a.json").write_text(json.dumps({"rows": rows[:5]}))  # the rows may come in several files
     (tmp_path / "b.json").write_text(json.dumps({"rows": rows[5:]}))
-    out = run("validate_identify.py", "--compare", "a.json", "b.json", "--methods", "new,old,base", cwd=tmp_path)
+    out = run("validate_identify.py", "--compare", "a.json", "b.json", "--methods", "new,old,base",
+              "--plot", "c.png", cwd=tmp_path)
+    assert (tmp_path / "c.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     lines = out.splitlines()
     assert lines[0].startswith("| case | held out | new | old | base | new < base | new < old |")
     assert lines[2] == ("| case C | all | 2.50 (1.29) [1.00 .. 4.00] | 3.00 (1.83) [1.00 .. 5.00] "

@@ -71,3 +71,19 @@ def test_identify_bad_file_exits_2(tmp_path):
     assert r.exit_code == 2
     lines = [ln for ln in r.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("Error: ") and "expected the header" in lines[0]
+
+
+def test_identify_prior_and_rules_options(tmp_path):
+    """``--prior`` takes the Everett priors too, ``--rules`` an evaluation round; both are checked."""
+    loop = _loop_file(tmp_path / "loop.csv")
+    out = tmp_path / "m.npz"
+    r = CliRunner().invoke(cli, ["identify", str(loop), "--levels", "6", "--prior", "ecurv", "--rules", "round5",
+                                 "--out", str(out), "--json"])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.stdout)
+    assert d["prior"] == "ecurv" and out.is_file()
+    assert "(rules round5)" in r.stderr
+    r = CliRunner().invoke(cli, ["identify", str(loop), "--method", "ridge", "--rules", "round7", "--out", str(out)])
+    assert r.exit_code != 0 and "--rules applies to --method auto only" in r.output
+    r = CliRunner().invoke(cli, ["identify", str(loop), "--rules", "round99", "--out", str(out)])
+    assert r.exit_code == 2 and "round99" in r.output and "Traceback" not in r.output

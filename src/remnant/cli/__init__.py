@@ -14,7 +14,13 @@ import click
 
 from .._signals import EXIT_INTERRUPTED, interruptible
 from ..errors import RemnantError
+from ..preisach.identify.api import DEFAULT_RULES as _ID_DEFAULT_RULES
+from ..preisach.identify.api import ROUNDS as _ID_ROUNDS
+from ..preisach.identify.solvers import E_PRIORS as _ID_E_PRIORS
+from ..preisach.identify.solvers import PRIORS as _ID_D_PRIORS
 from .formatting import _dump_json, _format_value, _print_result
+
+_ID_PRIORS = _ID_D_PRIORS + _ID_E_PRIORS
 
 
 class UserError(click.ClickException):
@@ -712,8 +718,12 @@ def view_cmd(store, rrd, spawn, connect):
 @click.option("--levels", type=click.IntRange(2, 512), default=64, show_default=True, help="Preisach levels n.")
 @click.option("--method", type=click.Choice(["auto", "smooth", "ridge", "lstsq", "nnls", "bounded"]), default="auto",
               show_default=True, help="Solver (see remnant.preisach.identify).")
-@click.option("--prior", type=click.Choice(["grad", "curv", "ridge"]), default=None,
-              help="auto only: fix the density prior  [default: chosen by cross-validation]")
+@click.option("--prior", type=click.Choice(list(_ID_PRIORS)), default=None,
+              help="auto only: fix the prior on the density (grad, curv, ridge) or on the Everett function "
+                   "(egrad, ecurv); its lam is still chosen by cross-validation  [default: chosen too]")
+@click.option("--rules", type=click.Choice(list(_ID_ROUNDS)), default=None,
+              help=f"auto only: the selection rules of an evaluation round (README, Identification)  "
+                   f"[default: {_ID_DEFAULT_RULES}]")
 @click.option("--lam", default=None,
               help="Prior weight (auto, smooth: 'cv', from the loops) or ridge weight (ridge: 0.1), or 'cv'.")
 @click.option("--design", type=click.Choice(["cell", "relay"]), default="cell", show_default=True,
@@ -724,7 +734,7 @@ def view_cmd(store, rrd, spawn, connect):
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
               help="Write a PNG of measured vs fitted loops.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def identify_cmd(loops, levels, method, prior, lam, design, umin, umax, out_path, plot_path, as_json):
+def identify_cmd(loops, levels, method, prior, rules, lam, design, umin, umax, out_path, plot_path, as_json):
     """Identify Preisach weights from measured periodic loops and save the material.
 
     \b
@@ -747,9 +757,12 @@ def identify_cmd(loops, levels, method, prior, lam, design, umin, umax, out_path
         _check_writable(p)
     if (umin is None) != (umax is None):
         raise UserError("give both --umin and --umax, or neither")
+    if rules is not None and method != "auto":
+        raise UserError(f"--rules applies to --method auto only, not {method}")
     grid = None if umin is None else (umin, umax)
     res = identify(list(loops), levels=levels, method=method, lam=_number_or(lam, "cv", "--lam"), grid=grid,
-                   design=design, prior=prior, progress=lambda line: click.echo(f"identify: {line}", err=True))
+                   design=design, prior=prior, rules=rules,
+                   progress=lambda line: click.echo(f"identify: {line}", err=True))
     res.material.save(out_path)
     if plot_path:
         plot(res, plot_path)

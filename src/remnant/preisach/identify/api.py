@@ -13,9 +13,9 @@ from ...errors import InputError
 from ..material import Material
 from .cv import (
     BASELINE_LAM,
-    _blocks,
     baseline_scores,
     between_folds,
+    loop_block_errors,
     loop_folds,
     lowest,
     one_se_step,
@@ -54,7 +54,8 @@ ROUNDS = {
     "round8": {"folds": "inside", "choice": "stack1se", "baseline": False, "blend": False, "everett": True},
     "round9": {"folds": "inside", "choice": "stack2se", "baseline": False, "blend": False, "everett": True},
 }
-#: Round 9: a member enters the stack unless it is worse than the best by more than this many standard errors.
+#: The stacking choices of rule 6 (rounds 7-9): a member enters the stack unless it is worse than the best by more
+#: than this many standard errors (None: every member enters).
 STACK_SE = {"stack": None, "stack1se": 1.0, "stack2se": 2.0}
 #: The default rules of ``auto``: round 7 (the stack) since it met its adoption criterion (README); before, round 5.
 DEFAULT_RULES = "round7"
@@ -362,9 +363,7 @@ def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best, se=None, fold_w=
         rows.append((P - P.mean(axis=0)) * s)
         rhs.append((y - y.mean()) * s)
         if se is not None:
-            r = y[:, None] - P
-            r = (r - r.mean(axis=0)) ** 2 / np.ptp(y) ** 2
-            blocks.append(np.array([_blocks(r[:, i], SCORE_BLOCKS) for i in range(len(members))]).T)
+            blocks.append(np.array([loop_block_errors(y, P[:, j], SCORE_BLOCKS) for j in range(len(members))]).T)
     P, y = np.vstack(rows), np.concatenate(rhs)
     keep = _within_se(np.vstack(blocks), se) if se is not None else np.ones(len(members), dtype=bool)
     a = np.zeros(len(members))
@@ -412,12 +411,7 @@ def _blend_choice(loops, Xs, n, offsets, scale, pr, lam, ks):
         wA, _, _ = fit(TL, TX, n, 2.0 / n, "auto", lam, None, offsets, prior=pr, loop_weights=True, scale=scale)
         wR, _, _ = fit(TL, TX, n, 1.0, "ridge", BASELINE_LAM, None, offsets)
         pA, pR = Xs[k] @ wA, Xs[k] @ wR
-        y = loops[k].y
-        span2 = np.ptp(y) ** 2
-        rows = []
-        for t in BLENDS:
-            r = y - (t * pA + (1.0 - t) * pR)
-            rows.append(_blocks((r - r.mean()) ** 2 / span2, SCORE_BLOCKS))
+        rows = [loop_block_errors(loops[k].y, t * pA + (1.0 - t) * pR, SCORE_BLOCKS) for t in BLENDS]
         E.extend(np.asarray(rows).T.tolist())
     e = np.asarray(E).mean(axis=0)
     best = max(i for i in range(len(BLENDS)) if e[i] <= e.min())  # ties to the larger t

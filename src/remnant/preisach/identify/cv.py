@@ -101,6 +101,16 @@ def _blocks(sq: np.ndarray, blocks: int) -> list:
     return [float(b.mean()) for b in np.array_split(sq, blocks)] if blocks > 1 else [float(sq.mean())]
 
 
+def loop_block_errors(y: np.ndarray, pred: np.ndarray, blocks: int) -> list:
+    """Rule 5's errors of a held-out loop ``y`` predicted by ``pred``: ``(r - mean r)^2 / span^2`` over ``blocks``.
+
+    ``r = y - pred``; the loop's offset is its least-squares one (the mean of
+    ``r`` is removed); one value per contiguous block (:func:`_blocks`).
+    """
+    r = y - pred
+    return _blocks((r - r.mean()) ** 2 / np.ptp(y) ** 2, blocks)
+
+
 def prior_scores(loops, Xs, P, lams, offsets, scale, loop_weights=True, ks=None, blocks=1,
                  select="inside", weights_out=None) -> np.ndarray:
     """Relative squared CV errors, shape (folds * blocks, len(lams)), of the prior ``P`` by the fold rule.
@@ -126,12 +136,8 @@ def prior_scores(loops, Xs, P, lams, offsets, scale, loop_weights=True, ks=None,
             groups, Xm, ym, om, rw, Xc, yc = system([loops[j] for j in tr], [Xs[j] for j in tr], offsets,
                                                      loop_weights=loop_weights, scale=scale)
             y = loops[k].y / scale
-            span2 = np.ptp(y) ** 2
-            rows = []
             ws = penalty_path(Xc, yc, rw, P, lams)
-            for w in ws:
-                r = y - Xs[k] @ w
-                rows.append(_blocks((r - r.mean()) ** 2 / span2, blocks))
+            rows = [loop_block_errors(y, Xs[k] @ w, blocks) for w in ws]
             errs.extend(np.asarray(rows).T.tolist())
             if weights_out is not None:
                 weights_out.append(np.asarray(ws))
@@ -161,9 +167,7 @@ def baseline_scores(loops, Xr, n, offsets, ks, blocks=1) -> np.ndarray:
         for k in ks:
             tr = [j for j in range(len(loops)) if j != k]
             w, _, _ = fit([loops[j] for j in tr], [Xr[j] for j in tr], n, 1.0, "ridge", BASELINE_LAM, None, offsets)
-            y = loops[k].y
-            r = y - Xr[k] @ w
-            errs.extend(_blocks((r - r.mean()) ** 2 / np.ptp(y) ** 2, blocks))
+            errs.extend(loop_block_errors(loops[k].y, Xr[k] @ w, blocks))
     else:
         for k, lp, held, keep in quarter_folds(loops):
             w, off, _ = fit(loops, Xr, n, 1.0, "ridge", BASELINE_LAM, None, offsets, keep)

@@ -49,10 +49,14 @@ Round 9 (the stack restricted to members within two standard errors of
 the best): seeds 40-44 and sample J (thin loops on [-600, 1000] V, mostly a
 reversible part quadratic in the voltage, sweeps from the top down), made
 before any result of it.
+Round 10 (the stack with every selection fold weighed against its best
+single member): seeds 45-49 and sample K (symmetric loops on +-1500 V whose
+hysteresis grows steeply with the amplitude, a hard coercive lobe, a
+negative lobe, a rate lag and creep), made before any result of it.
 
 Methods: ``default`` = identify() as shipped (auto, round-7 rules since
 round 7 met its adoption criterion; round 5 before);
-``round9`` .. ``round2`` = auto with the rules of those rounds; ``baseline`` = ridge,
+``round10`` .. ``round2`` = auto with the rules of those rounds; ``baseline`` = ridge,
 lam 0.1, relays at the cell centres, 64 levels, the symmetric grid, one
 offset per loop; ``smooth`` = the earlier default (issue 7) on its
 symmetric grid. Held-out RMS as % of the held-out loop's span (its offset the
@@ -79,6 +83,7 @@ SHARED = [DATA / f"pnzt-loop-{v}V.csv" for v in (1300, 1400, 1600)]
 
 METHODS = {
     "default": dict(),
+    "round10": dict(rules="round10"),
     "round9": dict(rules="round9"),
     "round8": dict(rules="round8"),
     "round7": dict(rules="round7"),
@@ -235,7 +240,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--first-seed", type=int, default=15,
                     help="round 1 used seeds 0-4, round 2 seeds 5-9, round 3 10-14, round 4 15-19, round 5 20-24, "
-                         "round 6 25-29, round 7 30-34, round 8 35-39, round 9 40-44")
+                         "round 6 25-29, round 7 30-34, round 8 35-39, round 9 40-44, round 10 45-49")
     ap.add_argument("--json", default=None)
     ap.add_argument("--noise", action="store_true")
     ap.add_argument("--skip-shared", action="store_true")
@@ -281,6 +286,7 @@ def main(argv=None) -> int:
         "sample H [-2400, 800] V": lambda s: syn.sample_h(s),
         "sample I [-900, 900] V": lambda s: syn.sample_i(s),
         "sample J [-600, 1000] V": lambda s: syn.sample_j(s),
+        "sample K [-1500, 1500] V": lambda s: syn.sample_k(s),
     }
     only = [o.strip() for o in args.only.split(",") if o.strip()] if args.only else None
     if only and not any(o in label for label in cases for o in only):

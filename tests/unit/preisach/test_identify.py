@@ -683,3 +683,66 @@ def test_sample_j_is_the_setup_its_docstring_gives():
     down, up = np.flatnonzero(np.diff(u) < 0), np.flatnonzero(np.diff(u) > 0)
     gap = abs(np.interp(0.0, u[down][::-1], big[down][::-1]) - np.interp(0.0, u[up], big[up]))
     assert 0.02 * _syn.SPAN_NM < gap < 0.3 * _syn.SPAN_NM
+
+
+def test_relative_fold_makes_the_best_single_members_error_one_and_keeps_an_exact_fold():
+    rng = np.random.default_rng(13)
+    P, y = rng.normal(size=(50, 4)), rng.normal(size=50)
+    Pr, yr = api._relative_fold(P, y)
+    errs = np.sum((Pr - yr[:, None]) ** 2, axis=0)
+    assert errs.min() == pytest.approx(1.0)
+    # the ranking of the members and the ratios of their errors do not change
+    np.testing.assert_allclose(errs / errs.min(), np.sum((P - y[:, None]) ** 2, axis=0)
+                               / np.sum((P - y[:, None]) ** 2, axis=0).min(), rtol=1e-12)
+    P[:, 2] = y  # one member predicts the fold exactly: its rows are kept as they are, no infinite weight
+    Pe, ye = api._relative_fold(P, y)
+    assert np.array_equal(Pe, P) and np.array_equal(ye, y)
+
+
+def test_round10_weighs_each_fold_by_its_best_member_and_round7_does_not(monkeypatch):
+    """Round 10's shares minimise sum_k e_k(a) / min_m e_km over the selection folds; round 7's sum_k e_k(a)."""
+    data = _loops(_material(True))
+    seen = {}
+    real_w, real_c = api._stack_weights, api._stack_choice
+
+    def spy_w(P, y):
+        seen["P"], seen["y"] = P, y
+        return real_w(P, y)
+
+    def spy_c(*a, **kw):
+        seen["relative"], seen["loops"], seen["ks"] = kw["relative"], a[0], a[6]
+        return real_c(*a, **kw)
+
+    monkeypatch.setattr(api, "_stack_weights", spy_w)
+    monkeypatch.setattr(api, "_stack_choice", spy_c)
+    out = {}
+    for rules in ("round7", "round10"):
+        r = identify(data, levels=N, grid=GRID, rules=rules, uncertainty=False)
+        rows = np.cumsum([0] + [seen["loops"][k].y.size for k in seen["ks"]])
+        P, y = seen["P"], seen["y"]
+        fold_err = [np.sum((P[a:b] - y[a:b, None]) ** 2, axis=0) for a, b in zip(rows[:-1], rows[1:], strict=True)]
+        out[rules] = (seen["relative"], [float(e.min()) for e in fold_err], r)
+        mix = sum(a * _member(data, m, lam).material.mu for m, (lam, a) in r.stack.items())
+        np.testing.assert_allclose(r.material.mu, mix, rtol=1e-9, atol=1e-12)
+    assert len(out["round10"][1]) >= 2
+    assert out["round7"][0] is False and out["round10"][0] is True
+    assert out["round10"][1] == pytest.approx([1.0] * len(out["round10"][1]))  # every fold: best member at 1
+    assert not out["round7"][1] == pytest.approx([1.0] * len(out["round7"][1]))
+    # the rest of round 10 is round 7's
+    assert {k: v for k, v in api.ROUNDS["round10"].items() if k != "relative"} == \
+        {k: v for k, v in api.ROUNDS["round7"].items() if k != "relative"}
+
+
+def test_sample_k_is_the_setup_its_docstring_gives():
+    m, train, held = _syn.sample_k(3)
+    assert (m.u_min, m.u_max, m.mu.shape[0]) == (-1500.0, 1500.0, 96)
+    for lp, A in zip(train + held, (900.0, 1200.0, 1500.0, 1050.0, 700.0), strict=True):
+        assert lp.u.max() == pytest.approx(A, abs=10) and lp.u.min() == pytest.approx(-A, abs=10)
+        assert abs(lp.u[0]) < 10 and lp.u[1] > lp.u[0]  # from 0 V, rising first
+    assert set(inside_folds(train + held)) >= {3, 4}
+    big = _syn.loop(m, _syn.triangle(-1500.0, 1500.0, start=0.0)).y
+    assert np.ptp(big) == pytest.approx(_syn.SPAN_NM, rel=1e-9)
+    assert (m.mu < 0).any() and (m.mu > 0).any()  # sign-indefinite
+    # hysteresis grows steeply: the smallest held-out loop spans under a fifth of the largest
+    small = _syn.loop(m, _syn.triangle(-700.0, 700.0, start=0.0)).y
+    assert np.ptp(small) < 0.2 * np.ptp(big)

@@ -128,6 +128,9 @@ Every setting comes from the training loops alone:
    over the ``N`` blocks of all folds (the best, lowest mean, always enters).
    **Round 9** (``rules="round9"``, not adopted): as round 8 with *two*
    standard errors, ``mean(d) <= 2 sd(d) / sqrt(N)``.
+   **Round 10** (``rules="round10"``): as round 7, but fold ``k`` weighs
+   ``1 / min_m e_km`` (``e_km`` the same error of member ``m`` alone on that
+   fold), so the shares minimise ``sum_k e_k(a) / min_m e_km``.
    (Round 4: the lowest score among the priors and the authors' ridge on
    relays, no blend. Round 3: the one-standard-error rule -- from the best
    (prior, lam), walk up ``AUTO_LAMS`` within that prior while each step's
@@ -239,6 +242,14 @@ criterion: a lower mean than round 7 on 2 of the 12 synthetic cases, and on
 paper() it is round 7 to the last digit (the member that spoils it is within
 two standard errors). So round 7 stays the default and round 9 is kept as
 ``rules="round9"``.
+(10) Round 10, after round 9: rule 6 sums the folds' squared errors, so a
+fold that every member predicts badly (on paper() the one holding out the
+smallest training loop, 10-14 % of span against 2.5-9 %) sets the shares
+alone, and they go where the members' errors there cancel. Round 10 weighs
+each fold against its best single member. These rules, an eleventh sample
+(K: symmetric loops whose hysteresis grows steeply with the amplitude) and
+the adoption criterion were fixed before round 10 was run (README); it is
+scored on seeds 45-49.
 
 Other methods
 -------------

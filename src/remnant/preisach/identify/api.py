@@ -42,17 +42,18 @@ RIDGE_GRID = tuple(float(v) for v in 10.0 ** np.arange(-3, 4))
 #: Blocks each held-out loop is cut into for the spread of a score (rule 5).
 SCORE_BLOCKS = 8
 #: The rules of ``auto`` by evaluation round (README): selection folds (rule 4), choice (rule 6), and
-#: whether the authors' ridge is a candidate (rule 3), the blend (rule 6) and the Everett priors
-#: (rule 3, round 6).
+#: whether the authors' ridge is a candidate (rule 3), the blend (rule 6), the Everett priors
+#: (rule 3, round 6) and whether the stack weighs each selection fold relative to its best member (round 10).
 ROUNDS = {
-    "round2": {"folds": "between", "choice": "min", "baseline": False, "blend": False, "everett": False},
-    "round3": {"folds": "between", "choice": "1se", "baseline": False, "blend": False, "everett": False},
-    "round4": {"folds": "inside", "choice": "min", "baseline": True, "blend": False, "everett": False},
-    "round5": {"folds": "inside", "choice": "min", "baseline": False, "blend": True, "everett": False},
-    "round6": {"folds": "inside", "choice": "min", "baseline": False, "blend": True, "everett": True},
-    "round7": {"folds": "inside", "choice": "stack", "baseline": False, "blend": False, "everett": True},
-    "round8": {"folds": "inside", "choice": "stack1se", "baseline": False, "blend": False, "everett": True},
-    "round9": {"folds": "inside", "choice": "stack2se", "baseline": False, "blend": False, "everett": True},
+    "round2": dict(folds="between", choice="min", baseline=False, blend=False, everett=False, relative=False),
+    "round3": dict(folds="between", choice="1se", baseline=False, blend=False, everett=False, relative=False),
+    "round4": dict(folds="inside", choice="min", baseline=True, blend=False, everett=False, relative=False),
+    "round5": dict(folds="inside", choice="min", baseline=False, blend=True, everett=False, relative=False),
+    "round6": dict(folds="inside", choice="min", baseline=False, blend=True, everett=True, relative=False),
+    "round7": dict(folds="inside", choice="stack", baseline=False, blend=False, everett=True, relative=False),
+    "round8": dict(folds="inside", choice="stack1se", baseline=False, blend=False, everett=True, relative=False),
+    "round9": dict(folds="inside", choice="stack2se", baseline=False, blend=False, everett=True, relative=False),
+    "round10": dict(folds="inside", choice="stack", baseline=False, blend=False, everett=True, relative=True),
 }
 #: The stacking choices of rule 6 (rounds 7-9): a member enters the stack unless it is worse than the best by more
 #: than this many standard errors (None: every member enters).
@@ -297,7 +298,7 @@ def _select_auto(loops, Xs, n, offsets, scale, priors, rules=None, Xr=None):
     blend = stack = None
     if stacking:
         stack = _stack_choice(loops, Xs, n, offsets, scale, {p: v[0] for p, v in per_prior.items()}, ks, pr,
-                              se=STACK_SE[rule["choice"]], fold_w=fold_w)
+                              se=STACK_SE[rule["choice"]], fold_w=fold_w, relative=rule["relative"])
         notes.append("stack of " + " + ".join(f"{a:.3g} x {m}" for m, (_, a) in stack.items())
                      + " (weights from the held-out loops of the selection folds)")
     if rule["blend"]:
@@ -333,7 +334,7 @@ def _stack_weights(P: np.ndarray, y: np.ndarray) -> np.ndarray:
     return a / a.sum()
 
 
-def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best, se=None, fold_w=None):
+def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best, se=None, fold_w=None, relative=False):
     """Rule 6 (round 7): ``{member: (lam, a)}`` over the priors at their lowest-score ``lams`` and ``CELL_RIDGE``.
 
     On each selection fold ``k`` every member is fitted on the fold's
@@ -346,6 +347,12 @@ def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best, se=None, fold_w=
     errors of the best member enter the stack (:func:`_within_se` on their
     block errors from the same fold predictions). ``fold_w`` maps a member to its
     weights on each fold of ``ks`` (nm), fitted already; the others are fitted here.
+
+    ``relative`` (round 10): fold ``k`` weighs ``1 / min_m e_km`` instead of 1,
+    ``e_km`` the same error of member ``m`` alone on that fold, so the shares
+    minimise ``sum_k e_k(a) / min_m e_km``: every fold counts by how much the
+    mix loses against the best single member there, and a fold that every
+    member predicts badly (an extrapolation) no longer sets the shares alone.
     """
     members = list(lams) + [CELL_RIDGE]
     mlam = {**lams, CELL_RIDGE: BASELINE_LAM}
@@ -360,8 +367,11 @@ def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best, se=None, fold_w=
                                       _member_weights(TL, TX, n, offsets, scale, m, mlam[m])) for m in members])
         y = loops[k].y
         s = 1.0 / (np.ptp(y) * np.sqrt(y.size))
-        rows.append((P - P.mean(axis=0)) * s)
-        rhs.append((y - y.mean()) * s)
+        Pk, yk = (P - P.mean(axis=0)) * s, (y - y.mean()) * s
+        if relative:
+            Pk, yk = _relative_fold(Pk, yk)
+        rows.append(Pk)
+        rhs.append(yk)
         if se is not None:
             blocks.append(np.array([loop_block_errors(y, P[:, j], SCORE_BLOCKS) for j in range(len(members))]).T)
     P, y = np.vstack(rows), np.concatenate(rhs)
@@ -369,6 +379,18 @@ def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best, se=None, fold_w=
     a = np.zeros(len(members))
     a[keep] = _stack_weights(P[:, keep], y)
     return {m: (float(mlam[m]), float(a[i])) for i, m in enumerate(members) if a[i] > 0}
+
+
+def _relative_fold(Pk: np.ndarray, yk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Round 10: one fold's stacking rows ``(Pk, yk)`` divided by ``sqrt(min_m |Pk[:, m] - yk|^2)``.
+
+    After it, the best single member's error on the fold is 1 (a fold that some
+    member predicts exactly, error 0, keeps its rows: no weight is infinite).
+    """
+    e = float(np.min(np.sum((Pk - yk[:, None]) ** 2, axis=0)))
+    if not e > 0.0:
+        return Pk, yk
+    return Pk / np.sqrt(e), yk / np.sqrt(e)
 
 
 def _within_se(E: np.ndarray, se: float = 1.0) -> np.ndarray:
@@ -452,7 +474,7 @@ def identify(loops: LoopLike | Sequence[LoopLike], levels: int = 64, method: str
     uncertainty : bool
         Also estimate the held-out error of the whole procedure (see
         :func:`validate`); stored in ``result.validation``.
-    rules : {"round7", "round9", "round8", "round6", "round5", "round4", "round3", "round2"}, optional
+    rules : {"round7", "round10", "round9", "round8", "round6", "round5", "round4", "round3", "round2"}, optional
         ``auto`` with ``lam="cv"``: the selection rules of an evaluation
         round (``ROUNDS``; README, "Identification"); default
         ``DEFAULT_RULES``, the current one; the others reproduce earlier

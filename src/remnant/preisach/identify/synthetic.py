@@ -460,3 +460,45 @@ def sample_j(seed: int, samples: int = SAMPLES):
         return Loop(u=lp.u, y=y + noise(y, rng), name=lp.name)
 
     return m, [mk(A) for A in (600.0, 800.0, 1000.0)], [mk(A) for A in (700.0, 450.0)]
+
+
+def sample_k_material() -> Material:
+    """The eleventh synthetic sample (issue 16, round 10; made with the round-10 rules, before any result of them).
+
+    On [-1500, 1500] V, 96 levels (finer than the fit's 64, and not a multiple
+    of it): a hard coercive lobe at (alpha, beta) = (900, -900) V (so the
+    smaller loops barely open it), a reversible band along the diagonal whose
+    line density grows with ``|u|``, and a negative lobe at (1200, 300) V, the
+    sign-indefinite part of a butterfly. Unlike A-J, the loops are symmetric
+    and their hysteresis grows steeply with the amplitude.
+    """
+    def f(a, b):
+        mid, dif = 0.5 * (a + b), a - b
+        return (np.exp(-((dif - 1800.0) ** 2) / (2 * 250.0**2) - (mid**2) / (2 * 350.0**2))
+                + 3.0 * np.exp(-(dif**2) / (2 * 25.0**2)) * (0.3 + np.abs(mid) / 1500.0)
+                - 0.35 * np.exp(-((a - 1200.0) ** 2 + (b - 300.0) ** 2) / (2 * 180.0**2)))
+
+    m = Material.from_function(f, -1500.0, 1500.0, 96)
+    return _scaled(m, triangle(-1500.0, 1500.0, start=0.0), "sample-k")
+
+
+def sample_k(seed: int, samples: int = SAMPLES):
+    """``(material, train, held)``: symmetric loops of sample K over ``[-A, A]`` from 0 V, rate lag, creep and noise.
+
+    Training A = 900, 1200, 1500 V; held out A = 1050 V (between two training
+    loops) and A = 700 V (inside the range, smaller than every training
+    loop). Each sweep starts at 0 V and rises first. The output passes
+    through a lag of 0.3 % of a period, then a share ``CREEP_SHARE`` of it
+    through :func:`lag` with ``CREEP_TAU`` (creep as in :func:`sample_e`),
+    then gets the shared loops' noise and a random offset of +-500 nm.
+    """
+    m = sample_k_material()
+    rng = np.random.default_rng(seed)
+
+    def mk(A):
+        lp = loop(m, triangle(-A, A, samples, start=0.0), name=f"sample-k {A:g} V")
+        y = lag(lp.y, 0.003)
+        y = (1.0 - CREEP_SHARE) * y + CREEP_SHARE * lag(y, CREEP_TAU) + float(rng.uniform(-500, 500))
+        return Loop(u=lp.u, y=y + noise(y, rng), name=lp.name)
+
+    return m, [mk(A) for A in (900.0, 1200.0, 1500.0)], [mk(A) for A in (1050.0, 700.0)]

@@ -128,7 +128,7 @@ Every setting comes from the training loops alone:
    over the ``N`` blocks of all folds (the best, lowest mean, always enters).
    **Round 9** (``rules="round9"``, not adopted): as round 8 with *two*
    standard errors, ``mean(d) <= 2 sd(d) / sqrt(N)``.
-   **Round 10** (``rules="round10"``): as round 7, but fold ``k`` weighs
+   **Round 10** (``rules="round10"``, not adopted): as round 7, but fold ``k`` weighs
    ``1 / min_m e_km`` (``e_km`` the same error of member ``m`` alone on that
    fold), so the shares minimise ``sum_k e_k(a) / min_m e_km``.
    (Round 4: the lowest score among the priors and the authors' ridge on
@@ -249,7 +249,10 @@ alone, and they go where the members' errors there cancel. Round 10 weighs
 each fold against its best single member. These rules, an eleventh sample
 (K: symmetric loops whose hysteresis grows steeply with the amplitude) and
 the adoption criterion were fixed before round 10 was run (README); it is
-scored on seeds 45-49.
+scored on seeds 45-49. It did not meet the criterion: it mends paper()
+(3.50 against round 7's 5.27 % and the baseline's 3.65), but is worse on K's
+loop smaller than all (5.61 against 4.50 %) and on C (by 0.052 % of span).
+So round 7 stays the default and round 10 is kept as ``rules="round10"``.
 
 Other methods
 -------------

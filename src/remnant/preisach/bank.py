@@ -372,7 +372,7 @@ class ActuatorBank:
             self._run_apply(arr, out)
         return out
 
-    def pulse(self, w, channels=None) -> np.ndarray:
+    def pulse(self, w, channels=None, out=None) -> np.ndarray:
         """Apply one triangular pulse ``0 -> w_i -> 0`` and return the remnants after it.
 
         Exact and event-level: only the turning points are processed. If an
@@ -384,14 +384,28 @@ class ActuatorBank:
             Pulse amplitudes ``w_k`` (saturating beyond the input range).
         channels : array_like of int, optional
             Distinct actuator indices to pulse; the others are left alone.
+        out : ndarray, float64, C-contiguous, shape (len(w),), optional
+            Where to write the remnants (as for :meth:`pulse_train`). In a loop
+            of many calls, reusing one saves a fresh allocation per call, and
+            the page faults of writing it when the allocator has returned that
+            memory to the system (measured once: 60-70 of 320 us per call over
+            16384 actuators; inside ``remnant bench engine`` no difference).
 
         Returns
         -------
-        ndarray, shape like ``w``
-            The remnant ``gamma(w_k, I_k)``: the output back at zero input.
+        ndarray, shape (len(w),)
+            The remnant ``gamma(w_k, I_k)``: the output back at zero input
+            (``out`` when given).
         """
         w = np.asarray(w)
-        return self.pulse_train(w.reshape(-1, 1) if w.ndim == 1 else w, channels)[:, 0]
+        if out is None:
+            return self.pulse_train(w.reshape(-1, 1) if w.ndim == 1 else w, channels)[:, 0]
+        if not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.ndim == 1
+                and out.flags.c_contiguous and out.flags.writeable and w.ndim == 1 and out.shape == w.shape):
+            raise InputError(f"out must be a writeable C-contiguous float64 array of shape {w.shape[:1]}, "
+                             f"like w")
+        self.pulse_train(w.reshape(-1, 1), channels, out=out.reshape(-1, 1))
+        return out
 
     def pulse_train(self, W, channels=None, out=None) -> np.ndarray:
         """Apply ``W.shape[1]`` pulses per actuator in order; return every remnant.

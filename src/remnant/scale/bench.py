@@ -206,7 +206,7 @@ def bench_engine(count: int = 16384, n: int = 128, samples_per_pulse: int = 50, 
     through :meth:`ActuatorBank.apply` in blocks of ``block`` samples after
     one warm block, and the same pulses through :meth:`ActuatorBank.pulse`
     (one call per pulse over all actuators) and :meth:`ActuatorBank.pulse_train`
-    (one call per train, into a preallocated output). Every mode runs on
+    (one call per train), each into a preallocated output (``out=``). Every mode runs on
     today's engine and on the frozen b60b5c0 engine (:class:`BaselineBank`),
     alternating, in every repeat and at every thread count; each repeat
     times at least ``min_seconds`` of work (the rounds are repeated), so
@@ -232,6 +232,7 @@ def bench_engine(count: int = 16384, n: int = 128, samples_per_pulse: int = 50, 
     WT = np.ascontiguousarray(Wp.T)  # one contiguous amplitude vector per pulse() call
     out = np.empty((count, block))
     out_train = np.zeros(Wp.shape)
+    out_pulse = np.zeros(count)  # reused by every pulse() call, as out_train by pulse_train()
     timings: dict[tuple, Timing] = {}
 
     def rounds(bank):
@@ -243,11 +244,11 @@ def bench_engine(count: int = 16384, n: int = 128, samples_per_pulse: int = 50, 
                 bank.apply(Ublocks[b], out=out)
 
         pbank = type(bank)(material, count)
-        pbank.pulse(W[:, -1])
+        pbank.pulse(W[:, -1], out=out_pulse)
 
         def pulse():
             for k in range(n_pulses):
-                pbank.pulse(WT[k])
+                pbank.pulse(WT[k], out=out_pulse)
 
         tbank = type(bank)(material, count)
         tbank.pulse_train(W[:, -1:])

@@ -169,6 +169,27 @@ def test_pulse_subset_leaves_others_alone():
     assert after[[0, 2, 4]] == pytest.approx(out0[[0, 2, 4]])
 
 
+def test_pulse_into_a_given_output_gives_the_same_bits_and_returns_it():
+    from remnant.errors import InputError
+
+    rng = np.random.default_rng(16)
+    m = random_material(rng)
+    W = rng.uniform(-1.2, 1.2, size=(6, 7))
+    a, b = ActuatorBank(m, 7), ActuatorBank(m, 7)
+    out = np.full(7, np.nan)
+    for w in W:
+        ref = a.pulse(w)
+        got = b.pulse(w, out=out)
+        assert got is out and np.array_equal(got, ref)
+    assert np.array_equal(a.state.stack, b.state.stack) and np.array_equal(a.state.psum, b.state.psum)
+    sub = np.empty(2)
+    assert b.pulse([0.3, -0.2], channels=[4, 0], out=sub) is sub
+    assert np.array_equal(sub, a.pulse([0.3, -0.2], channels=[4, 0]))
+    for bad in (np.empty(6), np.empty(7, dtype=np.float32), np.empty((7, 1)), np.empty(14)[::2], [0.0] * 7):
+        with pytest.raises(InputError, match="out must be"):
+            b.pulse(W[0], out=bad)
+
+
 def test_full_stack_drops_innermost_loop_and_counts():
     rng = np.random.default_rng(15)
     m = random_material(rng, n=40, signed=False)

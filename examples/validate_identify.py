@@ -235,6 +235,26 @@ def plot_compare(rows, methods, path):
     plt.close(fig)
 
 
+def synthetic_cases() -> dict:
+    """The synthetic cases by label: ``label -> make(seed) -> (material, train, held)``."""
+    return {
+        "classical +-1000 V": lambda s: syn.family_case(
+            classical(1000.0, 64, coercive=400.0, spread=250.0, interaction=200.0), s),
+        "butterfly +-2000 V": lambda s: syn.family_case(butterfly(2000.0, 64), s),
+        "paper +-1400 V": lambda s: syn.family_case(paper(), s),
+        "sample B [-1000, 3000] V": lambda s: syn.sample_b(s),
+        "sample C [0, 150] V": lambda s: syn.sample_c(s),
+        "sample D [-60, 240] V": lambda s: syn.sample_d(s),
+        "sample E [-600, 1200] V": lambda s: syn.sample_e(s),
+        "sample F [-500, 500] V": lambda s: syn.sample_f(s),
+        "sample G [-480, 1600] V": lambda s: syn.sample_g(s),
+        "sample H [-2400, 800] V": lambda s: syn.sample_h(s),
+        "sample I [-900, 900] V": lambda s: syn.sample_i(s),
+        "sample J [-600, 1000] V": lambda s: syn.sample_j(s),
+        "sample K [-1500, 1500] V": lambda s: syn.sample_k(s),
+    }
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
@@ -272,22 +292,7 @@ def main(argv=None) -> int:
     methods = args.methods.split(",")
     if not set(methods) <= set(METHODS):
         ap.error(f"--methods: choose from {', '.join(METHODS)}")
-    cases = {
-        "classical +-1000 V": lambda s: syn.family_case(
-            classical(1000.0, 64, coercive=400.0, spread=250.0, interaction=200.0), s),
-        "butterfly +-2000 V": lambda s: syn.family_case(butterfly(2000.0, 64), s),
-        "paper +-1400 V": lambda s: syn.family_case(paper(), s),
-        "sample B [-1000, 3000] V": lambda s: syn.sample_b(s),
-        "sample C [0, 150] V": lambda s: syn.sample_c(s),
-        "sample D [-60, 240] V": lambda s: syn.sample_d(s),
-        "sample E [-600, 1200] V": lambda s: syn.sample_e(s),
-        "sample F [-500, 500] V": lambda s: syn.sample_f(s),
-        "sample G [-480, 1600] V": lambda s: syn.sample_g(s),
-        "sample H [-2400, 800] V": lambda s: syn.sample_h(s),
-        "sample I [-900, 900] V": lambda s: syn.sample_i(s),
-        "sample J [-600, 1000] V": lambda s: syn.sample_j(s),
-        "sample K [-1500, 1500] V": lambda s: syn.sample_k(s),
-    }
+    cases = synthetic_cases()
     only = [o.strip() for o in args.only.split(",") if o.strip()] if args.only else None
     if only and not any(o in label for label in cases for o in only):
         ap.error(f"--only matches no case; the cases are: {'; '.join(cases)}")

@@ -93,3 +93,21 @@ def test_validate_identify_compare_prints_the_readme_table_from_saved_rows(tmp_p
                         "| 2.62 (1.44) [0.50 .. 3.50] | 2/4 | 3/4 | 0.25 / 0.30 / 0.26 |")
     assert lines[3].startswith("|  | 10 V | 2.00 (1.41) [1.00 .. 3.00] |") and lines[3].endswith("| 1/2 | 2/2 |  |")
     assert len(lines) == 5 and "shared" not in out  # the shared loops are not in the table
+
+
+def test_stack_members_gives_the_shares_and_errors_of_rounds_7_and_10(tmp_path):
+    """examples/stack_members.py on one seed: its r7 and r10 columns are identify(rules=...)'s held-out errors."""
+    from remnant.preisach.identify import identify, predict
+    from remnant.preisach.identify import synthetic as syn
+
+    out = run("stack_members.py", "sample C", "3", cwd=tmp_path)
+    lines = out.splitlines()
+    assert lines[0] == "sample C [0, 150] V, seed 3"
+    assert lines[1].split() == ["grad", "curv", "ridge", "egrad", "ecurv", "author", "r7", "r10"]
+    shares = {r: [float(v) for v in ln.split()[3:]] for r, ln in zip(("7", "10"), lines[-4:-2], strict=True)}
+    assert all(sum(a) == pytest.approx(1.0, abs=0.03) and min(a) >= 0 for a in shares.values())
+    _, train, held = syn.sample_c(3)
+    fits = [identify(train, uncertainty=False, rules=rules) for rules in ("round7", "round10")]
+    for ln, lp in zip(lines[-2:], held, strict=True):
+        got = [float(v) for v in ln.split()[-2:]]
+        assert got == pytest.approx([predict(res, lp).rms_pct for res in fits], abs=0.006)

@@ -1,0 +1,91 @@
+"""The members of the round-7 stack, one by one, on a synthetic case (issue 16, README rounds 10-11).
+
+Run:  python examples/stack_members.py paper 30 31 32      (a case of validate_identify, then seeds)
+      python examples/stack_members.py "sample K" 45
+
+For each seed: every member's error on each selection fold (the held-out RMS, % of span), the
+shares of the round-7 stack (folds weighing 1) and of the round-10 stack (folds weighed against
+their best member), and the held-out loops' errors of every member alone and of both stacks. This is
+the look behind the README's account of rounds 10 and 11; the shares and the stacks' errors are
+those of ``identify(rules="round7")`` and ``rules="round10"``.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from remnant.preisach.identify import api, identify
+from remnant.preisach.identify.cv import loop_folds
+from remnant.preisach.identify.design import design_matrix
+
+sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
+import validate_identify as vi  # noqa: E402  (the cases, as validated)
+
+
+def rms_pct(pred, y):
+    r = pred - y
+    return 100.0 * np.sqrt(np.mean((r - r.mean()) ** 2)) / np.ptp(y)
+
+
+def members(train, held):
+    """(member names, fold errors (folds, members) in %, shares of rounds 7 and 10, held-out errors)."""
+    res = identify(train, uncertainty=False, rules="round7")
+    loops, lo, hi, Xs = api._prepare(train, 64, None, "cell")
+    n, scale = 64, max(lp.span for lp in loops)
+    lams = {p: lam for p, (lam, _) in res.prior_scores.items()}
+    names = list(lams) + [api.CELL_RIDGE]
+    mlam = {**lams, api.CELL_RIDGE: api.BASELINE_LAM}
+    ks, _ = loop_folds(loops, "select", "inside")
+    rows = []
+    for k in ks:
+        tr = [j for j in range(len(loops)) if j != k]
+        P = np.column_stack([Xs[k] @ api._member_weights([loops[j] for j in tr], [Xs[j] for j in tr], n, "loop",
+                                                         scale, m, mlam[m]) for m in names])
+        y = loops[k].y
+        s = 1.0 / (np.ptp(y) * np.sqrt(y.size))
+        rows.append(((P - P.mean(axis=0)) * s, (y - y.mean()) * s))
+    fold_err = np.array([[100.0 * np.sqrt(np.sum((Pk[:, j] - yk) ** 2)) for j in range(len(names))]
+                         for Pk, yk in rows])
+    a7 = api._stack_weights(np.vstack([Pk for Pk, _ in rows]), np.concatenate([yk for _, yk in rows]))
+    rel = [api._relative_fold(Pk, yk) for Pk, yk in rows]
+    a10 = api._stack_weights(np.vstack([Pk for Pk, _ in rel]), np.concatenate([yk for _, yk in rel]))
+    W = [api._member_weights(loops, Xs, n, "loop", scale, m, mlam[m]) for m in names]
+    tests = []
+    for lp in held:
+        X = design_matrix(lp.u, (lo, hi), n, "cell")
+        preds = np.column_stack([X @ w for w in W])
+        tests.append([rms_pct(preds[:, j], lp.y) for j in range(len(names))]
+                     + [rms_pct(preds @ a7, lp.y), rms_pct(preds @ a10, lp.y)])
+    return names, fold_err, a7, a10, np.array(tests), [lp.name for lp in held]
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) < 2:
+        print(__doc__.split("\n\n")[1])
+        return 2
+    label, seeds = argv[0], [int(s) for s in argv[1:]]
+    cases = vi.synthetic_cases()
+    match = [c for c in cases if label in c]
+    if len(match) != 1:
+        print(f"case {label!r} matches {len(match)} of: {'; '.join(cases)}")
+        return 2
+    for seed in seeds:
+        _, train, held = cases[match[0]](seed)
+        names, fe, a7, a10, tests, held_names = members(train, held)
+        short = [m[:6] for m in names]
+        print(f"{match[0]}, seed {seed}")
+        print("  " + " " * 24 + " ".join(f"{m:>7s}" for m in short + ["r7", "r10"]))
+        for i, e in enumerate(fe):
+            print(f"  {'selection fold ' + str(i + 1):24s}" + " ".join(f"{v:7.2f}" for v in e))
+        print(f"  {'shares, round 7':24s}" + " ".join(f"{v:7.2f}" for v in a7))
+        print(f"  {'shares, round 10':24s}" + " ".join(f"{v:7.2f}" for v in a10))
+        for name, t in zip(held_names, tests, strict=True):
+            print(f"  {'held out ' + name.split(' ', 1)[-1]:24s}" + " ".join(f"{v:7.2f}" for v in t))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

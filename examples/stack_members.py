@@ -1,4 +1,4 @@
-"""The members of the round-7 stack, one by one, on a synthetic case (issue 16, README rounds 10-11).
+"""The members of the round-7 stack, one by one, on a synthetic case (issue 16, README round 10).
 
 Run:  python examples/stack_members.py paper 30 31 32      (a case of validate_identify, then seeds)
       python examples/stack_members.py "sample K" 45
@@ -6,7 +6,7 @@ Run:  python examples/stack_members.py paper 30 31 32      (a case of validate_i
 For each seed: every member's error on each selection fold (the held-out RMS, % of span), the
 shares of the round-7 stack (folds weighing 1) and of the round-10 stack (folds weighed against
 their best member), and the held-out loops' errors of every member alone and of both stacks. This is
-the look behind the README's account of rounds 10 and 11; the shares and the stacks' errors are
+the look behind the README's account of round 10; the shares and the stacks' errors are
 those of ``identify(rules="round7")`` and ``rules="round10"``.
 """
 

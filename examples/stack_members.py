@@ -34,18 +34,9 @@ def members(train, held):
     res = identify(train, uncertainty=False, rules="round7")
     loops, lo, hi, Xs = api._prepare(train, 64, None, "cell")
     n, scale = 64, max(lp.span for lp in loops)
-    lams = {p: lam for p, (lam, _) in res.prior_scores.items()}
-    names = list(lams) + [api.CELL_RIDGE]
-    mlam = {**lams, api.CELL_RIDGE: api.BASELINE_LAM}
+    names, mlam = api._stack_members({p: lam for p, (lam, _) in res.prior_scores.items()})
     ks, _ = loop_folds(loops, "select", "inside")
-    rows = []
-    for k in ks:
-        tr = [j for j in range(len(loops)) if j != k]
-        P = np.column_stack([Xs[k] @ api._member_weights([loops[j] for j in tr], [Xs[j] for j in tr], n, "loop",
-                                                         scale, m, mlam[m]) for m in names])
-        y = loops[k].y
-        s = 1.0 / (np.ptp(y) * np.sqrt(y.size))
-        rows.append(((P - P.mean(axis=0)) * s, (y - y.mean()) * s))
+    rows = [api._stack_rows(P, y) for P, y in api._fold_predictions(loops, Xs, n, "loop", scale, mlam, ks)]
     fold_err = np.array([[100.0 * np.sqrt(np.sum((Pk[:, j] - yk) ** 2)) for j in range(len(names))]
                          for Pk, yk in rows])
     a7 = api._stack_weights(np.vstack([Pk for Pk, _ in rows]), np.concatenate([yk for _, yk in rows]))

@@ -334,6 +334,40 @@ def _stack_weights(P: np.ndarray, y: np.ndarray) -> np.ndarray:
     return a / a.sum()
 
 
+def _stack_members(lams: dict) -> tuple[list, dict]:
+    """The members of the round-7 stack and their weights: each prior at its ``lams`` entry, then ``CELL_RIDGE``."""
+    return list(lams) + [CELL_RIDGE], {**lams, CELL_RIDGE: BASELINE_LAM}
+
+
+def _fold_predictions(loops, Xs, n, offsets, scale, mlam: dict, ks, fold_w=None) -> list:
+    """Per selection fold ``k`` of ``ks``: ``(P, y)``, every member of ``mlam`` fitted without loop ``k``.
+
+    ``P[:, m]`` (samples, members) is member ``m``'s prediction of loop ``k``
+    (nm), ``y`` the loop's measured output. ``fold_w`` maps a member to its
+    weights on each fold (nm), fitted already; the others are fitted here.
+    """
+    fold_w = fold_w or {}
+    out = []
+    for i, k in enumerate(ks):
+        tr = [j for j in range(len(loops)) if j != k]
+        TL, TX = [loops[j] for j in tr], [Xs[j] for j in tr]
+        P = np.column_stack([Xs[k] @ (fold_w[m][i] if m in fold_w else
+                                      _member_weights(TL, TX, n, offsets, scale, m, lam)) for m, lam in mlam.items()])
+        out.append((P, loops[k].y))
+    return out
+
+
+def _stack_rows(P: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One fold's stacking rows: prediction and output centred and divided by ``span sqrt(samples)``.
+
+    ``|_stack_rows(P, y)[0] @ a - _stack_rows(P, y)[1]|^2`` is rule 5's
+    ``mean (r - mean r)^2 / span^2`` of the mix ``P a`` (the held-out loop's
+    offset its least-squares one).
+    """
+    s = 1.0 / (np.ptp(y) * np.sqrt(y.size))
+    return (P - P.mean(axis=0)) * s, (y - y.mean()) * s
+
+
 def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best, se=None, fold_w=None, relative=False):
     """Rule 6 (round 7): ``{member: (lam, a)}`` over the priors at their lowest-score ``lams`` and ``CELL_RIDGE``.
 
@@ -354,20 +388,12 @@ def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best, se=None, fold_w=
     mix loses against the best single member there, and a fold that every
     member predicts badly (an extrapolation) no longer sets the shares alone.
     """
-    members = list(lams) + [CELL_RIDGE]
-    mlam = {**lams, CELL_RIDGE: BASELINE_LAM}
+    members, mlam = _stack_members(lams)
     if not ks:
         return {best: (lams[best], 1.0)}
-    fold_w = fold_w or {}
     rows, rhs, blocks = [], [], []
-    for i, k in enumerate(ks):
-        tr = [j for j in range(len(loops)) if j != k]
-        TL, TX = [loops[j] for j in tr], [Xs[j] for j in tr]
-        P = np.column_stack([Xs[k] @ (fold_w[m][i] if m in fold_w else
-                                      _member_weights(TL, TX, n, offsets, scale, m, mlam[m])) for m in members])
-        y = loops[k].y
-        s = 1.0 / (np.ptp(y) * np.sqrt(y.size))
-        Pk, yk = (P - P.mean(axis=0)) * s, (y - y.mean()) * s
+    for P, y in _fold_predictions(loops, Xs, n, offsets, scale, mlam, ks, fold_w):
+        Pk, yk = _stack_rows(P, y)
         if relative:
             Pk, yk = _relative_fold(Pk, yk)
         rows.append(Pk)

@@ -45,3 +45,32 @@ def test_handlers_are_restored_and_interrupted_is_a_keyboard_interrupt():
     exc = Interrupted(signal.SIGTERM)
     assert isinstance(exc, KeyboardInterrupt) and exc.signum == signal.SIGTERM
     assert signal_name(signal.SIGTERM) == "SIGTERM" and EXIT_INTERRUPTED == 130
+
+
+def test_an_interrupt_silences_the_warning_of_a_write_it_cut_short(capsys):
+    """An interrupt inside zarr's asynchronous append left its coroutine unawaited, and its warning made a second
+    line after the one "Interrupted" line (CI, 2026-12-22). After an interrupt that warning is ignored; others stay."""
+    import gc
+    import warnings
+
+    from remnant.cli import _interrupted, _show_warning
+
+    async def append():
+        pass
+
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_warning
+        warnings.simplefilter("default")
+        c = append()
+        del c
+        gc.collect()
+        before = capsys.readouterr().err
+        assert "coroutine" in before and "never awaited" in before  # shown before any interrupt
+        exc = _interrupted(KeyboardInterrupt(), "s.zarr")
+        c = append()
+        del c
+        gc.collect()
+        warnings.warn("a real problem", RuntimeWarning, stacklevel=1)
+        err = capsys.readouterr().err
+    assert "never awaited" not in err and err.strip() == "Warning: a real problem"
+    assert "remnant resume s.zarr" in exc.format_message()

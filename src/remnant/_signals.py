@@ -10,6 +10,10 @@ a :class:`KeyboardInterrupt` subclass, so every ``except KeyboardInterrupt`` and
 
 A second signal during the clean-up is not swallowed: it raises again, so a stuck clean-up can
 still be cut short.
+
+An interrupt can land inside an asynchronous write (zarr's): the coroutine it cut short is collected
+unawaited later, and Python's RuntimeWarning about it says nothing a user can act on, so from the
+first interrupt on that one warning is ignored (:func:`ignore_cut_writes`, :data:`CUT_SHORT`).
 """
 
 from __future__ import annotations
@@ -17,8 +21,9 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
+import warnings
 
-__all__ = ["EXIT_INTERRUPTED", "Interrupted", "interruptible", "signal_name"]
+__all__ = ["CUT_SHORT", "EXIT_INTERRUPTED", "Interrupted", "ignore_cut_writes", "interruptible", "signal_name"]
 
 #: the exit status of any command ended by SIGINT or SIGTERM (128 + SIGINT, the shell's convention)
 EXIT_INTERRUPTED = 130
@@ -46,7 +51,18 @@ def signal_name(signum: int) -> str:
         return f"signal {signum}"
 
 
+#: The warning of a write an interrupt cut short: its coroutine, collected unawaited (seen in CI, 2026-12-22,
+#: as a second line after the one "Interrupted" line).
+CUT_SHORT = r"coroutine .* was never awaited"
+
+
+def ignore_cut_writes() -> None:
+    """Ignore the RuntimeWarning of writes an interrupt cut short (:data:`CUT_SHORT`), and no other warning."""
+    warnings.filterwarnings("ignore", message=CUT_SHORT, category=RuntimeWarning)
+
+
 def _raise(signum, frame):
+    ignore_cut_writes()  # before any clean-up runs: the cut write's coroutine may be collected during it
     raise Interrupted(signum)
 
 

@@ -74,3 +74,30 @@ def test_an_interrupt_silences_the_warning_of_a_write_it_cut_short(capsys):
         err = capsys.readouterr().err
     assert "never awaited" not in err and err.strip() == "Warning: a real problem"
     assert "remnant resume s.zarr" in exc.format_message()
+
+
+def test_the_signal_handler_ignores_cut_writes_before_any_clean_up_runs(capsys):
+    """The filter goes on in the handler itself: a store closed during the unwinding (resume, Dask) may free the
+    cut-short coroutine before any ``except`` block of the CLI runs."""
+    import gc
+    import signal as _signal
+    import warnings
+
+    from remnant import _signals
+    from remnant.cli import _show_warning
+
+    async def append():
+        pass
+
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_warning
+        warnings.simplefilter("default")
+        try:
+            _signals._raise(_signal.SIGTERM, None)
+        except _signals.Interrupted as exc:
+            assert exc.signum == _signal.SIGTERM
+            c = append()  # collected during the handling, before any CLI code sees the interrupt
+            del c
+            gc.collect()
+        err = capsys.readouterr().err
+    assert err == ""

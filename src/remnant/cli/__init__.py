@@ -12,7 +12,7 @@ import sys
 
 import click
 
-from .._signals import EXIT_INTERRUPTED, interruptible
+from .._signals import EXIT_INTERRUPTED, ignore_cut_writes, interruptible
 from ..errors import RemnantError
 from ..preisach.identify.api import DEFAULT_RULES as _ID_DEFAULT_RULES
 from ..preisach.identify.api import ROUNDS as _ID_ROUNDS
@@ -402,23 +402,15 @@ class Interrupted(click.ClickException):
         click.echo(f"Interrupted: {self.format_message()}", err=True, file=file)
 
 
-#: What an interrupt leaves behind when it lands inside zarr's asynchronous writes: the coroutine of the
-#: write it cut short is collected unawaited after the "Interrupted" line (seen once in 2026-12-22's CI).
-_CUT_SHORT = r"coroutine .* was never awaited"
-
-
-def _ignore_cut_writes() -> None:
-    """After an interrupt: ignore the warnings of the writes it cut short (:data:`_CUT_SHORT`), and no others."""
-    import warnings
-
-    warnings.filterwarnings("ignore", message=_CUT_SHORT, category=RuntimeWarning)
-
-
 def _interrupted(exc: KeyboardInterrupt, store) -> Interrupted:
-    """The one-line :class:`Interrupted` for ``exc`` (and :func:`_ignore_cut_writes` from now on)."""
+    """The one-line :class:`Interrupted` for ``exc``; the warnings of writes it cut short are ignored from now on.
+
+    (:func:`remnant._signals.ignore_cut_writes`: the signal handler did so already; an interrupt that did not
+    come through it, such as a test's ``KeyboardInterrupt``, is handled alike.)
+    """
     from .._signals import signal_name
 
-    _ignore_cut_writes()
+    ignore_cut_writes()
     sig = signal_name(getattr(exc, "signum", 2))
     if store:
         return Interrupted(f"{sig}; the store {store} is marked failed; continue it with `remnant resume {store}`")
@@ -903,7 +895,7 @@ def main(argv=None):
         with interruptible():  # SIGTERM (a batch scheduler's stop) ends a run like Ctrl-C
             cli.main(args=argv, prog_name="remnant", standalone_mode=False)
     except (click.exceptions.Abort, KeyboardInterrupt):
-        _ignore_cut_writes()
+        ignore_cut_writes()
         click.echo("Interrupted.", err=True)
         sys.exit(EXIT_INTERRUPTED)
     except click.ClickException as exc:

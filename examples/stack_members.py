@@ -65,6 +65,9 @@ def main(argv=None) -> int:
         return 2
     for seed in seeds:
         _, train, held = cases[match[0]](seed)
+        if not loop_folds(api._prepare(train, 64, None, "cell")[0], "select", "inside")[0]:
+            print(f"{match[0]}, seed {seed}: no loop lies inside the others' range, so there is no stack")
+            continue
         names, fe, a7, a10, tests, held_names = members(train, held)
         short = [m[:6] for m in names]
         print(f"{match[0]}, seed {seed}")

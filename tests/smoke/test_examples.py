@@ -97,17 +97,19 @@ def test_validate_identify_compare_prints_the_readme_table_from_saved_rows(tmp_p
 
 def test_stack_members_gives_the_shares_and_errors_of_rounds_7_and_10(tmp_path):
     """examples/stack_members.py on one seed: its r7 and r10 columns are identify(rules=...)'s held-out errors."""
-    from remnant.preisach.identify import identify, predict
+    from remnant.preisach.identify import CELL_RIDGE, identify, predict
     from remnant.preisach.identify import synthetic as syn
 
     out = run("stack_members.py", "sample C", "3", cwd=tmp_path)
     lines = out.splitlines()
     assert lines[0] == "sample C [0, 150] V, seed 3"
     assert lines[1].split() == ["grad", "curv", "ridge", "egrad", "ecurv", "author", "r7", "r10"]
-    shares = {r: [float(v) for v in ln.split()[3:]] for r, ln in zip(("7", "10"), lines[-4:-2], strict=True)}
-    assert all(sum(a) == pytest.approx(1.0, abs=0.03) and min(a) >= 0 for a in shares.values())
+    names = ["grad", "curv", "ridge", "egrad", "ecurv", CELL_RIDGE]
+    shares = [[float(v) for v in ln.split()[3:]] for ln in lines[-4:-2]]
     _, train, held = syn.sample_c(3)
     fits = [identify(train, uncertainty=False, rules=rules) for rules in ("round7", "round10")]
+    for printed, res in zip(shares, fits, strict=True):  # the printed shares are identify's, member by member
+        assert printed == pytest.approx([res.stack.get(m, (0.0, 0.0))[1] for m in names], abs=0.006)
     for ln, lp in zip(lines[-2:], held, strict=True):
         got = [float(v) for v in ln.split()[-2:]]
         assert got == pytest.approx([predict(res, lp).rms_pct for res in fits], abs=0.006)

@@ -694,9 +694,13 @@ def test_relative_fold_makes_the_best_single_members_error_one_and_keeps_an_exac
     # the ranking of the members and the ratios of their errors do not change
     np.testing.assert_allclose(errs / errs.min(), np.sum((P - y[:, None]) ** 2, axis=0)
                                / np.sum((P - y[:, None]) ** 2, axis=0).min(), rtol=1e-12)
-    P[:, 2] = y  # one member predicts the fold exactly: its rows are kept as they are, no infinite weight
+    P[:, 2] = y  # one member predicts the fold exactly: the heaviest weight allowed, not an infinite one
     Pe, ye = api._relative_fold(P, y)
-    assert np.array_equal(Pe, P) and np.array_equal(ye, y)
+    np.testing.assert_allclose(ye, y / np.sqrt(api.RELATIVE_FLOOR), rtol=1e-15)
+    np.testing.assert_allclose(Pe, P / np.sqrt(api.RELATIVE_FLOOR), rtol=1e-15)
+    P[0, 1] = np.nan
+    with pytest.raises(ArithmeticError, match="not finite"):
+        api._relative_fold(P, y)
 
 
 def test_round10_weighs_each_fold_by_its_best_member_and_round7_does_not(monkeypatch):

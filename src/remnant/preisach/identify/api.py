@@ -407,15 +407,22 @@ def _stack_choice(loops, Xs, n, offsets, scale, lams, ks, best, se=None, fold_w=
     return {m: (float(mlam[m]), float(a[i])) for i, m in enumerate(members) if a[i] > 0}
 
 
-def _relative_fold(Pk: np.ndarray, yk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Round 10: one fold's stacking rows ``(Pk, yk)`` divided by ``sqrt(min_m |Pk[:, m] - yk|^2)``.
+#: Round 10: the least best-member error a fold is weighed by (squared, in spans: an RMS of 1e-12 of the span,
+#: about the rounding of the predictions; noiseless test loops are predicted to 1e-11), so that a fold some
+#: member predicts exactly gets a large, finite weight.
+RELATIVE_FLOOR = 1e-24
 
-    After it, the best single member's error on the fold is 1 (a fold that some
-    member predicts exactly, error 0, keeps its rows: no weight is infinite).
+
+def _relative_fold(Pk: np.ndarray, yk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Round 10: one fold's stacking rows ``(Pk, yk)`` divided by ``sqrt(max(min_m |Pk[:, m] - yk|^2, floor))``.
+
+    After it, the best single member's error on the fold is 1 (``RELATIVE_FLOOR``
+    bounds the weight of a fold some member predicts exactly).
     """
     e = float(np.min(np.sum((Pk - yk[:, None]) ** 2, axis=0)))
-    if not e > 0.0:
-        return Pk, yk
+    if not np.isfinite(e):
+        raise ArithmeticError("stack weights: a member's prediction of a selection fold is not finite")
+    e = max(e, RELATIVE_FLOOR)
     return Pk / np.sqrt(e), yk / np.sqrt(e)
 
 

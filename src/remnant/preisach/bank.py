@@ -400,10 +400,11 @@ class ActuatorBank:
         w = np.asarray(w)
         if out is None:
             return self.pulse_train(w.reshape(-1, 1) if w.ndim == 1 else w, channels)[:, 0]
-        if not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.ndim == 1
-                and out.flags.c_contiguous and out.flags.writeable and w.ndim == 1 and out.shape == w.shape):
-            raise InputError(f"out must be a writeable C-contiguous float64 array of shape {w.shape[:1]}, "
-                             f"like w")
+        if w.ndim != 1:
+            raise InputError(f"pulse amplitudes must be one per actuator (1-D) with out=, got shape {w.shape}")
+        if not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.shape == w.shape
+                and out.flags.c_contiguous and out.flags.writeable):
+            raise InputError(f"out must be a writeable C-contiguous float64 array of shape {w.shape}, like w")
         self.pulse_train(w.reshape(-1, 1), channels, out=out.reshape(-1, 1))
         return out
 

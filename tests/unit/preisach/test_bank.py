@@ -185,9 +185,15 @@ def test_pulse_into_a_given_output_gives_the_same_bits_and_returns_it():
     sub = np.empty(2)
     assert b.pulse([0.3, -0.2], channels=[4, 0], out=sub) is sub
     assert np.array_equal(sub, a.pulse([0.3, -0.2], channels=[4, 0]))
-    for bad in (np.empty(6), np.empty(7, dtype=np.float32), np.empty((7, 1)), np.empty(14)[::2], [0.0] * 7):
+    frozen = np.empty(7)
+    frozen.flags.writeable = False
+    for bad in (np.empty(6), np.empty(7, dtype=np.float32), np.empty((7, 1)), np.empty(14)[::2], [0.0] * 7, frozen):
         with pytest.raises(InputError, match="out must be"):
             b.pulse(W[0], out=bad)
+    with pytest.raises(InputError, match="out must be"):  # one per pulsed channel, not per actuator
+        b.pulse([0.3, -0.2], channels=[4, 0], out=np.empty(7))
+    with pytest.raises(InputError, match="1-D"):
+        b.pulse(W[0].reshape(-1, 1), out=out)
 
 
 def test_full_stack_drops_innermost_loop_and_counts():

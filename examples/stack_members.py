@@ -2,6 +2,7 @@
 
 Run:  python examples/stack_members.py paper 30 31 32      (a case of validate_identify, then seeds)
       python examples/stack_members.py "sample K" 45
+      python examples/stack_members.py "sample C" 3 --levels 16   (a coarser grid than the default 64)
 
 For each seed: every member's error on each selection fold (the held-out RMS, % of span), the
 shares of the round-7 stack (folds weighing 1) and of the round-10 stack (folds weighed against
@@ -29,11 +30,11 @@ def rms_pct(pred, y):
     return 100.0 * np.sqrt(np.mean((r - r.mean()) ** 2)) / np.ptp(y)
 
 
-def members(train, held):
+def members(train, held, levels=64):
     """(member names, fold errors (folds, members) in %, shares of rounds 7 and 10, held-out errors)."""
-    res = identify(train, uncertainty=False, rules="round7")
-    loops, lo, hi, Xs = api._prepare(train, 64, None, "cell")
-    n, scale = 64, max(lp.span for lp in loops)
+    res = identify(train, levels=levels, uncertainty=False, rules="round7")
+    loops, lo, hi, Xs = api._prepare(train, levels, None, "cell")
+    n, scale = levels, max(lp.span for lp in loops)
     names, mlam = api._stack_members({p: lam for p, (lam, _) in res.prior_scores.items()})
     ks, _ = loop_folds(loops, "select", "inside")
     rows = [api._stack_rows(P, y) for P, y in api._fold_predictions(loops, Xs, n, "loop", scale, mlam, ks)]
@@ -53,7 +54,12 @@ def members(train, held):
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
+    argv = list(sys.argv[1:] if argv is None else argv)
+    levels = 64
+    if "--levels" in argv:
+        i = argv.index("--levels")
+        levels = int(argv[i + 1])
+        del argv[i:i + 2]
     if len(argv) < 2:
         print(__doc__.split("\n\n")[1])
         return 2
@@ -65,10 +71,10 @@ def main(argv=None) -> int:
         return 2
     for seed in seeds:
         _, train, held = cases[match[0]](seed)
-        if not loop_folds(api._prepare(train, 64, None, "cell")[0], "select", "inside")[0]:
+        if not loop_folds(api._prepare(train, levels, None, "cell")[0], "select", "inside")[0]:
             print(f"{match[0]}, seed {seed}: no loop lies inside the others' range, so there is no stack")
             continue
-        names, fe, a7, a10, tests, held_names = members(train, held)
+        names, fe, a7, a10, tests, held_names = members(train, held, levels)
         short = [m[:6] for m in names]
         print(f"{match[0]}, seed {seed}")
         print("  " + " " * 24 + " ".join(f"{m:>7s}" for m in short + ["r7", "r10"]))

@@ -100,14 +100,15 @@ def test_stack_members_gives_the_shares_and_errors_of_rounds_7_and_10(tmp_path):
     from remnant.preisach.identify import CELL_RIDGE, identify, predict
     from remnant.preisach.identify import synthetic as syn
 
-    out = run("stack_members.py", "sample C", "3", cwd=tmp_path)
+    out = run("stack_members.py", "sample C", "1", "--levels", "16", cwd=tmp_path)  # 16 levels: a quick check
     lines = out.splitlines()
-    assert lines[0] == "sample C [0, 150] V, seed 3"
+    assert lines[0] == "sample C [0, 150] V, seed 1"
     assert lines[1].split() == ["grad", "curv", "ridge", "egrad", "ecurv", "author", "r7", "r10"]
     names = ["grad", "curv", "ridge", "egrad", "ecurv", CELL_RIDGE]
     shares = [[float(v) for v in ln.split()[3:]] for ln in lines[-4:-2]]
-    _, train, held = syn.sample_c(3)
-    fits = [identify(train, uncertainty=False, rules=rules) for rules in ("round7", "round10")]
+    _, train, held = syn.sample_c(1)
+    fits = [identify(train, levels=16, uncertainty=False, rules=rules) for rules in ("round7", "round10")]
+    assert max(abs(a - b) for a, b in zip(*shares, strict=True)) > 0.1  # rounds 7 and 10 differ here, so a swap shows
     for printed, res in zip(shares, fits, strict=True):  # the printed shares are identify's, member by member
         assert printed == pytest.approx([res.stack.get(m, (0.0, 0.0))[1] for m in names], abs=0.006)
     for ln, lp in zip(lines[-2:], held, strict=True):

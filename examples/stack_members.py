@@ -18,7 +18,7 @@ import sys
 import numpy as np
 
 from remnant.preisach.identify import api, identify
-from remnant.preisach.identify.cv import loop_folds
+from remnant.preisach.identify.cv import loop_block_errors, loop_folds
 from remnant.preisach.identify.design import design_matrix
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
@@ -26,23 +26,31 @@ import validate_identify as vi  # noqa: E402  (the cases, as validated)
 
 
 def rms_pct(pred, y):
-    r = pred - y
-    return 100.0 * np.sqrt(np.mean((r - r.mean()) ** 2)) / np.ptp(y)
+    """Rule 5's held-out RMS of ``pred`` as % of the loop's span (its offset the least-squares one)."""
+    return 100.0 * np.sqrt(loop_block_errors(y, pred, 1)[0])
+
+
+def shares(rows):
+    """Rule 6's shares on the stacking rows ``[(Pk, yk), ...]`` of the selection folds."""
+    return api._stack_weights(np.vstack([Pk for Pk, _ in rows]), np.concatenate([yk for _, yk in rows]))
 
 
 def members(train, held, levels=64):
-    """(member names, fold errors (folds, members) in %, shares of rounds 7 and 10, held-out errors)."""
-    res = identify(train, levels=levels, uncertainty=False, rules="round7")
+    """(member names, fold errors (folds, members) in %, shares of rounds 7 and 10, held-out errors), or None.
+
+    None when no training loop lies inside the others' range: there are no selection folds, so no stack.
+    """
     loops, lo, hi, Xs = api._prepare(train, levels, None, "cell")
+    ks, _ = loop_folds(loops, "select", "inside")
+    if not ks:
+        return None
+    res = identify(train, levels=levels, uncertainty=False, rules="round7")
     n, scale = levels, max(lp.span for lp in loops)
     names, mlam = api._stack_members({p: lam for p, (lam, _) in res.prior_scores.items()})
-    ks, _ = loop_folds(loops, "select", "inside")
     rows = [api._stack_rows(P, y) for P, y in api._fold_predictions(loops, Xs, n, "loop", scale, mlam, ks)]
     fold_err = np.array([[100.0 * np.sqrt(np.sum((Pk[:, j] - yk) ** 2)) for j in range(len(names))]
                          for Pk, yk in rows])
-    a7 = api._stack_weights(np.vstack([Pk for Pk, _ in rows]), np.concatenate([yk for _, yk in rows]))
-    rel = [api._relative_fold(Pk, yk) for Pk, yk in rows]
-    a10 = api._stack_weights(np.vstack([Pk for Pk, _ in rel]), np.concatenate([yk for _, yk in rel]))
+    a7, a10 = shares(rows), shares([api._relative_fold(Pk, yk) for Pk, yk in rows])
     W = [api._member_weights(loops, Xs, n, "loop", scale, m, mlam[m]) for m in names]
     tests = []
     for lp in held:
@@ -71,10 +79,11 @@ def main(argv=None) -> int:
         return 2
     for seed in seeds:
         _, train, held = cases[match[0]](seed)
-        if not loop_folds(api._prepare(train, levels, None, "cell")[0], "select", "inside")[0]:
+        look = members(train, held, levels)
+        if look is None:
             print(f"{match[0]}, seed {seed}: no loop lies inside the others' range, so there is no stack")
             continue
-        names, fe, a7, a10, tests, held_names = members(train, held, levels)
+        names, fe, a7, a10, tests, held_names = look
         short = [m[:6] for m in names]
         print(f"{match[0]}, seed {seed}")
         print("  " + " " * 24 + " ".join(f"{m:>7s}" for m in short + ["r7", "r10"]))

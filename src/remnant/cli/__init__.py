@@ -894,8 +894,7 @@ def main(argv=None):
     try:
         with interruptible():  # SIGTERM (a batch scheduler's stop) ends a run like Ctrl-C
             cli.main(args=argv, prog_name="remnant", standalone_mode=False)
-    except (click.exceptions.Abort, KeyboardInterrupt):
-        ignore_cut_writes()
+    except (click.exceptions.Abort, KeyboardInterrupt):  # (a signal's handler has ignored its cut writes already)
         click.echo("Interrupted.", err=True)
         sys.exit(EXIT_INTERRUPTED)
     except click.ClickException as exc:

@@ -55,7 +55,7 @@ ROUNDS = {
     "round9": dict(folds="inside", choice="stack2se", baseline=False, blend=False, everett=True, relative=False),
     "round10": dict(folds="inside", choice="stack", baseline=False, blend=False, everett=True, relative=True),
 }
-#: The stacking choices of rule 6 (rounds 7-9): a member enters the stack unless it is worse than the best by more
+#: The stacking choices of rule 6 (rounds 7-10): a member enters the stack unless it is worse than the best by more
 #: than this many standard errors (None: every member enters).
 STACK_SE = {"stack": None, "stack1se": 1.0, "stack2se": 2.0}
 #: The default rules of ``auto``: round 7 (the stack) since it met its adoption criterion (README); before, round 5.

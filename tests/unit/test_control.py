@@ -100,3 +100,39 @@ def test_reset_reversal_needs_the_reset_state():
     assert validate(with_i0).controller["reversal"] == "edge"
     with pytest.raises(ValueError, match="reversal = 'reset'"):
         validate(dict(base, controller={"initial": [1400.0, -800.0, 0.0], "reversal": "reset"}))
+
+
+def test_a_false_overshoot_is_forgotten_when_no_curve_within_the_bound_can_have_made_it():
+    """An outlier that made a depth look past the target must not pin the channel short of it for good.
+
+    The trap of ``tests/unit/test_faults.py::test_dropouts_and_outliers`` (seed 3, channel 62): a reading
+    at -767.87 V came 40 nm low, so -767.87 V counted as an overshoot; the channel then sat at
+    -767.82 V, 33 nm above its target, its steps halving towards -767.87 V until its pulses ran out.
+    """
+    from remnant.control.laws import APPROACH, FALSE_OVERSHOOT, _one_sided, _rising
+
+    lo, hi, lam, slope_max, tol = -850.0, 1400.0, 0.2, 6.0, 1.0
+    S = np.zeros((1, 4))
+    S[0, :3] = [0.0, hi, -767.82]  # reset to alpha2, then down to -767.82 V (stack top at index 2)
+    law = dict(w_prev=-767.78, g_prev=6.67, g=6.55, slope=4.0, kicks=0, lam=lam, sign=1.0, slope_max=slope_max,
+               lo=lo, hi=hi, tol=tol, S=S, i=0, K=2)
+    # 33 nm still to go, 0.05 V short of the recorded overshoot: 640 nm/V, beyond 100 x 6 nm/V
+    nxt, *_, w_over = _one_sided(-767.82, 33.0, w_over=-767.87, **law)
+    assert w_over == lo and nxt == pytest.approx(-767.82 - (1.0 - APPROACH) * 33.0 / 4.0)
+    # the same 33 nm, 0.1 V short: a curve that steep is within the factor, so the overshoot is believed
+    # and the step stops halfway to it
+    nxt, *_, w_over = _one_sided(-767.82, 33.0, w_over=-767.92, **law)
+    assert w_over == -767.92 and nxt == pytest.approx(-767.87)
+    # the boundary: |e| - tol against FALSE_OVERSHOOT slope_max gap
+    gap = 0.02
+    e_edge = tol + FALSE_OVERSHOOT * slope_max * gap
+    assert _one_sided(-767.82, e_edge * 0.99, w_over=-767.82 - gap, **law)[-1] == -767.82 - gap
+    assert _one_sided(-767.82, e_edge * 1.01, w_over=-767.82 - gap, **law)[-1] == lo
+    # reversal="rise", the mirror image: approached from below (e < 0), w_over the lowest height that overshot
+    S2 = np.zeros((1, 4))
+    S2[0, :3] = [0.0, -800.0, 700.0]
+    rise = dict(w_prev=699.9, g_prev=-40.0, g=-39.0, slope=4.0, kicks=0, lam=lam, sign=1.0, slope_max=slope_max,
+                lo=lo, hi=hi, floor=-800.0, tol=tol, S=S2, i=0, K=2)
+    nxt, *_, w_over = _rising(700.0, -33.0, w_over=700.05, **rise)
+    assert w_over == hi and nxt == pytest.approx(700.0 + (1.0 - APPROACH) * 33.0 / 4.0)
+    assert _rising(700.0, -33.0, w_over=700.1, **rise)[-1] == 700.1

@@ -52,11 +52,22 @@ def test_failed_driver_rewired_or_left_unpulsed():
 
 
 def test_dropouts_and_outliers():
+    """A 40 nm outlier costs pulses, not the run: it may make a depth look past the target, and the law
+    then forgets that overshoot once the sector bound rules it out (``laws.FALSE_OVERSHOOT``).
+
+    Before that rule, on these seeds 0-7 with the Box-Muller noise of ede4ece: with dropouts and the
+    median of three, seeds 2 and 5 left a channel 20-34 nm off (seeds 2, 3 and 5 with the ziggurat's
+    noise); with one reading and no dropouts, 7 of 8 runs failed, up to 499 nm off.
+    """
     spec = small(sensor={"dropout": 0.1, "outliers": 0.05, "outlier_nm": 40.0, "readings": 3})
-    res = shape(spec, "Z4=40", seed=3)
-    assert res.converged and res.max_abs_error_nm < 2.0   # the median of 3 rejects single outliers
-    plain = shape(small(sensor={"outliers": 0.05, "outlier_nm": 40.0}), "Z4=40", seed=3)
-    assert plain.pulses > res.pulses or not plain.converged or plain.max_abs_error_nm > res.max_abs_error_nm
+    for seed in range(8):
+        res = shape(spec, "Z4=40", seed=seed)
+        assert res.converged and res.max_abs_error_nm < 2.0, seed
+    # one reading, or the median of three (which rejects single outliers), without dropouts
+    runs = {r: [shape(small(sensor={"outliers": 0.05, "outlier_nm": 40.0, "readings": r}), "Z4=40", seed=seed)
+                for seed in range(8)] for r in (1, 3)}
+    assert all(x.converged and x.max_abs_error_nm < 2.0 for x in runs[1] + runs[3])
+    assert sum(x.pulses for x in runs[3]) < 0.95 * sum(x.pulses for x in runs[1])
 
 
 @pytest.mark.parametrize("faults, match", [({"dead_channels": [999]}, "out of range"),

@@ -58,6 +58,16 @@ APPROACH = 0.1
 #: ``reversal="reset"``: a turning point above ``RESET_LEVEL * alpha2`` is a reset; crosstalk alone stays below
 #: it on the shipped arrays (neighbour 0.05 and all-to-all 0.35 give at most 0.35 alpha2)
 RESET_LEVEL = 0.5
+#: the one-sided approaches never go as deep (``"rise"``: as high) as the shallowest depth seen to overshoot,
+#: ``w_over``. A reading that an outlier made look past the target would pin the channel short of ``w_over``
+#: for good, its steps halving towards it. The remnant curve is continuous, its slope bounded, so a real
+#: overshoot at ``w_over`` cannot leave the channel ``|e| > tol`` on its own side arbitrarily close to it.
+#: When ``|e| - tol > FALSE_OVERSHOOT slope_max |w - w_over|``, the curve would have to be this many times
+#: steeper than the largest sector bound of the controller's model, and ``w_over`` is forgotten. Two orders
+#: of magnitude: the model can be far off the plant (a ``pnzt`` model of the ``paper`` plant on hdm-5x5 has a
+#: bound of 2.2 nm/V against the plant's 7.9, and a real overshoot there came at 6.8 nm/V), while the false
+#: overshoots seen were at 800 nm/V. A trap costs a few more halvings before it is seen
+FALSE_OVERSHOOT = 100.0
 
 
 @inline_kernel
@@ -177,7 +187,8 @@ def _one_sided(w, e, w_prev, g_prev, g, slope, kicks, w_over, lam, sign, slope_m
     - on the way down, never as deep as ``w_over``, the shallowest depth seen to
       overshoot (``beta2`` while none): a step that would get there stops halfway
       (the reset curve steepens towards ``beta2``, so a secant from above
-      underestimates the slope and overshoots);
+      underestimates the slope and overshoots); ``w_over`` is forgotten when no
+      curve within :data:`FALSE_OVERSHOOT` times the sector bound can have overshot there;
     - within ``tol``: a pulse to the deepest input since the reset, which wipes
       out the loop of a positive crosstalk pulse that lifted the channel.
 
@@ -220,6 +231,8 @@ def _one_sided(w, e, w_prev, g_prev, g, slope, kicks, w_over, lam, sign, slope_m
         return w_eff, slope, w_eff, g, 0, w_over
     if e * sign < 0.0:  # overshot; a miss if this was the re-approach right after a reset
         return hi, slope, w_eff, g, (misses + 1 if kicks < 0 else 0), max(w_over, w_eff)
+    if w_over > lo and e * sign - tol > FALSE_OVERSHOOT * slope_max * (w_eff - w_over):
+        w_over = lo  # no curve within the bound can have overshot at w_over: a false reading
     s = slope if slope * sign > 0.0 else sign / lam
     nxt = w_eff - (1.0 - APPROACH) * e / s
     if nxt <= w_over:
@@ -283,6 +296,8 @@ def _rising(w, e, w_prev, g_prev, g, slope, kicks, w_over, lam, sign, slope_max,
         return w_eff, slope, w_eff, g, 0, w_over
     if e * sign > 0.0:  # overshot; a miss if this was the re-approach right after a return
         return floor, slope, w_eff, g, (misses + 1 if kicks < 0 else 0), min(w_over, w_eff)
+    if w_over < hi and -e * sign - tol > FALSE_OVERSHOOT * slope_max * (w_over - w_eff):
+        w_over = hi  # no curve within the bound can have overshot at w_over: a false reading
     s = slope if slope * sign > 0.0 else sign / lam
     nxt = w_eff - (1.0 - APPROACH) * e / s
     if nxt >= w_over:

@@ -412,7 +412,8 @@ def _run_pulses(mirror, blocks):
     ``blocks`` are the run's ``(channel, w)`` records per block of slots; the amplitude a channel felt is its
     own driver's ``w`` plus the crosstalk of the slot's other pulses (``V + V X``), plus with all-to-all
     crosstalk ``c_all`` times the rest of its segment's pulses (every channel of a busy segment is pulsed;
-    one whose amplitude sums to exactly 0 is left out, as such a pulse changes no state).
+    one whose amplitude sums to exactly 0 is left out, as such a pulse changes no state, unless a driver
+    pulsed it: the loop reads it after that pulse).
     """
     import scipy.sparse as sp
 
@@ -428,9 +429,13 @@ def _run_pulses(mirror, blocks):
         if mirror.c_all != 0.0:
             A = A + mirror.c_all * ((V @ seg) @ seg.T - V)
         A = A.tocoo()
-        slots.append(A.row + row0)
-        chans.append(A.col)
-        amps.append(A.data)
+        # a driver pulse whose amplitude sums to exactly 0 (the law's w = 0, no crosstalk) drops out of
+        # the sparse sums; the loop still pulses it, so it is put back (it changes no state either way)
+        own = s_idx * N + ch[s_idx, d_idx]
+        gone = np.setdiff1d(own, A.row.astype(np.int64) * N + A.col)
+        slots.append(np.concatenate([A.row, gone // N]) + row0)
+        chans.append(np.concatenate([A.col, gone % N]))
+        amps.append(np.concatenate([A.data, np.zeros(gone.size)]))
         row0 += ch.shape[0]
     slot, chan, amp = (np.concatenate(x) if x else np.zeros(0) for x in (slots, chans, amps))
     return slot.astype(np.int64), chan.astype(np.int64), amp

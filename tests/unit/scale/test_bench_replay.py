@@ -67,3 +67,19 @@ def test_both_replays_reproduce_the_run(neighbour, all_to_all):
                 checked += 1
         s0 += len(b)
     assert checked == int(sum((b.channel >= 0).sum() for b in blocks))
+
+
+def test_a_driver_pulse_of_zero_amplitude_is_replayed():
+    """The law can send w = 0 (a re-approach clamped at 0 V); the loop pulses and reads that channel, so
+    the replay keeps the pulse, although its amplitude sums to 0 and a sparse sum drops it."""
+    m = build_mirror(_spec(0.05, 0.0))
+    ch = np.full((2, m.drivers), -1)
+    w = np.full((2, m.drivers), np.nan)
+    ch[0, 0], w[0, 0] = 0, 0.0
+    ch[1, 0], w[1, 0] = 0, 100.0
+    slot, chan, amp = _run_pulses(m, [(ch, w)])
+    first = slot == 0
+    assert chan[first].tolist() == [0] and amp[first].tolist() == [0.0]
+    assert sorted(chan[~first].tolist()) == sorted([0, *m.xt_idx[m.xt_ptr[0]:m.xt_ptr[1]].tolist()])
+    per_slot = _by_slot(slot, chan, amp)
+    assert [idx.tolist() for idx, _, _ in per_slot][0] == [0]

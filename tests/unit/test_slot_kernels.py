@@ -79,3 +79,32 @@ def test_slot_estimates_hash_each_pixel_once_and_equal_the_plain_estimate():
         np.testing.assert_array_equal(wf.h_stamp == slot, read)
         np.testing.assert_array_equal(wf.h_drop[read] == 1, drop[read])
     assert dropped > 0
+
+
+def test_two_resets_that_reach_one_channel_go_in_different_slots():
+    """reversal="reset": two resets whose crosstalk reaches one channel would lift it by twice a reset's
+    share at once (on hdm-64x64, worst-first, seed 0, that kept three neighbours in a livelock until two
+    ran out of pulses); the second waits a slot, unpulsed and uncounted."""
+    spec = validate({
+        "name": "line", "geometry": {"layout": "square", "nx": 3, "ny": 1, "pitch_mm": 1.0},
+        "material": {"name": "paper", "gain_spread": 0.0, "seed": 1}, "drivers": {"count": 3},
+        "pulse": {"clamp_V": [-850.0, 1400.0]}, "crosstalk": {"neighbour": 0.05},
+        "sensor": {"noise_nm": 0.0}, "controller": {"tol_nm": 1.0, "initial": "reset", "reversal": "reset"}})
+    m = build_mirror(spec)
+    assert len({int(d) for d in m.driver_of}) == 3  # one channel per driver: 0 and 2 can pulse together
+    plan, bank = plan_run(m, "remnant=200")
+    run = start_run(m, plan, bank, 0)
+    st = run.state
+    hi = m.clamp[1]
+    st.w_next[[0, 2]] = hi  # both ends reset; channel 1, between them, is converged and is reached by both
+    st.status[:] = S.CONVERGED
+    st.status[[0, 2]] = S.ACTIVE
+    st.drv_active[:] = np.bincount(m.driver_of[st.status == S.ACTIVE], minlength=m.drivers)
+    st.conv[:] = 1
+    st.pulses[:] = [3, 3, 3]
+    first = run.step(1)[0]
+    second = run.step(1)[0]
+    pulsed = [sorted(int(c) for c in b.channel[0] if c >= 0) for b in (first, second)]
+    assert pulsed[0] == [0] and 2 in pulsed[1]  # channel 2's reset waits a slot, then goes
+    assert np.all(first.w[0][first.channel[0] >= 0] == hi)
+    assert st.pulses[2] == 4  # the waiting slot cost no pulse

@@ -638,6 +638,40 @@ def _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, ba
                             rec_ch[s, dq] = -1
                             rec_w[s, dq] = np.nan
                             touched[q] = 1
+                # two resets whose crosstalk reaches one channel lift it by twice a reset's share in the
+                # same slot (2 x 70 V on hdm-64x64), which can push a converged deep neighbour out of
+                # tolerance, whose next pulse knocks both back below their targets (a livelock of three
+                # neighbours): a reset that reaches a channel another reset of the slot reaches waits a slot
+                # (``touched = -2`` marks, for this pass only, a channel reached by a reset that goes)
+                if aware == 2:
+                    for d in range(d0, d1):
+                        p = rec_ch[s, d]
+                        if p < 0 or w_next[p] < RESET_LEVEL * hi:
+                            continue
+                        clash = False
+                        for k in range(xt_ptr[p], xt_ptr[p + 1]):
+                            if touched[xt_idx[k]] == -2:
+                                clash = True
+                        if clash:
+                            wp = rec_w[s, d]
+                            inp[p] -= wp
+                            for k in range(xt_ptr[p], xt_ptr[p + 1]):
+                                inp[xt_idx[k]] -= xt_val[k] * wp
+                            drv_energy[d] -= cap_f * wp * wp
+                            sum_w -= wp
+                            rec_ch[s, d] = -1
+                            rec_w[s, d] = np.nan
+                            touched[p] = 1
+                            if policy == 0:  # round-robin: it keeps its turn (the pick had moved past it)
+                                m = drv_ch_ptr[d + 1] - drv_ch_ptr[d]
+                                rr_ptr[d] = (rr_ptr[d] - 1 + m) % m
+                        else:
+                            for k in range(xt_ptr[p], xt_ptr[p + 1]):
+                                if touched[xt_idx[k]] == 1:
+                                    touched[xt_idx[k]] = -2
+                    for k in range(nt):
+                        if touched[stack[c0 + k]] == -2:
+                            touched[stack[c0 + k]] = 1
                 for d in range(COMPENSATE * (d1 - d0)):
                     d = d0 + d % (d1 - d0)
                     p = rec_ch[s, d]

@@ -596,6 +596,22 @@ def _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, ba
                 if pick < 0:
                     continue
                 w = w_next[pick]
+                reset = aware == 2 and w >= RESET_LEVEL * hi
+                if reset:
+                    # two resets whose crosstalk reaches one channel would lift it by twice a reset's share
+                    # at once (2 x 70 V on hdm-64x64), which can push a converged deep neighbour out of
+                    # tolerance, whose next pulse knocks both back below their targets (a livelock of three
+                    # neighbours): a reset that reaches a channel an earlier reset of the slot reaches
+                    # waits a slot (its driver idles; in round-robin it keeps its turn). ``touched = -1``
+                    # marks, while the drivers pick, a channel that a reset's crosstalk reaches
+                    clash = False
+                    for k in range(xt_ptr[pick], xt_ptr[pick + 1]):
+                        if touched[xt_idx[k]] == -1:
+                            clash = True
+                    if clash:
+                        if policy == 0:
+                            rr_ptr[d] = (rr_ptr[d] - 1 + m) % m
+                        continue
                 rec_ch[s, d] = pick
                 rec_w[s, d] = w
                 sum_w += w
@@ -607,11 +623,15 @@ def _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, ba
                 for k in range(xt_ptr[pick], xt_ptr[pick + 1]):
                     i = xt_idx[k]
                     if touched[i] == 0:
-                        touched[i] = 1
                         stack[c0 + nt] = i
                         nt += 1
+                    if touched[i] <= 1:
+                        touched[i] = -1 if reset or touched[i] == -1 else 1
                     inp[i] += xt_val[k] * w
                 drv_energy[d] += cap_f * w * w
+            for k in range(nt):  # the marks of resets' crosstalk are for the picking only
+                if touched[stack[c0 + k]] == -1:
+                    touched[stack[c0 + k]] = 1
             if aware >= 2:
                 # the drivers of a slot pulse at once, so a pulsed channel also feels the crosstalk
                 # of the others (round-robin on interleaved drivers pulses row neighbours together:
@@ -638,40 +658,6 @@ def _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, ba
                             rec_ch[s, dq] = -1
                             rec_w[s, dq] = np.nan
                             touched[q] = 1
-                # two resets whose crosstalk reaches one channel lift it by twice a reset's share in the
-                # same slot (2 x 70 V on hdm-64x64), which can push a converged deep neighbour out of
-                # tolerance, whose next pulse knocks both back below their targets (a livelock of three
-                # neighbours): a reset that reaches a channel another reset of the slot reaches waits a slot
-                # (``touched = -2`` marks, for this pass only, a channel reached by a reset that goes)
-                if aware == 2:
-                    for d in range(d0, d1):
-                        p = rec_ch[s, d]
-                        if p < 0 or w_next[p] < RESET_LEVEL * hi:
-                            continue
-                        clash = False
-                        for k in range(xt_ptr[p], xt_ptr[p + 1]):
-                            if touched[xt_idx[k]] == -2:
-                                clash = True
-                        if clash:
-                            wp = rec_w[s, d]
-                            inp[p] -= wp
-                            for k in range(xt_ptr[p], xt_ptr[p + 1]):
-                                inp[xt_idx[k]] -= xt_val[k] * wp
-                            drv_energy[d] -= cap_f * wp * wp
-                            sum_w -= wp
-                            rec_ch[s, d] = -1
-                            rec_w[s, d] = np.nan
-                            touched[p] = 1
-                            if policy == 0:  # round-robin: it keeps its turn (the pick had moved past it)
-                                m = drv_ch_ptr[d + 1] - drv_ch_ptr[d]
-                                rr_ptr[d] = (rr_ptr[d] - 1 + m) % m
-                        else:
-                            for k in range(xt_ptr[p], xt_ptr[p + 1]):
-                                if touched[xt_idx[k]] == 1:
-                                    touched[xt_idx[k]] = -2
-                    for k in range(nt):
-                        if touched[stack[c0 + k]] == -2:
-                            touched[stack[c0 + k]] = 1
                 for d in range(COMPENSATE * (d1 - d0)):
                     d = d0 + d % (d1 - d0)
                     p = rec_ch[s, d]

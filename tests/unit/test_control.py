@@ -136,3 +136,14 @@ def test_a_false_overshoot_is_forgotten_when_no_curve_within_the_bound_can_have_
     nxt, *_, w_over = _rising(700.0, -33.0, w_over=700.05, **rise)
     assert w_over == hi and nxt == pytest.approx(700.0 + (1.0 - APPROACH) * 33.0 / 4.0)
     assert _rising(700.0, -33.0, w_over=700.1, **rise)[-1] == 700.1
+    e_rise = tol + FALSE_OVERSHOOT * slope_max * gap
+    assert _rising(700.0, -e_rise * 0.99, w_over=700.0 + gap, **rise)[-1] == 700.0 + gap
+    assert _rising(700.0, -e_rise * 1.01, w_over=700.0 + gap, **rise)[-1] == hi
+    # mu < 0 on Q (sign -1): the remnant rises as the pulses go deeper, so the own side is e < -tol
+    neg = dict(law, slope=-4.0, sign=-1.0, g_prev=-6.67, g=-6.55)
+    nxt, *_, w_over = _one_sided(-767.82, -33.0, w_over=-767.87, **neg)
+    assert w_over == lo and nxt == pytest.approx(-767.82 - (1.0 - APPROACH) * 33.0 / 4.0)
+    assert _one_sided(-767.82, -33.0, w_over=-767.92, **neg)[-1] == -767.92
+    # the gap is the deepest input's: a stack deeper than w_over (crosstalk went there) forgets it too
+    S[0, 2] = -767.95
+    assert _one_sided(-767.82, 2.0, w_over=-767.87, **law)[-1] == lo

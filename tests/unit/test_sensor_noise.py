@@ -67,7 +67,8 @@ def _failed_checks(draws):
         tail, lambda t: 1.0 - stats.norm.sf(t) / stats.norm.sf(_ZIG_R)).pvalue > 1e-3)
     check("tail sides", abs(np.count_nonzero(draws > _ZIG_R) - np.count_nonzero(draws < -_ZIG_R))
           < 5.0 * math.sqrt(max(tail.size, 1)))
-    # the top layer (|x| < x_127) has no fast path at all: its count follows the density alone
+    # the draws below x_127: the top layer has no fast path (every one of its draws goes through the wedge
+    # test), so this count checks that test where it decides most
     q = 2.0 * stats.norm.cdf(_ZIG_X[127]) - 1.0
     check("top layer", abs(np.count_nonzero(a < _ZIG_X[127]) - n * q) < 5.0 * math.sqrt(n * q))
     return failed
@@ -111,16 +112,16 @@ def _reference(seed, slot, n, wedges=True):
                 hc = _mix(hc + M1)
                 if ic == 0:
                     while True:
-                        a = -math.log((float(hc[0] >> np.uint64(11)) + 0.5) / 2.0**53) / _ZIG_R
+                        a = -math.log((float(hc[0] >> np.uint64(12)) + 0.5) / 2.0**52) / _ZIG_R
                         hc = _mix(hc + M1)
-                        b = -math.log((float(hc[0] >> np.uint64(11)) + 0.5) / 2.0**53)
+                        b = -math.log((float(hc[0] >> np.uint64(12)) + 0.5) / 2.0**52)
                         hc = _mix(hc + M1)
                         if b + b >= a * a:
                             break
                     out[c] = _ZIG_R + a if uc > 0.0 else -(_ZIG_R + a)
                     break
                 x = uc * _ZIG_X[ic]
-                y = _ZIG_F[ic] + (float(hc[0] >> np.uint64(11)) + 0.5) / 2.0**53 * (_ZIG_F[ic + 1] - _ZIG_F[ic])
+                y = _ZIG_F[ic] + (float(hc[0] >> np.uint64(12)) + 0.5) / 2.0**52 * (_ZIG_F[ic + 1] - _ZIG_F[ic])
                 if y < math.exp(-0.5 * x * x):
                     out[c] = x
                     break
@@ -134,11 +135,17 @@ def _reference(seed, slot, n, wedges=True):
 
 
 def test_the_kernel_is_the_reference_and_a_classic_bug_is_seen():
-    """The compiled draws equal the NumPy ziggurat's (bit for bit on the fast path); without the
-    wedge test the same checks as above fail."""
+    """The compiled draws equal the NumPy ziggurat's (bit for bit on the fast path, to 1e-13 off it);
+    without the wedge test the same checks as above fail."""
     n = 400_000
     got, ref = _draws(11, 5, n), _reference(11, 5, n)
-    bug = _reference(11, 5, n, wedges=False)
-    assert 0.985 < np.mean(got == bug) < 0.99  # the fast path's share (the wedges and the tail: 1.2 %)
+    with np.errstate(over="ignore"):
+        h = _mix(np.uint64(11) * M1 + np.uint64(5) * M2 + np.arange(n, dtype=np.uint64) + M1)
+    i = (h & np.uint64(127)).astype(np.int64)
+    u = ((h >> np.uint64(12)).astype(np.float64) - 2.0**51 + 0.5) / 2.0**51
+    fast = np.abs(u) < _ZIG_IN[i]
+    # the fast path takes mean(x_{i+1} / x_i) = 97.2 % of draws; the rest go to _normal_edge
+    assert abs(fast.mean() - _ZIG_IN.mean()) < 5.0 * math.sqrt(0.03 / n)
+    np.testing.assert_array_equal(got[fast], ref[fast])
     np.testing.assert_allclose(got, ref, rtol=1e-13, atol=0.0)
     assert set(_failed_checks(_reference(7, 0, N, wedges=False))) >= {"ks", "chi-square", "tail shape"}

@@ -62,11 +62,13 @@ RESET_LEVEL = 0.5
 #: ``w_over``. A reading that an outlier made look past the target would pin the channel short of ``w_over``
 #: for good, its steps halving towards it. The remnant curve is continuous, its slope bounded, so a real
 #: overshoot at ``w_over`` cannot leave the channel ``|e| > tol`` on its own side arbitrarily close to it.
-#: When ``|e| - tol > FALSE_OVERSHOOT slope_max |w - w_over|``, the curve would have to be this many times
+#: When ``|e| - tol > FALSE_OVERSHOOT slope_max (w - w_over)``, the gap signed (``w`` the deepest input since
+#: the reset, crosstalk included: one deeper than ``w_over`` forgets it too), the curve would have to be this many times
 #: steeper than the largest sector bound of the controller's model, and ``w_over`` is forgotten. Two orders
 #: of magnitude: the model can be far off the plant (a ``pnzt`` model of the ``paper`` plant on hdm-5x5 has a
 #: bound of 2.2 nm/V against the plant's 7.9, and a real overshoot there came at 6.8 nm/V), while the false
-#: overshoots seen were at 800 nm/V. A trap costs a few more halvings before it is seen
+#: overshoot of tests/unit/test_faults.py (seed 3) implied 640 nm/V. A trap costs a few more halvings before
+#: it is seen
 FALSE_OVERSHOOT = 100.0
 
 

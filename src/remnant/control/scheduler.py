@@ -141,8 +141,9 @@ _ZIG_LAYER = np.uint64(_ZIG_IN.shape[0] - 1)
 
 @inline_kernel
 def _open01(h):
-    """A uniform number in (0, 1) from the top 53 bits of the hash ``h`` (never 0, so a log is finite)."""
-    return (np.float64(h >> np.uint64(11)) + 0.5) * (1.0 / 9007199254740992.0)
+    """A uniform number in (0, 1) from the top 52 bits of the hash ``h``: ``(m + 1/2) / 2^52``, exact, never 0
+    or 1 (so a log is finite and nonzero)."""
+    return (np.float64(h >> np.uint64(12)) + 0.5) * (1.0 / 4503599627370496.0)
 
 
 @inline_kernel
@@ -153,7 +154,7 @@ def _signed(h):
 
 @noalloc_kernel
 def _normal_edge(h, i, u):
-    """:func:`_normal` off its fast path (about 1.2 % of draws): layer ``i``'s wedge, or the tail.
+    """:func:`_normal` off its fast path (2.8 % of draws): layer ``i``'s wedge, or the tail.
 
     ``h`` is the hash that drew layer ``i`` and ``u`` in (-1, 1); further uniforms come from the
     chain ``h <- mix(h + M1)``, and a rejected draw starts again from a fresh layer and ``u``.
@@ -185,8 +186,8 @@ def _normal(seed, slot, channel):
     """A standard normal number from the hash of ``(seed, slot, channel)`` (a ziggurat, exact).
 
     One 64-bit hash gives the layer (its low 7 bits) and ``u`` in (-1, 1) (its top 52 bits, disjoint
-    from those): ``u x_i`` is the draw when ``|u| < x_{i+1} / x_i`` (98.8 % of draws: one hash, one
-    compare, one multiply); otherwise :func:`_normal_edge` decides. Exact up to the arithmetic of the
+    from those): ``u x_i`` is the draw when ``|u| < x_{i+1} / x_i`` (97.2 % of draws, the mean of those
+    ratios: one hash, one compare, one multiply); otherwise :func:`_normal_edge` decides. Exact up to the arithmetic of the
     table and of the wedge test (no approximation of the density). About 5 ns against 38 ns for
     the Box-Muller transform of two hashes that it replaced (a log, a square root and a cosine).
     """

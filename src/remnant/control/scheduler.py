@@ -187,8 +187,8 @@ def _normal(seed, slot, channel):
 
     One 64-bit hash gives the layer (its low 7 bits) and ``u`` in (-1, 1) (its top 52 bits, disjoint
     from those): ``u x_i`` is the draw when ``|u| < x_{i+1} / x_i`` (97.2 % of draws, the mean of those
-    ratios: one hash, one compare, one multiply); otherwise :func:`_normal_edge` decides. Exact up to the arithmetic of the
-    table and of the wedge test (no approximation of the density). About 5 ns against 38 ns for
+    ratios: one hash, one compare, one multiply); otherwise :func:`_normal_edge` decides. Exact up to
+    the arithmetic of the table and of the wedge test (no approximation of the density). About 5 ns against 38 ns for
     the Box-Muller transform of two hashes that it replaced (a log, a square root and a cosine).
     """
     h = _mix(np.uint64(seed) * _M1 + np.uint64(slot) * _M2 + np.uint64(channel) + _M1)

@@ -63,6 +63,7 @@ with no rewiring) are measured but never pulsed.
 
 from __future__ import annotations
 
+import math
 from collections import namedtuple
 from dataclasses import dataclass, fields
 
@@ -109,7 +110,6 @@ def _ziggurat(layers=128):
     closes at the peak, ``x_{layers-1} (1 - f(x_{layers-1})) = v``; for 128 layers it is the
     published 3.442619855899 to 1e-11.
     """
-    import math
 
     def f(x):
         return math.exp(-0.5 * x * x)
@@ -603,12 +603,13 @@ def _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, ba
                     # at once (2 x 70 V on hdm-64x64), which can push a converged deep neighbour out of
                     # tolerance, whose next pulse knocks both back below their targets (a livelock of three
                     # neighbours): a reset that reaches a channel an earlier reset of the slot reaches
-                    # waits a slot (its driver idles; in round-robin it keeps its turn). ``touched = -1``
+                    # waits a slot (its driver idles; in round-robin it keeps its turn). ``touched = -2``
                     # marks, while the drivers pick, a channel that a reset's crosstalk reaches
                     clash = False
                     for k in range(xt_ptr[pick], xt_ptr[pick + 1]):
-                        if touched[xt_idx[k]] == -1:
+                        if touched[xt_idx[k]] == -2:
                             clash = True
+                            break
                     if clash:
                         if policy == 0:
                             rr_ptr[d] = (rr_ptr[d] - 1 + m) % m
@@ -626,12 +627,14 @@ def _run_segment(g_idx, slot0, nslots, law, wiring, target, ctrl, work, grid, ba
                     if touched[i] == 0:
                         stack[c0 + nt] = i
                         nt += 1
-                    if touched[i] <= 1:
-                        touched[i] = -1 if reset or touched[i] == -1 else 1
+                    if reset and touched[i] <= 1:
+                        touched[i] = -2
+                    elif touched[i] == 0:
+                        touched[i] = 1
                     inp[i] += xt_val[k] * w
                 drv_energy[d] += cap_f * w * w
             for k in range(nt):  # the marks of resets' crosstalk are for the picking only
-                if touched[stack[c0 + k]] == -1:
+                if touched[stack[c0 + k]] == -2:
                     touched[stack[c0 + k]] = 1
             if aware >= 2:
                 # the drivers of a slot pulse at once, so a pulsed channel also feels the crosstalk
